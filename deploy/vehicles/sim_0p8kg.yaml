@@ -1,0 +1,10 @@
+# The paper's simulation airframe (authors' code): 0.8 kg, J = diag(4.212e-3, 4.212e-3, 8.255e-3).
+# Actuator limits are ours (the paper has none): thrust ≈ 2.5 g, torques of a 250 mm quad.
+name: sim_0p8kg
+mass_kg: 0.8
+inertia_kg_m2: [4.212e-3, 4.212e-3, 8.255e-3]
+drag_trans_n_s_m: 1.0e-3
+drag_rot_n_m_s: 1.0e-3
+gravity_m_s2: 9.8
+thrust_max_n: 20.0
+torque_max_n_m: [0.5, 0.5, 0.1]

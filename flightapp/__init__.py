@@ -1,0 +1,3 @@
+"""Distributed fixed-time consensus formation control for PX4 quadrotor swarms."""
+
+__version__ = "0.1.0"

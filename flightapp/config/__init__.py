@@ -1,0 +1,27 @@
+"""The configuration edge: one loader for everything under ``deploy/``.
+
+Every failure is a :class:`ConfigError` whose message is one line naming the file, the
+key and the rule; the CLIs print it and exit with status 2.
+"""
+
+from flightapp.config.build import (
+    FormationConfig,
+    Scenario,
+    ftdo_params,
+    load_formation,
+    load_scenario,
+    load_vehicle,
+    smc_gains,
+)
+from flightapp.config.errors import ConfigError
+
+__all__ = [
+    "ConfigError",
+    "FormationConfig",
+    "Scenario",
+    "ftdo_params",
+    "load_formation",
+    "load_scenario",
+    "load_vehicle",
+    "smc_gains",
+]

@@ -1,0 +1,144 @@
+"""Turn validated config models into the core's typed objects."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flightapp.config import schema
+from flightapp.config.errors import ConfigError
+from flightapp.config.loader import load
+from flightapp.control.fntsmc import SmcGains
+from flightapp.control.ftdo import FtdoParams
+from flightapp.control.graph import Graph, GraphError, make_graph
+from flightapp.control.trajectory import SineSignals
+from mock_px4.dynamics import VehicleParams
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """A graph file: drone ids, the validated graph, leader path and offsets."""
+
+    path: Path
+    name: str
+    drone_ids: tuple[int, ...]
+    graph: Graph
+    leader: SineSignals  # M = 1
+    offsets: SineSignals  # M = N
+
+    def index_of(self, drone_id: int) -> int:
+        return self.drone_ids.index(drone_id)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario file with its graph and vehicle resolved."""
+
+    path: Path
+    spec: schema.ScenarioFile
+    formation: FormationConfig
+    vehicle: VehicleParams
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+def _path_signal(p: schema.Path3) -> SineSignals:
+    axes = [p.x, p.y, p.z]
+    k = max([1, *(len(a.sines) for a in axes if isinstance(a, schema.Axis))])
+    offset = np.zeros((1, 3))
+    amp, omega, phase = (np.zeros((1, 3, k)) for _ in range(3))
+    for i, ax in enumerate(axes):
+        if isinstance(ax, schema.Axis):
+            offset[0, i] = ax.offset
+            for j, sine in enumerate(ax.sines):
+                amp[0, i, j] = sine.amp
+                omega[0, i, j] = 2.0 * math.pi * sine.freq_hz
+                phase[0, i, j] = math.radians(sine.phase_deg)
+        else:
+            offset[0, i] = ax
+    return SineSignals(offset, amp, omega, phase)
+
+
+def load_formation(path: Path) -> FormationConfig:
+    """Load a graph file and check Assumption 1, sizes and ids."""
+    f = load(schema.GraphFile, path)
+    n = len(f.drone_ids)
+    if len(set(f.drone_ids)) != n:
+        raise ConfigError(path, "drone_ids", "ids must be unique")
+    if len(f.adjacency) != n or any(len(row) != n for row in f.adjacency):
+        raise ConfigError(path, "adjacency", f"size mismatch: must be {n}x{n} for {n} drone_ids")
+    if len(f.leader_links) != n:
+        raise ConfigError(path, "leader_links", f"size mismatch: must have {n} entries")
+    if len(f.formation.offsets) != n:
+        raise ConfigError(path, "formation.offsets", f"size mismatch: must have {n} entries")
+    try:
+        graph = make_graph(
+            [[float(v) for v in row] for row in f.adjacency], [float(v) for v in f.leader_links]
+        )
+    except GraphError as exc:
+        key = (
+            "leader_links"
+            if exc.rule == "leader spanning tree" and not any(f.leader_links)
+            else "adjacency"
+        )
+        raise ConfigError(path, key, str(exc)) from None
+    return FormationConfig(
+        path=path,
+        name=f.name,
+        drone_ids=tuple(f.drone_ids),
+        graph=graph,
+        leader=_path_signal(f.formation.leader),
+        offsets=SineSignals.stack([_path_signal(p) for p in f.formation.offsets]),
+    )
+
+
+def load_vehicle(path: Path) -> VehicleParams:
+    v = load(schema.VehicleFile, path)
+    i, t = v.inertia_kg_m2, v.torque_max_n_m
+    return VehicleParams(
+        mass_kg=v.mass_kg,
+        inertia_kg_m2=(i[0], i[1], i[2]),
+        drag_trans_n_s_m=v.drag_trans_n_s_m,
+        drag_rot_n_m_s=v.drag_rot_n_m_s,
+        gravity_m_s2=v.gravity_m_s2,
+        thrust_max_n=v.thrust_max_n,
+        torque_max_n_m=(t[0], t[1], t[2]),
+    )
+
+
+def load_scenario(path: Path) -> Scenario:
+    """Load a scenario and the graph and vehicle files it names (paths relative to it)."""
+    spec = load(schema.ScenarioFile, path)
+    formation = load_formation((path.parent / spec.graph).resolve())
+    vehicle = load_vehicle((path.parent / spec.vehicle).resolve())
+    ids = set(formation.drone_ids)
+    for k, change in enumerate(spec.mass_changes):
+        bad = [d for d in change.drones if d not in ids]
+        if bad:
+            raise ConfigError(
+                path, f"mass_changes[{k}].drones", f"drone {bad[0]} is not in the graph"
+            )
+        if vehicle.mass_kg + change.delta_kg <= 0.0:
+            raise ConfigError(
+                path, f"mass_changes[{k}].delta_kg", "mass plus delta_kg must stay > 0"
+            )
+    if spec.dt_s * 10 > spec.duration_s:
+        raise ConfigError(path, "duration_s", "must be at least 10 * dt_s")
+    return Scenario(path=path, spec=spec, formation=formation, vehicle=vehicle)
+
+
+def smc_gains(s: schema.Smc) -> SmcGains:
+    return SmcGains.of(
+        np.asarray(s.k1), np.asarray(s.k2), np.asarray(s.k3), np.asarray(s.k4), s.sign_boundary
+    )
+
+
+def ftdo_params(f: schema.Ftdo) -> FtdoParams:
+    return FtdoParams(
+        omega=(f.omega[0], f.omega[1], f.omega[2]), switch_threshold=f.switch_threshold
+    )

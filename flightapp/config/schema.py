@@ -1,0 +1,182 @@
+"""Schemas of the files under ``deploy/`` (documented in ``deploy/README.md``)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from flightapp.config.loader import StrictModel
+
+Positive = Annotated[float, Field(gt=0.0)]
+NonNegative = Annotated[float, Field(ge=0.0)]
+Vec3Positive = tuple[Positive, Positive, Positive]
+Gain = Positive | Vec3Positive
+
+
+# --- graphs and formations -------------------------------------------------------------
+
+
+class Sine(StrictModel):
+    amp: float
+    freq_hz: NonNegative
+    phase_deg: float = 0.0
+
+
+class Axis(StrictModel):
+    offset: float = 0.0
+    sines: list[Sine] = Field(default_factory=list, max_length=16)
+
+
+AxisSpec = float | Axis
+
+
+class Path3(StrictModel):
+    """A 3-D signal: each axis a constant or ``{offset, sines: [{amp, freq_hz, phase_deg}]}``."""
+
+    x: AxisSpec = 0.0
+    y: AxisSpec = 0.0
+    z: AxisSpec = 0.0
+
+
+class Formation(StrictModel):
+    leader: Path3
+    offsets: list[Path3]
+
+
+class GraphFile(StrictModel):
+    name: str
+    drone_ids: list[Annotated[int, Field(ge=1, le=255)]] = Field(min_length=1, max_length=64)
+    adjacency: list[list[int]]
+    leader_links: list[int]
+    formation: Formation
+
+
+# --- vehicles ------------------------------------------------------------------------
+
+
+class VehicleFile(StrictModel):
+    name: str
+    mass_kg: Positive
+    inertia_kg_m2: Vec3Positive
+    drag_trans_n_s_m: NonNegative
+    drag_rot_n_m_s: NonNegative
+    gravity_m_s2: Positive = 9.8
+    thrust_max_n: Positive
+    torque_max_n_m: Vec3Positive
+
+    @model_validator(mode="after")
+    def _can_hover(self) -> VehicleFile:
+        if self.thrust_max_n <= self.mass_kg * self.gravity_m_s2:
+            raise ValueError("thrust_max_n must exceed the hover thrust mass_kg * gravity_m_s2")
+        return self
+
+
+# --- scenarios -----------------------------------------------------------------------
+
+
+class SineDisturbance(StrictModel):
+    """Per drone and axis, ``sines_per_axis`` sines with amplitude U(0, amp_max),
+    period U(period_min_s, period_max_s) and phase U(0, 2π), drawn from the run's seed."""
+
+    amp_max: NonNegative = 0.0
+    period_min_s: Positive = 2.0
+    period_max_s: Positive = 4.0
+    sines_per_axis: Annotated[int, Field(ge=1, le=8)] = 1
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SineDisturbance:
+        if self.period_min_s > self.period_max_s:
+            raise ValueError("period_min_s must be <= period_max_s")
+        return self
+
+
+class Disturbances(StrictModel):
+    force_n: SineDisturbance = SineDisturbance()
+    torque_n_m: SineDisturbance = SineDisturbance()
+
+
+class MassChange(StrictModel):
+    drones: list[Annotated[int, Field(ge=1)]] = Field(min_length=1)
+    start_s: NonNegative
+    end_s: Positive
+    delta_kg: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> MassChange:
+        if self.end_s <= self.start_s:
+            raise ValueError("end_s must be > start_s")
+        return self
+
+
+class Initial(StrictModel):
+    """Start at the formation (``η_d(0) + v_i(0)``) plus a seeded offset of at most
+    ``spread_m``; at rest, or moving with the reference when ``match_reference_velocity``."""
+
+    spread_m: NonNegative = 0.0
+    match_reference_velocity: bool = True
+
+
+class Smc(StrictModel):
+    k1: Gain
+    k2: Gain
+    k3: Gain
+    k4: Gain
+    sign_boundary: NonNegative = 0.05
+
+
+class Ftdo(StrictModel):
+    omega: Vec3Positive = (4.0, 4.0, 4.0)
+    switch_threshold: Positive = 0.5
+
+
+Triple = tuple[NonNegative, NonNegative, NonNegative]
+
+
+class PositionPid(StrictModel):
+    pos_p: Triple = (0.95, 0.95, 1.0)
+    vel_p: Triple = (1.8, 1.8, 4.0)
+    vel_i: Triple = (0.4, 0.4, 2.0)
+    vel_d: Triple = (0.2, 0.2, 0.0)
+
+
+class AttitudePid(StrictModel):
+    att_p: Triple = (6.5, 6.5, 2.8)
+    rate_p: Triple = (20.0, 20.0, 10.0)
+    rate_i: Triple = (5.0, 5.0, 2.0)
+    rate_d: Triple = (0.2, 0.2, 0.0)
+
+
+class Pid(StrictModel):
+    position: PositionPid = PositionPid()
+    attitude: AttitudePid = AttitudePid()
+
+
+class Control(StrictModel):
+    translational: Smc
+    attitude: Smc
+    translational_ftdo: Ftdo = Ftdo()
+    attitude_ftdo: Ftdo = Ftdo(omega=(3.5, 3.4, 4.0))
+    accel_limit_m_s2: Positive = 9.8
+    tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 60.0
+    speed_max_m_s: Positive = 12.0  # PX4 MPC_XY_VEL_MAX default; the paper flew with 3
+    pid: Pid = Pid()
+
+
+class Metrics(StrictModel):
+    settle_threshold_m: Positive = 0.1
+
+
+class ScenarioFile(StrictModel):
+    name: str
+    graph: str
+    vehicle: str
+    duration_s: Annotated[float, Field(gt=0.0, le=3600.0)]
+    dt_s: Annotated[float, Field(gt=0.0, le=0.1)]
+    attitude_substeps: Annotated[int, Field(ge=1, le=20)] = 1
+    neighbour_u: Literal["delayed"] = "delayed"
+    initial: Initial = Initial()
+    disturbances: Disturbances = Disturbances()
+    mass_changes: list[MassChange] = Field(default_factory=list)
+    control: Control
+    metrics: Metrics = Metrics()

@@ -1,0 +1,40 @@
+"""Virtual acceleration → attitude and thrust, paper eq. (6) (SPEC §8)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MappingLimits:
+    """Limits applied by the mapping: tilt (each of φ_d, θ_d), thrust, and the smallest
+    vertical specific force ``u_z + g`` allowed (keeps θ_d finite and thrust upward)."""
+
+    tilt_max_rad: float = float(np.pi / 3.0)
+    thrust_max_n: float = 20.0
+    min_vertical_accel_m_s2: float = 0.5
+
+
+def attitude_thrust_from_accel(
+    u: Array, yaw_rad: Array, mass_kg: float, gravity_m_s2: float, limits: MappingLimits
+) -> tuple[Array, Array]:
+    """Eq. (6): ``u_f = m‖u + g‖``, ``φ_d = asin(m(u_x sψ − u_y cψ)/u_f)``,
+    ``θ_d = atan((u_x cψ + u_y sψ)/(u_z + g))``.
+
+    Returns ``(rho_d, thrust_n)`` with ``rho_d = [φ_d, θ_d, ψ]`` (N, 3) clipped to the tilt
+    limit and ``thrust_n`` (N,) clipped to ``[0, T_max]``. ``yaw_rad`` is the yaw setpoint.
+    """
+    ux, uy = u[:, 0], u[:, 1]
+    uz_g = np.maximum(u[:, 2] + gravity_m_s2, limits.min_vertical_accel_m_s2)
+    cpsi, spsi = np.cos(yaw_rad), np.sin(yaw_rad)
+    thrust = mass_kg * np.sqrt(ux**2 + uy**2 + uz_g**2)
+    phi = np.arcsin(np.clip(mass_kg * (ux * spsi - uy * cpsi) / thrust, -1.0, 1.0))
+    theta = np.arctan((ux * cpsi + uy * spsi) / uz_g)
+    tilt = limits.tilt_max_rad
+    rho_d = np.stack([np.clip(phi, -tilt, tilt), np.clip(theta, -tilt, tilt), yaw_rad], axis=1)
+    return rho_d, np.clip(thrust, 0.0, limits.thrust_max_n)

@@ -1,0 +1,1 @@
+"""Offline formation simulator (paper Algorithm 2): scenarios, controllers, metrics, plots."""

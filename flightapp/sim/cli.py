@@ -1,0 +1,126 @@
+"""``flightapp-sim``: run one scenario or compare every controller over seeds.
+
+Bad input (missing or invalid config, unknown controller, bad seed list) prints one line
+``flightapp-sim: error: …`` on stderr and exits with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from flightapp.config import ConfigError, load_scenario
+from flightapp.sim import controllers
+from flightapp.sim.compare import SeedListError, compare_table, parse_seeds, run_many
+from flightapp.sim.metrics import summarize
+from flightapp.sim.runner import simulate
+
+EXIT_USAGE = 2
+log = logging.getLogger("flightapp.sim")
+
+
+class UsageError(Exception):
+    """A command-line value is wrong; the message is the one line shown to the user."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="flightapp-sim", description="Offline formation simulator (paper Algorithm 2)."
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one scenario with one controller")
+    run.add_argument("scenario", type=Path, help="scenario file, e.g. deploy/scenarios/s1.yaml")
+    run.add_argument(
+        "--controller", default="fntsmc-ftdo", help=f"one of: {', '.join(controllers.REGISTRY)}"
+    )
+    run.add_argument("--seed", type=int, default=0, help="seed of the disturbance draws")
+    run.add_argument("--json", action="store_true", help="print the scores as one JSON object")
+    run.add_argument(
+        "--plots", type=Path, help="write Fig. 6/7/8 counterparts as PNG into this folder"
+    )
+    cmp_ = sub.add_parser(
+        "compare", help="every controller on the same seeded draws, Table 3/4 style"
+    )
+    cmp_.add_argument("scenario", type=Path)
+    cmp_.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 or 0,3,5")
+    cmp_.add_argument(
+        "--controllers",
+        default=",".join(controllers.REGISTRY),
+        help="comma-separated controller names",
+    )
+    cmp_.add_argument("--out", type=Path, help="also write the Markdown table to this file")
+    cmp_.add_argument(
+        "--plots", type=Path, help="write plots of the first seed for every controller"
+    )
+    cmp_.add_argument("--jobs", type=int, default=1, help="worker processes")
+    return p
+
+
+def _check_controllers(names: Sequence[str]) -> None:
+    for name in names:
+        controllers.get(name)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    _check_controllers([args.controller])
+    scenario = load_scenario(args.scenario)
+    result = simulate(scenario, args.controller, args.seed)
+    scores = summarize(result, scenario.spec.metrics.settle_threshold_m)
+    if args.plots:
+        from flightapp.sim.plots import write_run_plots
+
+        write_run_plots(result, args.plots)
+    if args.json:
+        print(json.dumps(scores))
+    else:
+        for key, value in scores.items():
+            print(f"{key:>24}: {value}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    _check_controllers(names)
+    seeds = parse_seeds(args.seeds)
+    if args.jobs < 1:
+        raise UsageError("argument --jobs: must be >= 1")
+    scenario = load_scenario(args.scenario)
+    rows = run_many(args.scenario, names, seeds, jobs=args.jobs)
+    table = compare_table(scenario, rows, seeds)
+    print(table)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(table + "\n", encoding="utf-8")
+    if args.plots:
+        from flightapp.sim.plots import write_compare_plots
+
+        write_compare_plots(scenario, names, seeds[0], args.plots)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command == "run":
+            return cmd_run(args)
+        return cmd_compare(args)
+    except (ConfigError, UsageError, SeedListError, controllers.UnknownControllerError) as exc:
+        print(f"flightapp-sim: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("flightapp-sim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,181 @@
+"""Paper Algorithm 2 for the whole formation: translational loop at ``dt_s``, attitude
+loop and plant at ``dt_s / attitude_substeps``, every drone stepped in one array call.
+
+Neighbour data: positions and velocities are the current ones; each neighbour's virtual
+acceleration ``u_j`` is the one it commanded in the previous period (what a distributed
+app receives), its disturbance estimate ``z3_j`` is the one it published then.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flightapp.config import Scenario
+from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
+from flightapp.control.loops import NeighbourStates
+from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
+from flightapp.sim import controllers
+from flightapp.sim.disturbance import Disturbance, MassSchedule
+from mock_px4.dynamics import (
+    OMEGA,
+    POS,
+    RHO,
+    VEL,
+    PlantInputs,
+    hover_state,
+    rk4_step,
+    saturate_inputs,
+)
+
+Array = NDArray[np.float64]
+
+DIVERGENCE_LIMIT_M = 1.0e3
+
+
+@dataclass
+class SimResult:
+    """Time series of one run (K samples, N drones) and its identity."""
+
+    scenario: str
+    controller: str
+    seed: int
+    dt_s: float
+    duration_s: float
+    t_s: Array  # (K,)
+    consensus_error: Array  # (K, N, 3)
+    formation_error: Array  # (K, N, 3)
+    pos: Array  # (K, N, 3)
+    ref_pos: Array  # (K, N, 3)
+    u: Array  # (K, N, 3)
+    z3: Array  # (K, N, 3) translational disturbance estimate
+    disturbance_true: Array  # (K, N, 3) equivalent Δ_i of model (5)
+    disturbance_injected: Array  # (K, N, 3) δ_η / (m + Δm)
+    diverged: bool
+    wall_s: float
+
+
+def reference_at(scenario: Scenario, t_s: float) -> Reference:
+    lp, lv, la = scenario.formation.leader.evaluate(t_s)
+    op, ov, oa = scenario.formation.offsets.evaluate(t_s)
+    return Reference(lp[0], lv[0], la[0], op, ov, oa)
+
+
+def initial_state(scenario: Scenario, seed: int) -> Array:
+    """At the formation at t = 0, plus a seeded offset of at most ``spread_m``."""
+    ref = reference_at(scenario, 0.0)
+    n = scenario.formation.graph.size
+    rng = np.random.default_rng([seed, 1])  # independent of the disturbance stream
+    direction = rng.normal(size=(n, 3))
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+    radius = scenario.spec.initial.spread_m * rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0)
+    x = hover_state(ref.leader_pos + ref.offset_pos + radius * direction)
+    if scenario.spec.initial.match_reference_velocity:
+        x[:, VEL] = ref.leader_vel + ref.offset_vel
+    return x
+
+
+def simulate(scenario: Scenario, controller: str, seed: int) -> SimResult:
+    """Run one scenario with one controller on the seed's disturbance draws."""
+    spec = scenario.spec
+    vehicle = scenario.vehicle
+    graph = scenario.formation.graph
+    n = graph.size
+    dt = spec.dt_s
+    steps = round(spec.duration_s / dt)
+    sub = spec.attitude_substeps
+    h = dt / sub
+    ctrl = controllers.get(controller).build(scenario)
+    dist = Disturbance.draw(spec.disturbances, n, seed)
+    mass = MassSchedule.build(spec.mass_changes, scenario.formation.drone_ids)
+    limits = MappingLimits(
+        tilt_max_rad=math.radians(spec.control.tilt_max_deg), thrust_max_n=vehicle.thrust_max_n
+    )
+    rows = ConsensusRows.of(graph)
+    drag_over_m = vehicle.drag_trans_n_s_m / vehicle.mass_kg
+    yaw_sp = np.zeros(n)
+
+    out = {k: np.zeros((steps, n, 3)) for k in ("e", "f", "pos", "ref", "u", "z3", "dtrue", "dinj")}
+    t_s = np.arange(steps, dtype=np.float64) * dt
+
+    x = initial_state(scenario, seed)
+    ctrl.translational.reset(x[:, POS], x[:, VEL])
+    u_prev = np.zeros((n, 3))
+    z3_pub = np.zeros((n, 3))
+    rho_d_prev: Array | None = None
+    diverged = False
+    started = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        ref = reference_at(scenario, t)
+        pos, vel = x[:, POS].copy(), x[:, VEL].copy()
+        nb = NeighbourStates(
+            pos, vel, u_prev, z3_pub, ref.offset_pos, ref.offset_vel, ref.offset_acc
+        )
+        cmd = ctrl.translational.step(pos, vel, nb, ref, dt)
+        rho_d, thrust = attitude_thrust_from_accel(
+            cmd.u, yaw_sp, vehicle.mass_kg, vehicle.gravity_m_s2, limits
+        )
+        if rho_d_prev is None:
+            ctrl.attitude.reset(x[:, RHO], x[:, OMEGA], rho_d)
+            rho_d_prev = rho_d
+        rho_d_dot = (rho_d - rho_d_prev) / dt
+        rho_d_prev = rho_d
+
+        inputs = PlantInputs(
+            thrust_n=thrust,
+            torque_n_m=np.zeros((n, 3)),
+            force_dist_n=dist.force_n.position(t),
+            torque_dist_n_m=dist.torque_n_m.position(t),
+            mass_delta_kg=mass.at(t),
+        )
+        out["dinj"][k] = inputs.force_dist_n / (vehicle.mass_kg + inputs.mass_delta_kg)[:, None]
+
+        for j in range(sub):
+            # Within a period the attitude reference moves on at the commanded rate.
+            tau = ctrl.attitude.step(
+                x[:, RHO], x[:, OMEGA], rho_d + rho_d_dot * (j * h), rho_d_dot, h
+            )
+            inputs.thrust_n, inputs.torque_n_m = saturate_inputs(vehicle, thrust, tau)
+            x = rk4_step(vehicle, x, inputs, h)
+
+        # Equivalent disturbance of model (5), averaged over the step, for the observer plot.
+        out["dtrue"][k] = (x[:, VEL] - vel) / dt - (-drag_over_m * vel + cmd.u)
+        u_prev = cmd.u
+        z3_pub = getattr(ctrl.translational, "z3", z3_pub)
+        out["e"][k] = consensus_error(
+            rows, pos, ref.offset_pos, pos, ref.offset_pos, ref.leader_pos
+        )
+        out["f"][k] = pos - ref.leader_pos - ref.offset_pos
+        out["pos"][k] = pos
+        out["ref"][k] = ref.leader_pos + ref.offset_pos
+        out["u"][k] = cmd.u
+        out["z3"][k] = cmd.z3
+        if not np.all(np.isfinite(x)) or np.abs(x[:, POS]).max() > DIVERGENCE_LIMIT_M:
+            diverged = True
+            for key in out:
+                out[key][k + 1 :] = np.nan
+            break
+    wall = time.perf_counter() - started
+    return SimResult(
+        scenario=scenario.name,
+        controller=controller,
+        seed=seed,
+        dt_s=dt,
+        duration_s=spec.duration_s,
+        t_s=t_s,
+        consensus_error=out["e"],
+        formation_error=out["f"],
+        pos=out["pos"],
+        ref_pos=out["ref"],
+        u=out["u"],
+        z3=out["z3"],
+        disturbance_true=out["dtrue"],
+        disturbance_injected=out["dinj"],
+        diverged=diverged,
+        wall_s=wall,
+    )

@@ -1,0 +1,193 @@
+"""Quadrotor plant of paper eq. (1) (SPEC §2), vectorised over N drones.
+
+World frame z up (ENU-like), gravity ``[0, 0, g]``, Euler ZYX ``ρ = [φ, θ, ψ]``.
+The state of the formation is one array of shape (N, 12):
+``[pos_m (3), vel_m_s (3), rho_rad (3), omega_rad_s (3)]``.
+Effects (drag, disturbance, mass change) enter as terms of one derivative; the
+integrator is classical RK4 with inputs held over the step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+POS = slice(0, 3)
+VEL = slice(3, 6)
+RHO = slice(6, 9)
+OMEGA = slice(9, 12)
+STATE_SIZE = 12
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of one airframe (every drone of a formation shares them)."""
+
+    mass_kg: float = 0.8
+    inertia_kg_m2: tuple[float, float, float] = (4.212e-3, 4.212e-3, 8.255e-3)
+    drag_trans_n_s_m: float = 1e-3  # k_t
+    drag_rot_n_m_s: float = 1e-3  # k_r
+    gravity_m_s2: float = 9.8
+    thrust_max_n: float = 20.0
+    torque_max_n_m: tuple[float, float, float] = (0.5, 0.5, 0.1)
+
+    @property
+    def inertia(self) -> Array:
+        return np.asarray(self.inertia_kg_m2, dtype=np.float64)
+
+    @property
+    def torque_max(self) -> Array:
+        return np.asarray(self.torque_max_n_m, dtype=np.float64)
+
+    @property
+    def hover_thrust_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+
+@dataclass
+class PlantInputs:
+    """Everything held constant over one integration step, per drone.
+
+    ``thrust_n`` (N,), ``torque_n_m`` (N, 3), ``force_dist_n`` (N, 3) = δ_η,
+    ``torque_dist_n_m`` (N, 3) = δ_ρ, ``mass_delta_kg`` (N,) = Δm.
+    """
+
+    thrust_n: Array
+    torque_n_m: Array
+    force_dist_n: Array
+    torque_dist_n_m: Array
+    mass_delta_kg: Array
+
+
+def thrust_direction(rho: Array) -> Array:
+    """``A(ρ)``: the third column of ``R = Rz Ry Rx`` for every drone, shape (N, 3)."""
+    cphi, sphi = np.cos(rho[:, 0]), np.sin(rho[:, 0])
+    cth, sth = np.cos(rho[:, 1]), np.sin(rho[:, 1])
+    cpsi, spsi = np.cos(rho[:, 2]), np.sin(rho[:, 2])
+    out = np.empty_like(rho)
+    out[:, 0] = cphi * cpsi * sth + sphi * spsi
+    out[:, 1] = cphi * spsi * sth - sphi * cpsi
+    out[:, 2] = cth * cphi
+    return out
+
+
+def euler_rate_matrix(rho: Array) -> Array:
+    """``W(ρ)`` with ``ρ̇ = W ω``, shape (N, 3, 3). Singular at θ = ±π/2."""
+    cphi, sphi = np.cos(rho[:, 0]), np.sin(rho[:, 0])
+    cth, tth = np.cos(rho[:, 1]), np.tan(rho[:, 1])
+    w = np.zeros((rho.shape[0], 3, 3))
+    w[:, 0, 0] = 1.0
+    w[:, 0, 1] = sphi * tth
+    w[:, 0, 2] = cphi * tth
+    w[:, 1, 1] = cphi
+    w[:, 1, 2] = -sphi
+    w[:, 2, 1] = sphi / cth
+    w[:, 2, 2] = cphi / cth
+    return w
+
+
+def euler_rate_matrix_inv(rho: Array) -> Array:
+    """``W(ρ)⁻¹`` in closed form, shape (N, 3, 3)."""
+    cphi, sphi = np.cos(rho[:, 0]), np.sin(rho[:, 0])
+    cth, sth = np.cos(rho[:, 1]), np.sin(rho[:, 1])
+    w = np.zeros((rho.shape[0], 3, 3))
+    w[:, 0, 0] = 1.0
+    w[:, 0, 2] = -sth
+    w[:, 1, 1] = cphi
+    w[:, 1, 2] = sphi * cth
+    w[:, 2, 1] = -sphi
+    w[:, 2, 2] = cphi * cth
+    return w
+
+
+def euler_rate_matrix_dot(rho: Array, rho_dot: Array) -> Array:
+    """``Ẇ(ρ, ρ̇)``, shape (N, 3, 3). Row 3 carries the ``/cθ²`` the paper drops (SPEC §6)."""
+    cphi, sphi = np.cos(rho[:, 0]), np.sin(rho[:, 0])
+    cth, sth, tth = np.cos(rho[:, 1]), np.sin(rho[:, 1]), np.tan(rho[:, 1])
+    dphi, dth = rho_dot[:, 0], rho_dot[:, 1]
+    sec2 = 1.0 / cth**2
+    w = np.zeros((rho.shape[0], 3, 3))
+    w[:, 0, 1] = dphi * cphi * tth + dth * sphi * sec2
+    w[:, 0, 2] = -dphi * sphi * tth + dth * cphi * sec2
+    w[:, 1, 1] = -dphi * sphi
+    w[:, 1, 2] = -dphi * cphi
+    w[:, 2, 1] = (dphi * cphi * cth + dth * sphi * sth) * sec2
+    w[:, 2, 2] = (-dphi * sphi * cth + dth * cphi * sth) * sec2
+    return w
+
+
+def cross(a: Array, b: Array) -> Array:
+    """Row-wise cross product of two (N, 3) arrays (faster than ``np.cross`` for small N)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def matvec(m: Array, v: Array) -> Array:
+    """Batched ``m @ v`` for (N, 3, 3) and (N, 3)."""
+    out: Array = np.einsum("nij,nj->ni", m, v)
+    return out
+
+
+def derivative(params: VehicleParams, x: Array, inputs: PlantInputs) -> Array:
+    """``ẋ`` of paper eq. (1) for the packed state ``x`` of shape (N, 12).
+
+    Written out component-wise (one ``sin``/``cos`` call for all angles, no 3×3 matrices)
+    because it is the hot path of every simulation; ``tests`` check it against the
+    matrix forms :func:`thrust_direction` and :func:`euler_rate_matrix`.
+    """
+    vel, rho, omega = x[:, VEL], x[:, RHO], x[:, OMEGA]
+    s, c = np.sin(rho), np.cos(rho)
+    sphi, sth, spsi = s[:, 0], s[:, 1], s[:, 2]
+    cphi, cth, cpsi = c[:, 0], c[:, 1], c[:, 2]
+    inv_mass = 1.0 / (params.mass_kg + inputs.mass_delta_kg)
+    thrust = inputs.thrust_n
+    dx = np.empty_like(x)
+    dx[:, POS] = vel
+    force = inputs.force_dist_n - params.drag_trans_n_s_m * vel
+    dx[:, 3] = (thrust * (cphi * cpsi * sth + sphi * spsi) + force[:, 0]) * inv_mass
+    dx[:, 4] = (thrust * (cphi * spsi * sth - sphi * cpsi) + force[:, 1]) * inv_mass
+    dx[:, 5] = (thrust * (cth * cphi) + force[:, 2]) * inv_mass - params.gravity_m_s2
+    wx, wy, wz = omega[:, 0], omega[:, 1], omega[:, 2]
+    a = sphi * wy + cphi * wz
+    dx[:, 6] = wx + (sth / cth) * a
+    dx[:, 7] = cphi * wy - sphi * wz
+    dx[:, 8] = a / cth
+    jx, jy, jz = params.inertia_kg_m2
+    ext = inputs.torque_dist_n_m + inputs.torque_n_m - params.drag_rot_n_m_s * omega
+    # ω × (J ω) for diagonal J, per component.
+    dx[:, 9] = (ext[:, 0] - (jz - jy) * wy * wz) / jx
+    dx[:, 10] = (ext[:, 1] - (jx - jz) * wz * wx) / jy
+    dx[:, 11] = (ext[:, 2] - (jy - jx) * wx * wy) / jz
+    return dx
+
+
+def rk4_step(params: VehicleParams, x: Array, inputs: PlantInputs, dt_s: float) -> Array:
+    """One classical Runge–Kutta 4 step of :func:`derivative` with inputs held."""
+    k1 = derivative(params, x, inputs)
+    k2 = derivative(params, x + 0.5 * dt_s * k1, inputs)
+    k3 = derivative(params, x + 0.5 * dt_s * k2, inputs)
+    k4 = derivative(params, x + dt_s * k3, inputs)
+    return x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def saturate_inputs(
+    params: VehicleParams, thrust_n: Array, torque_n_m: Array
+) -> tuple[Array, Array]:
+    """Clip thrust to ``[0, T_max]`` and each torque axis to ``±τ_max``."""
+    thrust = np.clip(thrust_n, 0.0, params.thrust_max_n)
+    tmax = params.torque_max
+    return thrust, np.clip(torque_n_m, -tmax, tmax)
+
+
+def hover_state(positions_m: Array) -> Array:
+    """Packed state at rest, level, at the given positions (N, 3)."""
+    x = np.zeros((positions_m.shape[0], STATE_SIZE))
+    x[:, POS] = positions_m
+    return x
