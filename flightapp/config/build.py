@@ -74,6 +74,13 @@ def load_formation(path: Path) -> FormationConfig:
         raise ConfigError(path, "adjacency", f"size mismatch: must be {n}x{n} for {n} drone_ids")
     if len(f.leader_links) != n:
         raise ConfigError(path, "leader_links", f"size mismatch: must have {n} entries")
+    for i, row in enumerate(f.adjacency):
+        for j, value in enumerate(row):
+            if value not in (0, 1):
+                raise ConfigError(path, f"adjacency[{i}][{j}]", f"must be 0 or 1, not {value}")
+    for i, value in enumerate(f.leader_links):
+        if value not in (0, 1):
+            raise ConfigError(path, f"leader_links[{i}]", f"must be 0 or 1, not {value}")
     if len(f.formation.offsets) != n:
         raise ConfigError(path, "formation.offsets", f"size mismatch: must have {n} entries")
     try:
@@ -111,11 +118,37 @@ def load_vehicle(path: Path) -> VehicleParams:
     )
 
 
+def _referenced(path: Path, key: str, name: str) -> Path:
+    """A file named by a scenario, relative to it; a missing one is the scenario's error."""
+    ref = (path.parent / name).resolve()
+    if not ref.is_file():
+        raise ConfigError(path, key, f"no such file: {ref}")
+    return ref
+
+
+def _check_masses(path: Path, changes: list[schema.MassChange], mass_kg: float) -> None:
+    """Every drone's mass plus the changes active at a time (``start_s < t <= end_s``,
+    overlapping ones add up) stays > 0; the active set only changes at starts and ends."""
+    times = sorted({t for c in changes for t in (c.start_s, c.end_s)})
+    drones = sorted({d for c in changes for d in c.drones})
+    for t in times:
+        for d in drones:
+            active = [
+                k for k, c in enumerate(changes) if d in c.drones and c.start_s < t <= c.end_s
+            ]
+            if active and mass_kg + sum(changes[k].delta_kg for k in active) <= 0.0:
+                raise ConfigError(
+                    path,
+                    f"mass_changes[{active[-1]}].delta_kg",
+                    f"mass plus delta_kg must stay > 0 (drone {d} at t = {t:g} s)",
+                )
+
+
 def load_scenario(path: Path) -> Scenario:
     """Load a scenario and the graph and vehicle files it names (paths relative to it)."""
     spec = load(schema.ScenarioFile, path)
-    formation = load_formation((path.parent / spec.graph).resolve())
-    vehicle = load_vehicle((path.parent / spec.vehicle).resolve())
+    formation = load_formation(_referenced(path, "graph", spec.graph))
+    vehicle = load_vehicle(_referenced(path, "vehicle", spec.vehicle))
     ids = set(formation.drone_ids)
     for k, change in enumerate(spec.mass_changes):
         bad = [d for d in change.drones if d not in ids]
@@ -123,10 +156,7 @@ def load_scenario(path: Path) -> Scenario:
             raise ConfigError(
                 path, f"mass_changes[{k}].drones", f"drone {bad[0]} is not in the graph"
             )
-        if vehicle.mass_kg + change.delta_kg <= 0.0:
-            raise ConfigError(
-                path, f"mass_changes[{k}].delta_kg", "mass plus delta_kg must stay > 0"
-            )
+    _check_masses(path, spec.mass_changes, vehicle.mass_kg)
     if spec.dt_s * 10 > spec.duration_s:
         raise ConfigError(path, "duration_s", "must be at least 10 * dt_s")
     return Scenario(path=path, spec=spec, formation=formation, vehicle=vehicle)

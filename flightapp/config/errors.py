@@ -13,7 +13,14 @@ class ConfigError(ValueError):
     """
 
     def __init__(self, path: Path | str, key: str, rule: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.rule = rule
-        super().__init__(f"{self.path}: {key}: {rule}" if key else f"{self.path}: {rule}")
+        self.path = _one_line(str(path))
+        self.key = _one_line(key)
+        self.rule = _one_line(rule)
+        super().__init__(
+            f"{self.path}: {self.key}: {self.rule}" if key else f"{self.path}: {self.rule}"
+        )
+
+
+def _one_line(text: str) -> str:
+    """Escape line breaks (a YAML key may hold one) so the message stays one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")

@@ -25,6 +25,8 @@ def read_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(path, "", "file not found") from None
+    except UnicodeDecodeError:
+        raise ConfigError(path, "", "not UTF-8 text") from None
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read file ({exc.strerror})") from None
     try:
@@ -35,6 +37,18 @@ def read_yaml(path: Path) -> Any:
         raise ConfigError(path, "", f"not valid YAML{where}") from None
 
 
+# Errors that only say "wrong type"; for a union, another branch's error is more telling.
+_TYPE_ERRORS = {"float_parsing", "float_type", "list_type", "tuple_type", "model_type", "dict_type"}
+_KIND = {
+    "float_parsing": "a number",
+    "float_type": "a number",
+    "list_type": "a list",
+    "tuple_type": "a list",
+    "model_type": "a mapping",
+    "dict_type": "a mapping",
+}
+
+
 def format_location(loc: tuple[int | str, ...]) -> str:
     """``("control", "translational", "k1")`` → ``control.translational.k1``; list indices
     in brackets. Pydantic's union-branch names (``float``, ``Axis``) are dropped."""
@@ -42,7 +56,12 @@ def format_location(loc: tuple[int | str, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part[:1].isupper() or "[" in part or part in {"float", "int", "function-after"}:
+        elif (
+            part[:1].isupper()
+            or "[" in part
+            or part.startswith("constrained-")
+            or part in {"float", "int", "function-after"}
+        ):
             continue  # the name of a union branch, not a key
         else:
             out += f".{part}" if out else part
@@ -56,23 +75,57 @@ def validate(model: type[M], data: Any, path: Path) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
+        errors = exc.errors()
+        err = errors[0]
         # For a union (number or mapping) pick the most specific branch error.
-        for candidate in exc.errors():
-            if candidate["type"] not in {"float_parsing", "float_type", "model_type", "dict_type"}:
+        for candidate in errors:
+            if candidate["type"] not in _TYPE_ERRORS:
                 err = candidate
                 break
-        key = format_location(tuple(err["loc"]))
-        rule = "unknown key" if err["type"] == "extra_forbidden" else _rule(err)
+        loc = tuple(err["loc"])
+        if err["type"] == "missing" and loc and isinstance(loc[-1], int):
+            # A fixed-length list that is too short: blame the list, not its missing item.
+            given = len(err["input"]) if isinstance(err["input"], list | tuple) else 0
+            gaps = sum(e["type"] == "missing" and tuple(e["loc"][:-1]) == loc[:-1] for e in errors)
+            loc = loc[:-1]
+            err = {
+                **err,
+                "type": "too_short",
+                "msg": f"must have {given + gaps} entries, not {given}",
+            }
+        key = format_location(loc)
+        rule = _rule(err)
+        if err["type"] in _TYPE_ERRORS:
+            # Every branch of a union rejected the value's type: name all accepted kinds.
+            kinds = [
+                _KIND[e["type"]]
+                for e in errors
+                if e["type"] in _TYPE_ERRORS and format_location(tuple(e["loc"])) == key
+            ]
+            if len(set(kinds)) > 1:
+                rule = "must be " + " or ".join(dict.fromkeys(kinds))
+        if err["type"] == "value_error" and isinstance(err.get("input"), dict):
+            # A model validator's "end_s must be > start_s": blame the key it starts with.
+            first, _, rest = rule.partition(" ")
+            if first in err["input"] and rest:
+                key, rule = (f"{key}.{first}" if key else first), rest
         raise ConfigError(path, key, rule) from None
 
 
 def _rule(err: Any) -> str:
-    msg = str(err["msg"])
-    if err["type"] == "finite_number":
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "finite_number":
         return "must be a finite number (not NaN or inf)"
-    if err["type"] == "missing":
+    if kind == "missing":
         return "required key is missing"
+    if kind in {"model_type", "dict_type"}:
+        return "must be a mapping of keys to values"
+    cause = err.get("ctx", {}).get("error")
+    if kind == "value_error" and cause is not None:
+        return str(cause)
+    msg = " ".join(str(err["msg"]).split())
     return msg[0].lower() + msg[1:] if msg else "invalid value"
 
 

@@ -63,9 +63,10 @@ class FixedTimeObserver:
         """Advance one period; returns the new ``z3`` (shape (N, 3))."""
         m1, m2, m3 = self.params.coefficients
         err = y - self.z1
-        near = np.linalg.norm(err, axis=1, keepdims=True) <= self.params.switch_threshold
+        # Per drone: 0 near (‖ē‖ ≤ e*), 1 far; exponents move by +1/2, +1, +3/2 when far.
+        far = (np.sqrt((err * err).sum(axis=1, keepdims=True)) > self.params.switch_threshold) * 1.0
         a1, a2, a3 = (
-            np.where(near, lo, hi) for lo, hi in zip(NEAR_EXPONENTS, FAR_EXPONENTS, strict=True)
+            lo + far * (hi - lo) for lo, hi in zip(NEAR_EXPONENTS, FAR_EXPONENTS, strict=True)
         )
         abs_err, sign_err = np.abs(err), np.sign(err)
         dz1 = m1 * sign_err * abs_err**a1 + self.z2

@@ -33,8 +33,12 @@ def attitude_thrust_from_accel(
     uz_g = np.maximum(u[:, 2] + gravity_m_s2, limits.min_vertical_accel_m_s2)
     cpsi, spsi = np.cos(yaw_rad), np.sin(yaw_rad)
     thrust = mass_kg * np.sqrt(ux**2 + uy**2 + uz_g**2)
-    phi = np.arcsin(np.clip(mass_kg * (ux * spsi - uy * cpsi) / thrust, -1.0, 1.0))
-    theta = np.arctan((ux * cpsi + uy * spsi) / uz_g)
     tilt = limits.tilt_max_rad
-    rho_d = np.stack([np.clip(phi, -tilt, tilt), np.clip(theta, -tilt, tilt), yaw_rad], axis=1)
-    return rho_d, np.clip(thrust, 0.0, limits.thrust_max_n)
+    rho_d = np.empty((u.shape[0], 3))
+    # |m (u_x sψ − u_y cψ)| ≤ u_f in exact arithmetic; clip the rounding so arcsin stays real.
+    sin_phi = mass_kg * (ux * spsi - uy * cpsi) / thrust
+    rho_d[:, 0] = np.arcsin(np.minimum(np.maximum(sin_phi, -1.0), 1.0))
+    rho_d[:, 1] = np.arctan((ux * cpsi + uy * spsi) / uz_g)
+    np.minimum(np.maximum(rho_d[:, :2], -tilt, out=rho_d[:, :2]), tilt, out=rho_d[:, :2])
+    rho_d[:, 2] = yaw_rad
+    return rho_d, np.minimum(thrust, limits.thrust_max_n)

@@ -66,19 +66,46 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_controllers(names: Sequence[str]) -> None:
+    if not names:
+        raise UsageError("argument --controllers: must name at least one controller")
     for name in names:
         controllers.get(name)
 
 
+def _check_seed(seed: int) -> None:
+    if seed < 0:
+        raise UsageError(f"argument --seed: must be a non-negative integer, not {seed}")
+
+
+def _output_dir(folder: Path, flag: str) -> None:
+    """Create an output folder up front, so a bad path fails before the simulation runs."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(
+            f"argument {flag}: cannot create folder {folder} ({exc.strerror})"
+        ) from None
+
+
+def _write_error(flag: str, exc: OSError) -> UsageError:
+    return UsageError(f"argument {flag}: cannot write {exc.filename or ''} ({exc.strerror})")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     _check_controllers([args.controller])
+    _check_seed(args.seed)
     scenario = load_scenario(args.scenario)
+    if args.plots:
+        _output_dir(args.plots, "--plots")
     result = simulate(scenario, args.controller, args.seed)
     scores = summarize(result, scenario.spec.metrics.settle_threshold_m)
     if args.plots:
         from flightapp.sim.plots import write_run_plots
 
-        write_run_plots(result, args.plots)
+        try:
+            write_run_plots(result, args.plots)
+        except OSError as exc:
+            raise _write_error("--plots", exc) from None
     if args.json:
         print(json.dumps(scores))
     else:
@@ -94,16 +121,25 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError("argument --jobs: must be >= 1")
     scenario = load_scenario(args.scenario)
+    if args.out:
+        _output_dir(args.out.parent, "--out")
+    if args.plots:
+        _output_dir(args.plots, "--plots")
     rows = run_many(args.scenario, names, seeds, jobs=args.jobs)
     table = compare_table(scenario, rows, seeds)
     print(table)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(table + "\n", encoding="utf-8")
+        try:
+            args.out.write_text(table + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise _write_error("--out", exc) from None
     if args.plots:
         from flightapp.sim.plots import write_compare_plots
 
-        write_compare_plots(scenario, names, seeds[0], args.plots)
+        try:
+            write_compare_plots(scenario, names, seeds[0], args.plots)
+        except OSError as exc:
+            raise _write_error("--plots", exc) from None
     return 0
 
 
@@ -115,7 +151,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_run(args)
         return cmd_compare(args)
     except (ConfigError, UsageError, SeedListError, controllers.UnknownControllerError) as exc:
-        print(f"flightapp-sim: error: {exc}", file=sys.stderr)
+        one_line = str(exc).replace("\r", "\\r").replace("\n", "\\n")
+        print(f"flightapp-sim: error: {one_line}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("flightapp-sim: interrupted", file=sys.stderr)
