@@ -120,6 +120,53 @@ def euler_rate_matrix_dot(rho: Array, rho_dot: Array) -> Array:
     return w
 
 
+@dataclass(frozen=True)
+class EulerTrig:
+    """Sines and cosines of roll and pitch, computed once and shared by the Euler-rate
+    maps below (the component-wise forms of ``W``, ``W⁻¹`` and ``Ẇ``)."""
+
+    sphi: Array
+    cphi: Array
+    sth: Array
+    cth: Array
+
+    @staticmethod
+    def of(rho: Array) -> EulerTrig:
+        s, c = np.sin(rho[:, :2]), np.cos(rho[:, :2])
+        return EulerTrig(s[:, 0], c[:, 0], s[:, 1], c[:, 1])
+
+
+def euler_rates(tr: EulerTrig, omega: Array) -> Array:
+    """``W(ρ) ω`` component-wise, shape (N, 3)."""
+    a = tr.sphi * omega[:, 1] + tr.cphi * omega[:, 2]
+    out = np.empty_like(omega)
+    out[:, 0] = omega[:, 0] + (tr.sth / tr.cth) * a
+    out[:, 1] = tr.cphi * omega[:, 1] - tr.sphi * omega[:, 2]
+    out[:, 2] = a / tr.cth
+    return out
+
+
+def body_rates(tr: EulerTrig, rho_dot: Array) -> Array:
+    """``W(ρ)⁻¹ ρ̇`` component-wise, shape (N, 3)."""
+    out = np.empty_like(rho_dot)
+    out[:, 0] = rho_dot[:, 0] - tr.sth * rho_dot[:, 2]
+    out[:, 1] = tr.cphi * rho_dot[:, 1] + tr.sphi * tr.cth * rho_dot[:, 2]
+    out[:, 2] = -tr.sphi * rho_dot[:, 1] + tr.cphi * tr.cth * rho_dot[:, 2]
+    return out
+
+
+def euler_rate_dot_times(tr: EulerTrig, rho_dot: Array, omega: Array) -> Array:
+    """``Ẇ(ρ, ρ̇) ω`` component-wise (row 3 with the ``/cθ²`` of SPEC §6), shape (N, 3)."""
+    a = tr.sphi * omega[:, 1] + tr.cphi * omega[:, 2]
+    b = tr.cphi * omega[:, 1] - tr.sphi * omega[:, 2]
+    dphi, dth = rho_dot[:, 0], rho_dot[:, 1]
+    out = np.empty_like(omega)
+    out[:, 0] = dphi * (tr.sth / tr.cth) * b + dth * a / tr.cth**2
+    out[:, 1] = -dphi * a
+    out[:, 2] = dphi * b / tr.cth + dth * tr.sth * a / tr.cth**2
+    return out
+
+
 def cross(a: Array, b: Array) -> Array:
     """Row-wise cross product of two (N, 3) arrays (faster than ``np.cross`` for small N)."""
     out = np.empty_like(a)

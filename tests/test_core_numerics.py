@@ -924,3 +924,34 @@ def test_sine_signals_derivatives_match_finite_differences() -> None:
         for got, want in zip(stacked.evaluate(1.7), part.evaluate(1.7), strict=True):
             np.testing.assert_allclose(got[lo:hi], want, rtol=1e-14, atol=1e-14)
     np.testing.assert_array_equal(stacked.position(1.7)[m : m + 2], 0.0)
+
+
+def test_component_euler_maps_match_matrix_forms() -> None:
+    """The hot-path component forms equal W ω, W⁻¹ v and Ẇ ω built as matrices."""
+    from mock_px4.dynamics import (
+        EulerTrig,
+        body_rates,
+        euler_rate_dot_times,
+        euler_rate_matrix,
+        euler_rate_matrix_dot,
+        euler_rate_matrix_inv,
+        euler_rates,
+        matvec,
+    )
+
+    rng = np.random.default_rng(7)
+    rho = rng.uniform(-1.2, 1.2, (200, 3))
+    omega = rng.normal(size=(200, 3))
+    v = rng.normal(size=(200, 3))
+    tr = EulerTrig.of(rho)
+    rho_dot = matvec(euler_rate_matrix(rho), omega)
+    np.testing.assert_allclose(
+        euler_rates(tr, omega), matvec(euler_rate_matrix(rho), omega), atol=1e-12
+    )
+    np.testing.assert_allclose(body_rates(tr, v), matvec(euler_rate_matrix_inv(rho), v), atol=1e-12)
+    np.testing.assert_allclose(
+        euler_rate_dot_times(tr, rho_dot, omega),
+        matvec(euler_rate_matrix_dot(rho, rho_dot), omega),
+        rtol=1e-10,
+        atol=1e-10,
+    )

@@ -14,7 +14,7 @@ mass_changes:
   - {drones: [1, 2, 3, 4], start_s: 0.0, end_s: 10.0, delta_kg: -0.2}
   - {drones: [1, 2, 3, 4], start_s: 10.0, end_s: 20.0, delta_kg: 0.2}
 control:
-  translational: {k1: 0.3, k2: 1.0, k3: 2.0, k4: 2.0, sign_boundary: 0.05}
+  translational: {k1: 0.3, k2: 1.0, k3: 2.0, k4: 2.0, sign_boundary: 0.07}
   attitude: {k1: 2.0, k2: 0.1, k3: 20.0, k4: 100.0, sign_boundary: 0.05}
   translational_ftdo: {omega: [4.0, 4.0, 4.0], switch_threshold: 0.5}
   attitude_ftdo: {omega: [3.5, 3.4, 4.0], switch_threshold: 0.5}

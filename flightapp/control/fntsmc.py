@@ -14,11 +14,11 @@ from numpy.typing import NDArray
 
 from flightapp.control.sig import abs_pow, sig, smooth_sign
 from mock_px4.dynamics import (
+    EulerTrig,
+    body_rates,
     cross,
-    euler_rate_matrix,
-    euler_rate_matrix_dot,
-    euler_rate_matrix_inv,
-    matvec,
+    euler_rate_dot_times,
+    euler_rates,
 )
 
 Array = NDArray[np.float64]
@@ -149,12 +149,12 @@ class RotationalTerms:
     e: Array
     e_dot: Array
     a_rho: Array
-    w: Array  # W(ρ), (N, 3, 3)
+    trig: EulerTrig
     inertia: Array  # (3,)
 
     def b_times(self, torque: Array) -> Array:
         """``B_ρ τ = W J⁻¹ τ``: the input term of the observer model ``f = A_ρ + B_ρ τ``."""
-        return matvec(self.w, torque / self.inertia)
+        return euler_rates(self.trig, torque / self.inertia)
 
 
 def wrap_angle(a: Array) -> Array:
@@ -166,12 +166,16 @@ def rotational_terms(
     rho: Array, omega: Array, rho_d: Array, rho_d_dot: Array, inertia: Array, drag_rot: float
 ) -> RotationalTerms:
     """Errors and ``A_ρ = Ẇ ω + W f_ρ`` with ``f_ρ = −J⁻¹ [k_r ω + ω × (J ω)]``."""
-    w = euler_rate_matrix(rho)
-    rho_dot = matvec(w, omega)
+    trig = EulerTrig.of(rho)
+    rho_dot = euler_rates(trig, omega)
     f_rho = -(drag_rot * omega + cross(omega, inertia * omega)) / inertia
-    a_rho = matvec(euler_rate_matrix_dot(rho, rho_dot), omega) + matvec(w, f_rho)
+    a_rho = euler_rate_dot_times(trig, rho_dot, omega) + euler_rates(trig, f_rho)
     return RotationalTerms(
-        e=wrap_angle(rho - rho_d), e_dot=rho_dot - rho_d_dot, a_rho=a_rho, w=w, inertia=inertia
+        e=wrap_angle(rho - rho_d),
+        e_dot=rho_dot - rho_d_dot,
+        a_rho=a_rho,
+        trig=trig,
+        inertia=inertia,
     )
 
 
@@ -191,5 +195,5 @@ def rotational_fntsmc(
         - z3
         - _reaching(s, gains.k3, gains.k4, gains.sign_boundary, ex)
     )
-    torque = terms.inertia * matvec(euler_rate_matrix_inv(rho), v)
+    torque = terms.inertia * body_rates(terms.trig, v)
     return torque, s

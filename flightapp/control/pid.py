@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.control.fntsmc import wrap_angle
-from mock_px4.dynamics import cross, euler_rate_matrix_inv, matvec
+from mock_px4.dynamics import EulerTrig, body_rates, cross
 
 Array = NDArray[np.float64]
 
@@ -99,7 +99,7 @@ class AttitudePid:
         g = self.gains
         euler_rate_sp = np.asarray(g.att_p) * wrap_angle(rho_d - rho) + rho_d_dot
         rate_sp = np.clip(
-            matvec(euler_rate_matrix_inv(rho), euler_rate_sp), -g.rate_max_rad_s, g.rate_max_rad_s
+            body_rates(EulerTrig.of(rho), euler_rate_sp), -g.rate_max_rad_s, g.rate_max_rad_s
         )
         err = rate_sp - omega
         self.integral = np.clip(

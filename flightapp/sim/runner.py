@@ -66,7 +66,12 @@ def reference_at(scenario: Scenario, t_s: float) -> Reference:
 
 
 def initial_state(scenario: Scenario, seed: int) -> Array:
-    """At the formation at t = 0, plus a seeded offset of at most ``spread_m``."""
+    """At the formation at t = 0, plus a seeded offset of at most ``spread_m``.
+
+    With ``initial.match_reference_velocity`` the drones start in trimmed flight along the
+    reference: its velocity, and the attitude that eq. (6) gives for its acceleration, so
+    the run does not open with an attitude step on top of the observers' cold start.
+    """
     ref = reference_at(scenario, 0.0)
     n = scenario.formation.graph.size
     rng = np.random.default_rng([seed, 1])  # independent of the disturbance stream
@@ -76,6 +81,14 @@ def initial_state(scenario: Scenario, seed: int) -> Array:
     x = hover_state(ref.leader_pos + ref.offset_pos + radius * direction)
     if scenario.spec.initial.match_reference_velocity:
         x[:, VEL] = ref.leader_vel + ref.offset_vel
+        v = scenario.vehicle
+        limits = MappingLimits(
+            tilt_max_rad=math.radians(scenario.spec.control.tilt_max_deg),
+            thrust_max_n=v.thrust_max_n,
+        )
+        x[:, RHO], _ = attitude_thrust_from_accel(
+            ref.leader_acc + ref.offset_acc, np.zeros(n), v.mass_kg, v.gravity_m_s2, limits
+        )
     return x
 
 
