@@ -45,7 +45,7 @@ def plot_formation_3d(r: SimResult, path: Path) -> None:
     for i in range(n):
         ax.plot(*r.pos[:, i].T, color=colors[i], lw=1.0, label=f"drone {i + 1}")
         ax.plot(*r.ref_pos[:, i].T, color=colors[i], lw=0.6, ls="--")
-    for k in np.linspace(0, r.t_s.size - 1, 5).astype(int):
+    for k in np.linspace(0, r.t_s.size - 1, 7).astype(int):
         ring = np.vstack([r.pos[k], r.pos[k, :1]])
         ax.plot(*ring.T, color="k", lw=0.6, alpha=0.6)
     ax.set_xlabel("x (m)")
