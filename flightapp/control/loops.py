@@ -81,6 +81,11 @@ class ConstantGains:
 
 
 class TranslationalLaw(Protocol):
+    @property
+    def z3(self) -> Array:
+        """The disturbance estimate this drone publishes to its neighbours after a step."""
+        ...
+
     def reset(self, pos: Array, vel: Array) -> None: ...
 
     def step(
@@ -194,6 +199,11 @@ class PidPositionLoop:
         self.accel_limit_m_s2 = accel_limit_m_s2
         self._zeros = np.zeros((n_rows, 3))
 
+    @property
+    def z3(self) -> Array:
+        """No observer: nothing to publish."""
+        return self._zeros
+
     def reset(self, pos: Array, vel: Array) -> None:
         self.pid.integral[:] = 0.0
         self.pid.prev_err = None
@@ -208,9 +218,9 @@ class PidPositionLoop:
             self.pid.step(pos, vel, pos_ref, vel_ref, acc_ref, dt_s), self.accel_limit_m_s2
         )
         z = self._zeros
-        nan_gains = SmcGains(z[0], z[0], z[0], z[0])
+        no_gains = SmcGains(z[0], z[0], z[0], z[0])
         return TranslationalOutput(
-            u=u, e=pos - pos_ref, e_dot=vel - vel_ref, s=z, z3=z, gains=nan_gains
+            u=u, e=pos - pos_ref, e_dot=vel - vel_ref, s=z, z3=z, gains=no_gains
         )
 
 

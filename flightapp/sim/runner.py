@@ -159,7 +159,7 @@ def simulate(scenario: Scenario, controller: str, seed: int) -> SimResult:
         # Equivalent disturbance of model (5), averaged over the step, for the observer plot.
         out["dtrue"][k] = (x[:, VEL] - vel) / dt - (-drag_over_m * vel + cmd.u)
         u_prev = cmd.u
-        z3_pub = getattr(ctrl.translational, "z3", z3_pub)
+        z3_pub = ctrl.translational.z3
         out["e"][k] = consensus_error(
             rows, pos, ref.offset_pos, pos, ref.offset_pos, ref.leader_pos
         )
