@@ -17,9 +17,10 @@ from numpy.typing import NDArray
 
 from flightapp.config import Scenario
 from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
-from flightapp.control.loops import NeighbourStates
+from flightapp.control.loops import AttitudeLaw, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.sim import controllers
+from flightapp.sim.controllers import Controller
 from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.dynamics import (
     OMEGA,
@@ -27,6 +28,7 @@ from mock_px4.dynamics import (
     RHO,
     VEL,
     PlantInputs,
+    VehicleParams,
     hover_state,
     rk4_step,
     saturate_inputs,
@@ -82,32 +84,68 @@ def initial_state(scenario: Scenario, seed: int) -> Array:
     if scenario.spec.initial.match_reference_velocity:
         x[:, VEL] = ref.leader_vel + ref.offset_vel
         v = scenario.vehicle
-        limits = MappingLimits(
-            tilt_max_rad=math.radians(scenario.spec.control.tilt_max_deg),
-            thrust_max_n=v.thrust_max_n,
-        )
+        limits = mapping_limits(scenario)
         x[:, RHO], _ = attitude_thrust_from_accel(
             ref.leader_acc + ref.offset_acc, np.zeros(n), v.mass_kg, v.gravity_m_s2, limits
         )
     return x
 
 
-def simulate(scenario: Scenario, controller: str, seed: int) -> SimResult:
-    """Run one scenario with one controller on the seed's disturbance draws."""
+def fly_period(
+    vehicle: VehicleParams,
+    x: Array,
+    attitude: AttitudeLaw,
+    rho_d: Array,
+    rho_d_dot: Array,
+    thrust_n: Array,
+    inputs: PlantInputs,
+    dt_s: float,
+    substeps: int,
+) -> Array:
+    """One translational period: the attitude loop and the plant at ``dt_s / substeps``,
+    the thrust command and the disturbances held. Shared by the simulator and the
+    training environments so both fly the same physics."""
+    h = dt_s / substeps
+    for j in range(substeps):
+        # Within a period the attitude reference moves on at the commanded rate.
+        tau = attitude.step(x[:, RHO], x[:, OMEGA], rho_d + rho_d_dot * (j * h), rho_d_dot, h)
+        inputs.thrust_n, inputs.torque_n_m = saturate_inputs(vehicle, thrust_n, tau)
+        x = rk4_step(vehicle, x, inputs, h)
+    return x
+
+
+def mapping_limits(scenario: Scenario) -> MappingLimits:
+    return MappingLimits(
+        tilt_max_rad=math.radians(scenario.spec.control.tilt_max_deg),
+        thrust_max_n=scenario.vehicle.thrust_max_n,
+    )
+
+
+def simulate(
+    scenario: Scenario,
+    controller: str | Controller,
+    seed: int,
+    disturbance: Disturbance | None = None,
+) -> SimResult:
+    """Run one scenario with one controller on the seed's disturbance draws.
+
+    ``controller`` is a registry name or an already built :class:`Controller`;
+    ``disturbance`` replaces the seed's draws (the training environment's equivalence
+    test uses it).
+    """
     spec = scenario.spec
     vehicle = scenario.vehicle
     graph = scenario.formation.graph
     n = graph.size
     dt = spec.dt_s
     steps = round(spec.duration_s / dt)
-    sub = spec.attitude_substeps
-    h = dt / sub
-    ctrl = controllers.get(controller).build(scenario)
-    dist = Disturbance.draw(spec.disturbances, n, seed)
+    if isinstance(controller, str):
+        name, ctrl = controller, controllers.get(controller).build(scenario)
+    else:
+        name, ctrl = "custom", controller
+    dist = disturbance or Disturbance.draw(spec.disturbances, n, seed)
     mass = MassSchedule.build(spec.mass_changes, scenario.formation.drone_ids)
-    limits = MappingLimits(
-        tilt_max_rad=math.radians(spec.control.tilt_max_deg), thrust_max_n=vehicle.thrust_max_n
-    )
+    limits = mapping_limits(scenario)
     rows = ConsensusRows.of(graph)
     drag_over_m = vehicle.drag_trans_n_s_m / vehicle.mass_kg
     yaw_sp = np.zeros(n)
@@ -148,13 +186,9 @@ def simulate(scenario: Scenario, controller: str, seed: int) -> SimResult:
         )
         out["dinj"][k] = inputs.force_dist_n / (vehicle.mass_kg + inputs.mass_delta_kg)[:, None]
 
-        for j in range(sub):
-            # Within a period the attitude reference moves on at the commanded rate.
-            tau = ctrl.attitude.step(
-                x[:, RHO], x[:, OMEGA], rho_d + rho_d_dot * (j * h), rho_d_dot, h
-            )
-            inputs.thrust_n, inputs.torque_n_m = saturate_inputs(vehicle, thrust, tau)
-            x = rk4_step(vehicle, x, inputs, h)
+        x = fly_period(
+            vehicle, x, ctrl.attitude, rho_d, rho_d_dot, thrust, inputs, dt, spec.attitude_substeps
+        )
 
         # Equivalent disturbance of model (5), averaged over the step, for the observer plot.
         out["dtrue"][k] = (x[:, VEL] - vel) / dt - (-drag_over_m * vel + cmd.u)
@@ -176,7 +210,7 @@ def simulate(scenario: Scenario, controller: str, seed: int) -> SimResult:
     wall = time.perf_counter() - started
     return SimResult(
         scenario=scenario.name,
-        controller=controller,
+        controller=name,
         seed=seed,
         dt_s=dt,
         duration_s=spec.duration_s,
