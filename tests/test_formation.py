@@ -7,6 +7,7 @@ processes at a time, and shared by the assertions below.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flightapp.config import load_scenario
+from flightapp.config import Scenario, load_scenario
 from flightapp.sim import controllers
 from flightapp.sim.metrics import summarize
 from flightapp.sim.runner import simulate
@@ -87,10 +88,11 @@ def test_same_seed_same_run() -> None:
 
 
 @pytest.mark.parametrize("name", sorted(controllers.REGISTRY))
-def test_every_registered_controller_builds_and_flies(name: str) -> None:
-    scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
-    spec = scenario.spec.model_copy(update={"duration_s": 2.0})
-    scenario = type(scenario)(scenario.path, spec, scenario.formation, scenario.vehicle)
+def test_every_registered_controller_builds_and_flies(
+    name: str, scenario_with_policy: Callable[[str, float], Scenario]
+) -> None:
+    scenario = scenario_with_policy("p1", 2.0)
+    assert controllers.get(name).unavailable(scenario) is None
     result = simulate(scenario, name, 0)
     assert result.pos.shape == (200, 4, 3)
     assert not result.diverged

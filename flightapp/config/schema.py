@@ -159,6 +159,7 @@ class Control(StrictModel):
     attitude_ftdo: Ftdo = Ftdo(omega=(3.5, 3.4, 4.0))
     accel_limit_m_s2: Positive = 9.8
     tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 60.0
+    position_policy: str | None = None  # relative to the scenario; default deploy/policies/position
     speed_max_m_s: Positive = 12.0  # PX4 MPC_XY_VEL_MAX default; the paper flew with 3
     pid: Pid = Pid()
 

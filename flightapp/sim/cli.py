@@ -13,7 +13,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from flightapp.config import ConfigError, load_scenario
+from flightapp.config import ConfigError, Scenario, load_scenario
+from flightapp.control.policy import PolicyFormatError
 from flightapp.sim import controllers
 from flightapp.sim.compare import SeedListError, compare_table, parse_seeds, run_many
 from flightapp.sim.metrics import summarize
@@ -54,8 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 or 0,3,5")
     cmp_.add_argument(
         "--controllers",
-        default=",".join(controllers.REGISTRY),
-        help="comma-separated controller names",
+        default=None,
+        help="comma-separated controller names (default: every controller available)",
     )
     cmp_.add_argument("--out", type=Path, help="also write the Markdown table to this file")
     cmp_.add_argument(
@@ -95,6 +96,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_controllers([args.controller])
     _check_seed(args.seed)
     scenario = load_scenario(args.scenario)
+    _check_available(scenario, [args.controller])
     if args.plots:
         _output_dir(args.plots, "--plots")
     result = simulate(scenario, args.controller, args.seed)
@@ -114,13 +116,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_available(scenario: Scenario, names: Sequence[str]) -> None:
+    for name in names:
+        reason = controllers.get(name).unavailable(scenario)
+        if reason:
+            raise UsageError(f"controller '{name}' {reason}")
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    _check_controllers(names)
+    explicit = args.controllers is not None
+    names = [n.strip() for n in (args.controllers or "").split(",") if n.strip()]
+    if explicit:
+        _check_controllers(names)
     seeds = parse_seeds(args.seeds)
     if args.jobs < 1:
         raise UsageError("argument --jobs: must be >= 1")
     scenario = load_scenario(args.scenario)
+    if explicit:
+        _check_available(scenario, names)
+    else:
+        names = controllers.available(scenario)
     if args.out:
         _output_dir(args.out.parent, "--out")
     if args.plots:
@@ -150,7 +165,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             return cmd_run(args)
         return cmd_compare(args)
-    except (ConfigError, UsageError, SeedListError, controllers.UnknownControllerError) as exc:
+    except (
+        ConfigError,
+        UsageError,
+        SeedListError,
+        PolicyFormatError,
+        controllers.UnknownControllerError,
+    ) as exc:
         one_line = str(exc).replace("\r", "\\r").replace("\n", "\\n")
         print(f"flightapp-sim: error: {one_line}", file=sys.stderr)
         return EXIT_USAGE

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from flightapp.config import Scenario, ftdo_params, smc_gains
 from flightapp.control.consensus import ConsensusRows
@@ -19,11 +20,15 @@ from flightapp.control.loops import (
     AttitudeSmcLoop,
     ConsensusSmcLoop,
     ConstantGains,
+    GainSource,
     PidAttitudeLoop,
     PidPositionLoop,
     TranslationalLaw,
 )
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
+from flightapp.control.policy import GainPolicy, PolicyGainSource, policy_paths
+
+DEFAULT_POLICY_DIR = Path(__file__).resolve().parents[2] / "deploy" / "policies"
 
 
 @dataclass(frozen=True)
@@ -32,11 +37,19 @@ class Controller:
     attitude: AttitudeLaw
 
 
+def _always(scenario: Scenario) -> str | None:
+    return None
+
+
 @dataclass(frozen=True)
 class ControllerSpec:
+    """``unavailable(scenario)`` returns why the controller cannot run there (for example a
+    missing policy file), or None."""
+
     name: str
     description: str
     build: Callable[[Scenario], Controller]
+    unavailable: Callable[[Scenario], str | None] = _always
 
 
 class UnknownControllerError(KeyError):
@@ -64,8 +77,31 @@ def get(name: str) -> ControllerSpec:
         raise UnknownControllerError(name) from None
 
 
-def smc_controller(scenario: Scenario, with_observer: bool) -> Controller:
-    """Translational consensus FNTSMC + rotational FNTSMC, with or without both FTDOs."""
+def available(scenario: Scenario) -> list[str]:
+    """Names of the registered controllers that can run on this scenario."""
+    return [name for name, spec in REGISTRY.items() if spec.unavailable(scenario) is None]
+
+
+def position_policy_path(scenario: Scenario) -> Path:
+    """The position-loop policy of a scenario: its ``control.position_policy`` (relative to
+    the scenario file) or the shipped ``deploy/policies/position``."""
+    rel = scenario.spec.control.position_policy
+    return (scenario.path.parent / rel).resolve() if rel else DEFAULT_POLICY_DIR / "position"
+
+
+def _policy_missing(scenario: Scenario) -> str | None:
+    json_path, npz_path = policy_paths(position_policy_path(scenario))
+    missing = [str(p) for p in (json_path, npz_path) if not p.is_file()]
+    return f"needs a trained position policy; missing {', '.join(missing)}" if missing else None
+
+
+def smc_controller(
+    scenario: Scenario, with_observer: bool, translational_gains: GainSource | None = None
+) -> Controller:
+    """Translational consensus FNTSMC + rotational FNTSMC, with or without both FTDOs.
+
+    ``translational_gains`` replaces the scenario's constant gains (the DRL controllers).
+    """
     c = scenario.spec.control
     n = scenario.formation.graph.size
     v = scenario.vehicle
@@ -73,7 +109,7 @@ def smc_controller(scenario: Scenario, with_observer: bool) -> Controller:
     att_obs = FixedTimeObserver(ftdo_params(c.attitude_ftdo), n) if with_observer else None
     trans = ConsensusSmcLoop(
         rows=ConsensusRows.of(scenario.formation.graph),
-        gains=ConstantGains(smc_gains(c.translational)),
+        gains=translational_gains or ConstantGains(smc_gains(c.translational)),
         exponents=SmcExponents(),
         observer=trans_obs,
         drag_over_mass=v.drag_trans_n_s_m / v.mass_kg,
@@ -88,6 +124,14 @@ def smc_controller(scenario: Scenario, with_observer: bool) -> Controller:
         torque_max=v.torque_max,
     )
     return Controller(trans, att)
+
+
+def policy_controller(scenario: Scenario, with_observer: bool) -> Controller:
+    """The FNTSMC with translational gains ``k1, k2, k4`` from the DRL position policy;
+    ``k3`` and the attitude loop keep the scenario's constants."""
+    policy = GainPolicy.load(position_policy_path(scenario), loop="position")
+    source = PolicyGainSource(policy, smc_gains(scenario.spec.control.translational))
+    return smc_controller(scenario, with_observer, translational_gains=source)
 
 
 def pid_controller(scenario: Scenario) -> Controller:
@@ -121,5 +165,29 @@ register(
 register(
     ControllerSpec("pid", "PX4-style cascaded position/velocity/attitude/rate PID", pid_controller)
 )
+register(
+    ControllerSpec(
+        "fntsmc-drl",
+        "③ FNTSMC, translational gains from the DRL policy, no observer",
+        lambda s: policy_controller(s, False),
+        _policy_missing,
+    )
+)
+register(
+    ControllerSpec(
+        "proposed",
+        "FNTSMC + FTDO, translational gains from the DRL policy",
+        lambda s: policy_controller(s, True),
+        _policy_missing,
+    )
+)
 
-__all__ = ["REGISTRY", "Controller", "ControllerSpec", "UnknownControllerError", "get", "register"]
+__all__ = [
+    "REGISTRY",
+    "Controller",
+    "ControllerSpec",
+    "UnknownControllerError",
+    "available",
+    "get",
+    "register",
+]

@@ -1,0 +1,51 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightapp.config import Scenario, load_scenario, smc_gains
+from flightapp.control import policy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def neutral_policy(path: Path, scenario: Scenario, eps: float = 0.25) -> Path:
+    """A position policy whose gains are exactly the scenario's constants: zero weights
+    and the output bias ``g − ε`` (ε = 0.25 keeps ``(g − ε) + ε == g`` exact)."""
+    base = smc_gains(scenario.spec.control.translational)
+    target = np.concatenate([base.k1, base.k2, base.k4])
+    sizes = [6, 8, 9]
+    weights = [np.zeros((sizes[i + 1], sizes[i])) for i in range(2)]
+    biases = [np.zeros(8), target - eps]
+    policy.save(
+        path,
+        weights,
+        biases,
+        ["tanh", "linear"],
+        loop="position",
+        obs_mean=np.zeros(6),
+        obs_var=np.ones(6),
+        clip_obs=10.0,
+        gain_floor_eps=eps,
+        fallback_gains=target,
+    )
+    return path
+
+
+@pytest.fixture
+def scenario_with_policy(tmp_path: Path) -> Callable[[str, float], Scenario]:
+    """``make(name, duration_s)``: a shipped scenario pointed at a neutral policy in tmp."""
+
+    def make(name: str, duration_s: float) -> Scenario:
+        base = load_scenario(ROOT / "deploy" / "scenarios" / f"{name}.yaml")
+        stem = neutral_policy(tmp_path / "position", base)
+        control = base.spec.control.model_copy(update={"position_policy": str(stem)})
+        spec = base.spec.model_copy(update={"duration_s": duration_s, "control": control})
+        return Scenario(base.path, spec, base.formation, base.vehicle)
+
+    return make
