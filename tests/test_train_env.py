@@ -51,7 +51,7 @@ def _single_drone_scenario(
             "initial": schema.Initial(spread_m=0.0, match_reference_velocity=False),
         }
     )
-    f = env.force
+    f = env.dist
     force = SineSignals(*(a[row].copy() for a in (f.offset, f.amp, f.omega_rad_s, f.phase_rad)))
     dist = Disturbance(force_n=force, torque_n_m=SineSignals.zeros(1))
     return dataclasses.replace(base, spec=spec, formation=formation), dist
@@ -96,7 +96,7 @@ def test_episodes_truncate_at_the_time_limit_and_reset(scenario: Scenario) -> No
 
 
 def test_leaving_the_bound_terminates_with_a_penalty(scenario: Scenario) -> None:
-    env = PositionLoopEnv(scenario, PositionEnvConfig(num_envs=1, out_of_bounds_m=0.05))
+    env = PositionLoopEnv(scenario, PositionEnvConfig(num_envs=1, out_of_bounds=0.05))
     env.reset(seed=3)
     # Near-zero gains cannot hold a moving reference within 5 cm for long.
     action = np.full((1, 9), -1.0)
@@ -115,3 +115,24 @@ def test_nan_actions_map_to_the_gain_floor(scenario: Scenario) -> None:
     g = env.gain_source.value
     assert np.all(g.k1 == 0.01) and np.all(g.k4 == 0.01)
     assert np.all(np.isfinite(r.obs)) and np.all(np.isfinite(r.reward))
+
+
+def test_attitude_env_rewards_the_tuned_gains_over_the_floor(scenario: Scenario) -> None:
+    from flightapp.train.envs import AttitudeLoopEnv, attitude_env_config
+
+    returns = {}
+    for name, action in (
+        ("tuned", constant_action(smc_gains(scenario.spec.control.attitude), 0.01)),
+        ("floor", -np.ones(9)),
+    ):
+        env = AttitudeLoopEnv(scenario, attitude_env_config(num_envs=8, episode_s=3.0))
+        env.reset(seed=5)
+        total, terminated = 0.0, 0
+        for _ in range(env.max_steps):
+            r = env.step(np.tile(action, (8, 1)))
+            total += float(r.reward.mean())
+            terminated += int(r.terminated.sum())
+        returns[name] = total
+        assert terminated == 0
+        assert env.episodes_started == 16  # every episode truncated once, all restarted
+    assert returns["tuned"] > 5.0 * returns["floor"]  # both negative: tuned costs < 1/5
