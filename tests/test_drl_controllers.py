@@ -20,7 +20,12 @@ def test_neutral_policy_reproduces_the_constant_gain_controllers(
     scenario_with_policy: Callable[[str, float], Scenario],
 ) -> None:
     scenario = scenario_with_policy("s1", 3.0)
-    for drl, constant in (("proposed", "fntsmc-ftdo"), ("fntsmc-drl", "fntsmc")):
+    pairs = (
+        ("proposed", "fntsmc-ftdo"),
+        ("fntsmc-drl", "fntsmc"),
+        ("fntsmc-ftdo-tuned", "fntsmc-ftdo"),
+    )
+    for drl, constant in pairs:
         a, b = simulate(scenario, drl, 2), simulate(scenario, constant, 2)
         np.testing.assert_array_equal(a.pos, b.pos)
 

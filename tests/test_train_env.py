@@ -105,7 +105,7 @@ def test_leaving_the_bound_terminates_with_a_penalty(scenario: Scenario) -> None
         if r.terminated[0]:
             break
     assert r.terminated[0] and not r.truncated[0]
-    assert r.reward[0] < -(env.max_steps - env.steps[0] - 1) * 0.05**2 * 0.5
+    assert r.reward[0] == -env.max_steps * 0.05**2
 
 
 def test_nan_actions_map_to_the_gain_floor(scenario: Scenario) -> None:

@@ -7,13 +7,16 @@ A controller is a translational law plus an attitude law (both from
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from flightapp.config import Scenario, ftdo_params, smc_gains
 from flightapp.control.consensus import ConsensusRows
-from flightapp.control.fntsmc import SmcExponents
+from flightapp.control.fntsmc import SmcExponents, SmcGains
 from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import (
     AttitudeLaw,
@@ -26,7 +29,12 @@ from flightapp.control.loops import (
     TranslationalLaw,
 )
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
-from flightapp.control.policy import GainPolicy, PolicyGainSource, policy_paths
+from flightapp.control.policy import (
+    GainPolicy,
+    PolicyFormatError,
+    PolicyGainSource,
+    policy_paths,
+)
 
 DEFAULT_POLICY_DIR = Path(__file__).resolve().parents[2] / "deploy" / "policies"
 
@@ -89,6 +97,37 @@ def position_policy_path(scenario: Scenario) -> Path:
     return (scenario.path.parent / rel).resolve() if rel else DEFAULT_POLICY_DIR / "position"
 
 
+def tuned_gains_path(scenario: Scenario) -> Path:
+    """CMA-ES constant gains (``python -m flightapp.train.cmaes``) beside the policies."""
+    return position_policy_path(scenario).with_name("position_cmaes.json")
+
+
+def _tuned_missing(scenario: Scenario) -> str | None:
+    path = tuned_gains_path(scenario)
+    return None if path.is_file() else f"needs CMA-ES gains; missing {path}"
+
+
+def tuned_controller(scenario: Scenario) -> Controller:
+    """FNTSMC + FTDO with the CMA-ES constant translational gains."""
+    path = tuned_gains_path(scenario)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        gains = SmcGains.of(
+            np.asarray(data["k1"]),
+            np.asarray(data["k2"]),
+            np.asarray(data["k3"]),
+            np.asarray(data["k4"]),
+            float(data["sign_boundary"]),
+        )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise PolicyFormatError(path, f"not a CMA-ES gain file ({exc})") from None
+    return smc_controller(scenario, True, translational_gains=ConstantGains(gains))
+
+
+def attitude_policy_path(scenario: Scenario) -> Path:
+    return position_policy_path(scenario).with_name("attitude")
+
+
 def _policy_missing(scenario: Scenario) -> str | None:
     json_path, npz_path = policy_paths(position_policy_path(scenario))
     missing = [str(p) for p in (json_path, npz_path) if not p.is_file()]
@@ -131,7 +170,14 @@ def policy_controller(scenario: Scenario, with_observer: bool) -> Controller:
     ``k3`` and the attitude loop keep the scenario's constants."""
     policy = GainPolicy.load(position_policy_path(scenario), loop="position")
     source = PolicyGainSource(policy, smc_gains(scenario.spec.control.translational))
-    return smc_controller(scenario, with_observer, translational_gains=source)
+    ctrl = smc_controller(scenario, with_observer, translational_gains=source)
+    att_path = attitude_policy_path(scenario)
+    if att_path.with_suffix(".json").is_file() and isinstance(ctrl.attitude, AttitudeSmcLoop):
+        att_policy = GainPolicy.load(att_path, loop="attitude")
+        ctrl.attitude.gain_source = PolicyGainSource(
+            att_policy, smc_gains(scenario.spec.control.attitude)
+        )
+    return ctrl
 
 
 def pid_controller(scenario: Scenario) -> Controller:
@@ -167,8 +213,16 @@ register(
 )
 register(
     ControllerSpec(
+        "fntsmc-ftdo-tuned",
+        "② with constant translational gains tuned by CMA-ES on the training distribution",
+        tuned_controller,
+        _tuned_missing,
+    )
+)
+register(
+    ControllerSpec(
         "fntsmc-drl",
-        "③ FNTSMC, translational gains from the DRL policy, no observer",
+        "③ FNTSMC, gains from the DRL policies (position; attitude if shipped), no observer",
         lambda s: policy_controller(s, False),
         _policy_missing,
     )
@@ -176,7 +230,7 @@ register(
 register(
     ControllerSpec(
         "proposed",
-        "FNTSMC + FTDO, translational gains from the DRL policy",
+        "FNTSMC + FTDO, gains from the DRL policies (position; attitude if shipped)",
         lambda s: policy_controller(s, True),
         _policy_missing,
     )

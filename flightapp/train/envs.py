@@ -18,8 +18,8 @@ Observation ``χ = [e, ė]`` (6); action: 9 raw outputs mapped to the gains
 scenario's value. Reward ``−(χᵀ Q χ + uᵀ R u)`` with ``Q = diag(I3, 0.01 I3)``,
 ``R = 0.01 I3`` (eqs. 43, 45), ``u`` the loop's command (virtual acceleration or
 torque). An episode ends by time limit (truncation, 10 s) or when ``‖e‖`` leaves the
-bound (termination, with a penalty worth the cost of staying at the bound for the rest
-of the episode, so that failing early never pays).
+bound (termination, with a constant penalty of a whole episode's cost at the bound, so
+that failing early never pays and the reward stays a function of the state).
 """
 
 from __future__ import annotations
@@ -220,8 +220,10 @@ class _TrackingEnv:
         obs = np.where(bad[:, None], 0.0, obs)
         terminated = bad | (np.linalg.norm(obs[:, :3], axis=1) > self.config.out_of_bounds)
         truncated = ~terminated & (self.steps >= self.max_steps)
-        remaining = (self.max_steps - self.steps).astype(np.float64)
-        reward = np.where(terminated, -remaining * self.config.out_of_bounds**2, reward)
+        # A constant penalty (a function of the state only, as the observation carries no
+        # time) at least the cost of a whole episode spent at the bound.
+        penalty = -self.max_steps * self.config.out_of_bounds**2
+        reward = np.where(terminated, penalty, reward)
         final_obs = obs.copy()
         ended = np.flatnonzero(terminated | truncated)
         if ended.size:

@@ -1,0 +1,109 @@
+"""CMA-ES over constant translational gains: the strongest non-adaptive baseline.
+
+    .venv/bin/python -m flightapp.train.cmaes [--episodes 6000] [--batch 16] [--seed 0]
+
+Searches the same nine numbers the DRL policy outputs (k1, k2, k4 per axis, mapped
+``ReLU(a) + ε``; k3 fixed) on the same training distribution (:class:`PositionLoopEnv`),
+with the same budget of simulated episodes as the PPO run. Every candidate of a
+generation flies the same ``--batch`` episodes (common random numbers); generations draw
+new ones. The result is written as ``deploy/policies/position_cmaes.json`` and flown by
+``flightapp-sim`` as ``fntsmc-ftdo-tuned``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import cma
+import numpy as np
+
+from flightapp.config import Scenario, load_scenario, smc_gains
+from flightapp.train.envs import EnvConfig, PositionLoopEnv, action_to_gains, constant_action
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_OUT = ROOT / "deploy" / "policies" / "position_cmaes.json"
+
+
+def episode_return(scenario: Scenario, cfg: EnvConfig, action: np.ndarray, seed: int) -> float:
+    """Mean return of ``cfg.num_envs`` episodes flown with one constant raw action."""
+    env = PositionLoopEnv(scenario, cfg)
+    env.reset(seed)
+    actions = np.tile(action, (cfg.num_envs, 1))
+    total = np.zeros(cfg.num_envs)
+    done = np.zeros(cfg.num_envs, dtype=bool)
+    for _ in range(env.max_steps):
+        r = env.step(actions)
+        total += np.where(done, 0.0, r.reward)
+        done |= r.terminated | r.truncated
+        if done.all():
+            break
+    return float(total.mean())
+
+
+def search(scenario: Scenario, episodes: int, batch: int, seed: int) -> dict[str, Any]:
+    cfg = EnvConfig(num_envs=batch)
+    base = smc_gains(scenario.spec.control.translational)
+    x0 = constant_action(base, cfg.gain_floor_eps)
+    es = cma.CMAEvolutionStrategy(
+        x0, 0.3, {"seed": seed + 1, "verbose": -9, "bounds": [-cfg.gain_floor_eps, 20.0]}
+    )
+    used, generation, history = 0, 0, []
+    started = time.perf_counter()
+    while used + es.popsize * batch <= episodes:
+        candidates = es.ask()
+        costs = [
+            -episode_return(scenario, cfg, np.asarray(c), seed * 100_003 + generation)
+            for c in candidates
+        ]
+        es.tell(candidates, costs)
+        used += len(candidates) * batch
+        generation += 1
+        history.append(
+            {
+                "generation": generation,
+                "episodes": used,
+                "best_return": -min(costs),
+                "mean_return": -float(np.mean(costs)),
+            }
+        )
+    best = np.asarray(es.result.xbest)
+    gains = action_to_gains(best[None], base.k3, cfg.gain_floor_eps, base.sign_boundary)
+    return {
+        "k1": gains.k1[0].tolist(),
+        "k2": gains.k2[0].tolist(),
+        "k3": base.k3.tolist(),
+        "k4": gains.k4[0].tolist(),
+        "sign_boundary": base.sign_boundary,
+        "episodes": used,
+        "generations": generation,
+        "wall_s": time.perf_counter() - started,
+        "start_return": episode_return(scenario, cfg, x0, 999),
+        "best_return_holdout": episode_return(scenario, cfg, best, 999),
+        "history": history,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", type=Path, default=ROOT / "deploy/scenarios/s1.yaml")
+    p.add_argument("--episodes", type=int, default=6000, help="budget, as N_m of the PPO run")
+    p.add_argument("--batch", type=int, default=16, help="episodes per candidate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    args = p.parse_args()
+    result = search(load_scenario(args.scenario), args.episodes, args.batch, args.seed)
+    result["command"] = (
+        f"python -m flightapp.train.cmaes --episodes {args.episodes} --batch {args.batch} "
+        f"--seed {args.seed}"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(json.dumps({k: v for k, v in result.items() if k != "history"}))
+
+
+if __name__ == "__main__":
+    main()
