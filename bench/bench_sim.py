@@ -72,12 +72,21 @@ def bench_translational_step(iterations: int) -> dict[str, float]:
         t = 0.01 * k
         full = reference_at(scenario, t)
         own = type(full)(
-            full.leader_pos, full.leader_vel, full.leader_acc,
-            full.offset_pos[[drone]], full.offset_vel[[drone]], full.offset_acc[[drone]],
+            full.leader_pos,
+            full.leader_vel,
+            full.leader_acc,
+            full.offset_pos[[drone]],
+            full.offset_vel[[drone]],
+            full.offset_acc[[drone]],
         )
         nb = NeighbourStates(
-            pos_all, vel_all, np.zeros_like(pos_all), np.zeros_like(pos_all),
-            full.offset_pos, full.offset_vel, full.offset_acc,
+            pos_all,
+            vel_all,
+            np.zeros_like(pos_all),
+            np.zeros_like(pos_all),
+            full.offset_pos,
+            full.offset_vel,
+            full.offset_acc,
         )
         start = time.perf_counter_ns()
         out = loop.step(pos_all[[drone]], vel_all[[drone]], nb, own, 0.01)

@@ -90,14 +90,34 @@ def plot_observer(r: SimResult, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_gains(r: SimResult, path: Path, drone: int = 0) -> None:
+    """Fig. 18: the translational gains k1, k2, k4 of one drone over time."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for row, name in enumerate(("k1", "k2", "k4")):
+        for a, axis in enumerate("xyz"):
+            axes[row].plot(r.t_s, r.gains[:, drone, 3 * row + a], lw=0.9, label=axis)
+        axes[row].set_ylabel(name)
+        axes[row].grid(alpha=0.3)
+    axes[0].legend(ncol=3, fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(
+        f"{r.scenario} · {r.controller} · seed {r.seed}: gains of drone {drone + 1}", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def write_run_plots(r: SimResult, folder: Path) -> list[Path]:
     """The three figures of one run into ``folder``; returns their paths."""
     folder.mkdir(parents=True, exist_ok=True)
     stem = f"{r.scenario}_{r.controller}_seed{r.seed}"
-    paths = [folder / f"{stem}_{kind}.png" for kind in ("error_norms", "formation_3d", "observer")]
+    kinds = ("error_norms", "formation_3d", "observer", "gains")
+    paths = [folder / f"{stem}_{kind}.png" for kind in kinds]
     plot_error_norms([r], paths[0])
     plot_formation_3d(r, paths[1])
     plot_observer(r, paths[2])
+    plot_gains(r, paths[3])
     return paths
 
 

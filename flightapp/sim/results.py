@@ -1,6 +1,8 @@
-"""Regenerate ``docs/results.md``: every controller on s1 and s2 over seeds 0–9.
+"""Regenerate ``docs/results.md``: every available controller on s1 and s2 over seeds
+0–9 (Tables 3/4), the paired DRL verdict, cost surfaces (Fig. 3b/4b) and gains over time
+(Fig. 18), with figures under ``docs/figures/``.
 
-.venv/bin/python -m flightapp.sim.results [--seeds 0-9] [--jobs 2] [--out docs/results.md]
+    .venv/bin/python -m flightapp.sim.results [--seeds 0-9] [--jobs 2] [--out docs/results.md]
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from flightapp.sim.compare import compare_table, parse_seeds, run_many
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ("s1", "s2")
+FIGURES = ROOT / "docs" / "figures"
 
 
 def _ratios(rows: list[dict[str, Any]], reference: str) -> str:
@@ -29,8 +32,75 @@ def _ratios(rows: list[dict[str, Any]], reference: str) -> str:
     return f"Mean L2 relative to `{reference}`: " + ", ".join(parts) + "."
 
 
+def paired(rows: list[dict[str, Any]], a: str, b: str, key: str = "l2") -> tuple[float, float, int]:
+    """Mean and standard error of ``key(a) − key(b)`` over the seeds both ran (paired)."""
+    by_seed = {(r["controller"], r["seed"]): r[key] for r in rows}
+    seeds = sorted({s for (c, s) in by_seed if c == a} & {s for (c, s) in by_seed if c == b})
+    d = np.array([by_seed[(a, s)] - by_seed[(b, s)] for s in seeds], dtype=float)
+    if d.size == 0:
+        return float("nan"), float("nan"), 0
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0, d.size
+
+
+def verdict(rows: list[dict[str, Any]]) -> list[str]:
+    """Plain statements about the DRL controllers, from paired per-seed differences."""
+    names = {r["controller"] for r in rows}
+    out = []
+    for a, b in (
+        ("proposed", "fntsmc"),
+        ("proposed", "fntsmc-ftdo"),
+        ("proposed", "fntsmc-ftdo-tuned"),
+        ("fntsmc-drl", "fntsmc"),
+    ):
+        if a not in names or b not in names:
+            continue
+        mean_a = float(np.mean([r["l2"] for r in rows if r["controller"] == a]))
+        mean_b = float(np.mean([r["l2"] for r in rows if r["controller"] == b]))
+        diff, se, n = paired(rows, a, b)
+        if abs(diff) <= 2.0 * se:
+            word = "no difference beyond noise"
+        elif diff < 0:
+            word = "lower"
+        else:
+            word = "higher"
+        out.append(
+            f"- `{a}` vs `{b}`: L2 ratio {mean_a / mean_b:.2f}; paired difference "
+            f"{diff:+.3f} ± {se:.3f} (s.e., {n} seeds): **{word}**."
+        )
+    return out
+
+
+def drl_figures(scenario_path: Path) -> list[str]:
+    """Cost surfaces and one gains-over-time figure, if the policies are shipped."""
+    from flightapp.sim.plots import plot_gains
+    from flightapp.sim.runner import simulate
+
+    scenario = load_scenario(scenario_path)
+    if controllers.get("proposed").unavailable(scenario):
+        return ["No DRL policy is shipped in `deploy/policies/`, so there is no DRL section."]
+    from flightapp.train.evaluate import plot_surfaces, summary_line, surfaces_for
+
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    lines = ["## DRL: cost surfaces and gains", ""]
+    policy_dir = controllers.position_policy_path(scenario).parent
+    for loop in ("attitude", "position"):
+        surfaces = surfaces_for(scenario, loop, policy_dir)
+        png = FIGURES / f"cost_surface_{loop}.png"
+        plot_surfaces(loop, surfaces, png)
+        lines += [
+            f"![{loop} cost surface](figures/{png.name})",
+            "",
+            summary_line(loop, surfaces),
+            "",
+        ]
+    r = simulate(scenario, "proposed", 0)
+    png = FIGURES / "gains_proposed_s1_seed0.png"
+    plot_gains(r, png)
+    lines += [f"![gains over time](figures/{png.name})", ""]
+    return lines
+
+
 def build(seeds: list[int], jobs: int) -> str:
-    names = list(controllers.REGISTRY)
     started = time.perf_counter()
     sections = [
         "# Simulation results",
@@ -48,9 +118,12 @@ def build(seeds: list[int], jobs: int) -> str:
     for name in SCENARIOS:
         path = ROOT / "deploy" / "scenarios" / f"{name}.yaml"
         scenario = load_scenario(path)
+        names = controllers.available(scenario)
         rows = run_many(path, names, seeds, jobs=jobs)
         sections += [f"## {name}", "", compare_table(scenario, rows, seeds), ""]
         sections += [_ratios(rows, "fntsmc-ftdo"), ""]
+        sections += [*verdict(rows), ""]
+    sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "

@@ -57,6 +57,7 @@ class SimResult:
     z3: Array  # (K, N, 3) translational disturbance estimate
     disturbance_true: Array  # (K, N, 3) equivalent Δ_i of model (5)
     disturbance_injected: Array  # (K, N, 3) δ_η / (m + Δm)
+    gains: Array  # (K, N, 9) translational k1, k2, k4 (x, y, z each) in force that step
     diverged: bool
     wall_s: float
 
@@ -151,6 +152,7 @@ def simulate(
     yaw_sp = np.zeros(n)
 
     out = {k: np.zeros((steps, n, 3)) for k in ("e", "f", "pos", "ref", "u", "z3", "dtrue", "dinj")}
+    gains = np.zeros((steps, n, 9))
     t_s = np.arange(steps, dtype=np.float64) * dt
 
     x = initial_state(scenario, seed)
@@ -202,10 +204,13 @@ def simulate(
         out["ref"][k] = ref.leader_pos + ref.offset_pos
         out["u"][k] = cmd.u
         out["z3"][k] = cmd.z3
+        g = cmd.gains
+        gains[k] = np.concatenate([np.broadcast_to(a, (n, 3)) for a in (g.k1, g.k2, g.k4)], axis=1)
         if not np.all(np.isfinite(x)) or np.abs(x[:, POS]).max() > DIVERGENCE_LIMIT_M:
             diverged = True
             for key in out:
                 out[key][k + 1 :] = np.nan
+            gains[k + 1 :] = np.nan
             break
     wall = time.perf_counter() - started
     return SimResult(
@@ -223,6 +228,7 @@ def simulate(
         z3=out["z3"],
         disturbance_true=out["dtrue"],
         disturbance_injected=out["dinj"],
+        gains=gains,
         diverged=diverged,
         wall_s=wall,
     )

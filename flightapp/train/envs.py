@@ -63,6 +63,7 @@ class EnvConfig:
     num_envs: int = 16
     episode_s: float = 10.0
     amp_max: float = 2.5  # m (position) or rad (attitude)
+    amp_min: float = 0.0
     period_min_s: float = 5.0
     period_max_s: float = 8.0
     dist_amp_max: float = 1.0  # N (position) or N·m (attitude)
@@ -177,15 +178,23 @@ class _TrackingEnv:
         self._start(np.arange(self.num_envs))
         return self.observe()
 
-    def _draw(self, sines: SineSignals, idx: Index, amp: float, pmin: float, pmax: float) -> None:
+    def _draw(
+        self,
+        sines: SineSignals,
+        idx: Index,
+        amp: float,
+        pmin: float,
+        pmax: float,
+        amin: float = 0.0,
+    ) -> None:
         shape = (idx.size, 3, 1)
-        sines.amp[idx] = self._rng.uniform(0.0, amp, shape)
+        sines.amp[idx] = self._rng.uniform(amin, amp, shape)
         sines.omega_rad_s[idx] = 2.0 * np.pi / self._rng.uniform(pmin, pmax, shape)
         sines.phase_rad[idx] = self._rng.uniform(0.0, 2.0 * np.pi, shape)
 
     def _start(self, idx: Index) -> None:
         cfg = self.config
-        self._draw(self.ref, idx, cfg.amp_max, cfg.period_min_s, cfg.period_max_s)
+        self._draw(self.ref, idx, cfg.amp_max, cfg.period_min_s, cfg.period_max_s, cfg.amp_min)
         self._draw(self.dist, idx, cfg.dist_amp_max, cfg.dist_period_min_s, cfg.dist_period_max_s)
         m = cfg.mass_error_max_kg
         self.mass_delta[idx] = self._rng.uniform(-m, m, idx.size)
