@@ -11,8 +11,8 @@ Also reports the trainer's throughput read from the shipped training logs.
 from __future__ import annotations
 
 import argparse
-import itertools
 import csv
+import itertools
 import json
 import time
 from pathlib import Path
