@@ -1,0 +1,103 @@
+"""Smoke runs of ``flightapp-train`` and ``python -m flightapp.train.cmaes``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightapp.control.policy import GainPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _train(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "flightapp.train.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+
+
+def test_short_training_run_exports_a_loadable_policy(tmp_path: Path) -> None:
+    proc = _train(
+        "--loop",
+        "attitude",
+        "--total-episodes",
+        "8",
+        "--stages",
+        "2",
+        "--envs",
+        "4",
+        "--rollout-steps",
+        "500",
+        "--out",
+        str(tmp_path / "run"),
+        "--export",
+        str(tmp_path / "att"),
+        "--no-progress-bar",
+    )
+    assert proc.returncode == 0, proc.stderr
+    policy = GainPolicy.load(tmp_path / "att", loop="attitude")
+    gains = policy.gains(np.zeros((1, 6)))
+    assert gains.shape == (1, 9) and np.all(gains >= 0.01)
+    header = json.loads((tmp_path / "att.json").read_text(encoding="utf-8"))
+    assert header["training"]["episodes"] >= 8
+    assert header["training"]["command"].startswith("flightapp-train --loop attitude")
+    assert (tmp_path / "att_progress.csv").read_text(encoding="utf-8").startswith("iteration,")
+    assert (tmp_path / "att_reward_curve.png").read_bytes().startswith(b"\x89PNG")
+    # Warm start: the untrained policy sits near the scenario's hand-tuned attitude gains.
+    np.testing.assert_allclose(gains[0, 6:9], 100.0, rtol=0.2)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--loop", "nope"],
+        ["--loop", "position", "--envs", "0"],
+        ["--loop", "position", "--gamma", "2"],
+        ["--loop", "position", "--scenario", "/nonexistent.yaml"],
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], tmp_path: Path) -> None:
+    proc = _train(*args, "--out", str(tmp_path / "r"), "--export", str(tmp_path / "p"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("flightapp-train: error:"), proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path: Path) -> None:
+    proc = _train("--loop", "position", "--resume", "--out", str(tmp_path / "none"))
+    assert proc.returncode == 2 and "no checkpoint" in proc.stderr
+
+
+def test_cmaes_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "cma.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "flightapp.train.cmaes",
+            "--episodes",
+            "20",
+            "--batch",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text(encoding="utf-8"))
+    assert data["episodes"] <= 20 and data["generations"] >= 1
+    assert all(g > 0 for key in ("k1", "k2", "k4") for g in data[key])
