@@ -830,6 +830,11 @@ def plot_curve(progress_csv: str | Path, png_path: str | Path) -> Path:
         ax.plot(*zip(*pts, strict=True), label=f"stage {stage + 1}")
     ax.set_xlabel("episodes")
     ax.set_ylabel("mean episodic return")
+    # Terminated episodes carry a large constant penalty; a symmetric log scale keeps
+    # both those spikes and the small differences between good episodes readable.
+    finite = [abs(float(r["episodic_return"])) for r in rows]
+    if finite:
+        ax.set_yscale("symlog", linthresh=max(1e-3, float(np.median(finite))))
     ax.grid(True, alpha=0.3)
     if rows:
         ax.legend()
