@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("s1", "s2")
 SEEDS = range(5)
 FORMATION_LIMIT_M = {"s1": 0.05, "s2": 0.10}
+SHIPPED_POLICY = (ROOT / "deploy" / "policies" / "position.json").is_file()
 
 
 def _score(job: tuple[str, str, int]) -> dict[str, Any]:
@@ -39,9 +40,10 @@ def _score(job: tuple[str, str, int]) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def scores() -> list[dict[str, Any]]:
-    jobs = [
-        (s, c, seed) for s in SCENARIOS for c in ("fntsmc", "fntsmc-ftdo", "pid") for seed in SEEDS
-    ]
+    names = ["fntsmc", "fntsmc-ftdo", "pid"]
+    if SHIPPED_POLICY:
+        names.append("proposed")
+    jobs = [(s, c, seed) for s in SCENARIOS for c in names for seed in SEEDS]
     with ProcessPoolExecutor(max_workers=2) as pool:
         return list(pool.map(_score, jobs))
 
@@ -98,3 +100,19 @@ def test_every_registered_controller_builds_and_flies(
     assert not result.diverged
     # Starting on the formation, two seconds of flight stay within half a metre of it.
     assert np.abs(result.formation_error).max() < 0.5
+
+
+@pytest.mark.skipif(not SHIPPED_POLICY, reason="no shipped position policy")
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_proposed_is_never_worse_than_fntsmc_ftdo_beyond_noise(
+    scores: list[dict[str, Any]], scenario: str
+) -> None:
+    """Issue 3: paired over the same seeds, the DRL gains may not raise L2 by more than two
+    standard errors of the per-seed difference."""
+    drl = {r["seed"]: r["l2"] for r in _select(scores, scenario, "proposed")}
+    ftdo = {r["seed"]: r["l2"] for r in _select(scores, scenario, "fntsmc-ftdo")}
+    diff = np.array([drl[s] - ftdo[s] for s in SEEDS])
+    standard_error = diff.std(ddof=1) / np.sqrt(diff.size)
+    assert diff.mean() <= 2.0 * standard_error, (diff, standard_error)
+    for r in _select(scores, scenario, "proposed"):
+        assert not r["diverged"] and r["finite"]
