@@ -108,9 +108,12 @@ def plot_surfaces(loop: str, surfaces: dict[str, Array], path: Path) -> None:
     names = list(surfaces)
     vmin = min(float(s.min()) for s in surfaces.values())
     vmax = max(float(s.max()) for s in surfaces.values())
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(names), figsize=(4.6 * len(names) + 1.0, 4.0), squeeze=False, constrained_layout=True
+    )
     unit = "m" if loop == "position" else "rad"
-    for ax, name in zip(axes[0], names, strict=True):
+    im = None
+    for k, (ax, name) in enumerate(zip(axes[0], names, strict=True)):
         im = ax.imshow(
             surfaces[name],
             origin="lower",
@@ -120,10 +123,12 @@ def plot_surfaces(loop: str, surfaces: dict[str, Array], path: Path) -> None:
             aspect="auto",
             extent=(periods[0], periods[-1], amps[0], amps[-1]),
         )
-        ax.set_title(name, fontsize=9)
+        ax.set_title(f"{name} (mean {surfaces[name].mean():.3g})", fontsize=9)
         ax.set_xlabel("reference period T (s)")
-        ax.set_ylabel(f"amplitude A ({unit})")
-    fig.colorbar(im, ax=axes[0].tolist(), label="episode cost (−return)")
+        if k == 0:
+            ax.set_ylabel(f"amplitude A ({unit})")
+    if im is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), label="episode cost (−return)")
     fig.suptitle(f"{loop} loop: cost over reference amplitude × period (Fig. 3b/4b)", fontsize=10)
     fig.savefig(path, dpi=100)
     plt.close(fig)
