@@ -14,12 +14,16 @@ import argparse
 import csv
 import itertools
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from flightapp.control import policy as pol
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import summary_us
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,11 +58,7 @@ def time_policy(p: pol.GainPolicy, iterations: int) -> dict[str, float]:
         elapsed = time.perf_counter_ns() - start
         if k >= 1000:
             samples[k - 1000] = elapsed / 1e3
-    return {
-        "policy_gains_us_p50": float(np.percentile(samples, 50)),
-        "policy_gains_us_p99": float(np.percentile(samples, 99)),
-        "policy_gains_us_max": float(samples.max()),
-    }
+    return summary_us("policy_gains", samples)
 
 
 def training_throughput(loop: str) -> dict[str, float] | None:

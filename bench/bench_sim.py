@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -28,6 +29,9 @@ from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import ConsensusSmcLoop, ConstantGains, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.sim.runner import reference_at, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import summary_us
 
 ROOT = Path(__file__).resolve().parents[1]
 S1 = ROOT / "deploy" / "scenarios" / "s1.yaml"
@@ -94,12 +98,7 @@ def bench_translational_step(iterations: int) -> dict[str, float]:
         elapsed = time.perf_counter_ns() - start
         if k >= 1000:
             samples[k - 1000] = elapsed / 1e3
-    return {
-        "translational_step_us_p50": float(np.percentile(samples, 50)),
-        "translational_step_us_p99": float(np.percentile(samples, 99)),
-        "translational_step_us_max": float(samples.max()),
-        "iterations": float(iterations),
-    }
+    return summary_us("translational_step", samples) | {"iterations": float(iterations)}
 
 
 def main() -> None:
