@@ -112,7 +112,10 @@ def build(seeds: list[int], jobs: int) -> str:
         "`deploy/scenarios/*.yaml`; `deploy/README.md` says how they were chosen. The",
         "neighbour command `u_j` in Λ_i0 is the one sent one period earlier, as on the vehicle.",
         "Integrals are over the consensus error, in s·m (compare ratios with the paper, whose",
-        "L1/L2 columns are scaled sums over samples).",
+        "L1/L2 columns are scaled sums over samples). Verdicts compare paired per-seed",
+        "differences with twice their standard error. What each policy contributes, and why",
+        "`fntsmc-drl` and the CMA-ES constants do not carry over, is in",
+        "`deploy/policies/README.md`.",
         "",
     ]
     for name in SCENARIOS:
