@@ -1,0 +1,163 @@
+"""The one place that knows frames and quaternion order (SPEC §1, STYLE habit 3).
+
+* Controller / plant / mocap world: ENU-like, z up (``x`` east, ``y`` north by the
+  convention of this module); body FLU (forward, left, up). Attitude as Euler ZYX
+  ``ρ = [φ, θ, ψ]`` with ``R = Rz(ψ) Ry(θ) Rx(φ)`` body → world.
+* PX4 / MAVLink: world NED, body FRD, quaternions ``[w, x, y, z]``.
+
+Convert only at the MAVLink boundary, with these functions; every one is round-trip tested.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+# World ENU → NED swaps x/y and flips z; body FLU → FRD flips y and z. Both are their
+# own inverses.
+ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def enu_to_ned(v: Array) -> Array:
+    """A world vector (…, 3) from ENU to NED (and back: the map is an involution)."""
+    out: Array = np.asarray(v, dtype=np.float64) @ ENU_TO_NED.T
+    return out
+
+
+ned_to_enu = enu_to_ned
+
+
+def flu_to_frd(v: Array) -> Array:
+    """A body vector (…, 3), e.g. angular rate or specific force, from FLU to FRD (and back)."""
+    out: Array = np.asarray(v, dtype=np.float64) @ FLU_TO_FRD.T
+    return out
+
+
+frd_to_flu = flu_to_frd
+
+
+def euler_to_matrix(rho: Array) -> Array:
+    """``R = Rz(ψ) Ry(θ) Rx(φ)`` (…, 3, 3) for Euler ZYX angles (…, 3)."""
+    rho = np.asarray(rho, dtype=np.float64)
+    c, s = np.cos(rho), np.sin(rho)
+    cf, ct, cp = c[..., 0], c[..., 1], c[..., 2]
+    sf, st, sp = s[..., 0], s[..., 1], s[..., 2]
+    r = np.empty((*rho.shape[:-1], 3, 3))
+    r[..., 0, 0] = cp * ct
+    r[..., 0, 1] = cp * st * sf - sp * cf
+    r[..., 0, 2] = cp * st * cf + sp * sf
+    r[..., 1, 0] = sp * ct
+    r[..., 1, 1] = sp * st * sf + cp * cf
+    r[..., 1, 2] = sp * st * cf - cp * sf
+    r[..., 2, 0] = -st
+    r[..., 2, 1] = ct * sf
+    r[..., 2, 2] = ct * cf
+    return r
+
+
+def matrix_to_euler(r: Array) -> Array:
+    """Euler ZYX angles (…, 3) of rotation matrices (…, 3, 3); pitch in [−π/2, π/2]."""
+    r = np.asarray(r, dtype=np.float64)
+    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    pitch = np.arcsin(np.clip(-r[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def matrix_to_quat_wxyz(r: Array) -> Array:
+    """Unit quaternions ``[w, x, y, z]`` (…, 4) with ``w >= 0`` of rotation matrices."""
+    r = np.asarray(r, dtype=np.float64)
+    tr = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    q = np.empty((*r.shape[:-2], 4))
+    # Shepperd's method, vectorised: pick the largest of w, x, y, z for stability.
+    cand = np.stack(
+        [
+            1.0 + tr,
+            1.0 + 2 * r[..., 0, 0] - tr,
+            1.0 + 2 * r[..., 1, 1] - tr,
+            1.0 + 2 * r[..., 2, 2] - tr,
+        ],
+        axis=-1,
+    )
+    k = np.argmax(cand, axis=-1)
+    s = np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300))
+    w = np.select(
+        [k == 0, k == 1, k == 2, k == 3],
+        [
+            0.5 * s,
+            (r[..., 2, 1] - r[..., 1, 2]) / (2 * s),
+            (r[..., 0, 2] - r[..., 2, 0]) / (2 * s),
+            (r[..., 1, 0] - r[..., 0, 1]) / (2 * s),
+        ],
+    )
+    x = np.select(
+        [k == 0, k == 1, k == 2, k == 3],
+        [
+            (r[..., 2, 1] - r[..., 1, 2]) / (2 * s),
+            0.5 * s,
+            (r[..., 0, 1] + r[..., 1, 0]) / (2 * s),
+            (r[..., 0, 2] + r[..., 2, 0]) / (2 * s),
+        ],
+    )
+    y = np.select(
+        [k == 0, k == 1, k == 2, k == 3],
+        [
+            (r[..., 0, 2] - r[..., 2, 0]) / (2 * s),
+            (r[..., 0, 1] + r[..., 1, 0]) / (2 * s),
+            0.5 * s,
+            (r[..., 1, 2] + r[..., 2, 1]) / (2 * s),
+        ],
+    )
+    z = np.select(
+        [k == 0, k == 1, k == 2, k == 3],
+        [
+            (r[..., 1, 0] - r[..., 0, 1]) / (2 * s),
+            (r[..., 0, 2] + r[..., 2, 0]) / (2 * s),
+            (r[..., 1, 2] + r[..., 2, 1]) / (2 * s),
+            0.5 * s,
+        ],
+    )
+    q[..., 0], q[..., 1], q[..., 2], q[..., 3] = w, x, y, z
+    q *= np.where(q[..., :1] < 0.0, -1.0, 1.0)
+    out: Array = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return out
+
+
+def quat_wxyz_to_matrix(q: Array) -> Array:
+    """Rotation matrices (…, 3, 3) of quaternions ``[w, x, y, z]`` (normalised here)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    r = np.empty((*q.shape[:-1], 3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def attitude_enu_flu_to_ned_frd(r_enu_flu: Array) -> Array:
+    """Body-to-world rotation from (world ENU, body FLU) to (world NED, body FRD)."""
+    out: Array = ENU_TO_NED @ np.asarray(r_enu_flu, dtype=np.float64) @ FLU_TO_FRD
+    return out
+
+
+attitude_ned_frd_to_enu_flu = attitude_enu_flu_to_ned_frd  # both factors are involutions
+
+
+def euler_enu_to_quat_ned(rho_enu: Array) -> Array:
+    """Plant/controller Euler ZYX (ENU/FLU) → MAVLink quaternion ``[w, x, y, z]`` (NED/FRD)."""
+    return matrix_to_quat_wxyz(attitude_enu_flu_to_ned_frd(euler_to_matrix(rho_enu)))
+
+
+def quat_ned_to_euler_enu(q_ned_wxyz: Array) -> Array:
+    """MAVLink quaternion ``[w, x, y, z]`` (NED/FRD) → Euler ZYX in the plant's ENU/FLU."""
+    return matrix_to_euler(attitude_ned_frd_to_enu_flu(quat_wxyz_to_matrix(q_ned_wxyz)))

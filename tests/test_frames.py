@@ -1,0 +1,68 @@
+"""Frame and quaternion conventions at the MAVLink boundary (round trips and known cases)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
+from mock_px4 import frames
+from mock_px4.dynamics import thrust_direction
+
+RNG = np.random.default_rng(0)
+
+
+def test_world_and_body_maps_are_involutions() -> None:
+    v = RNG.normal(size=(100, 3))
+    np.testing.assert_allclose(frames.ned_to_enu(frames.enu_to_ned(v)), v)
+    np.testing.assert_allclose(frames.frd_to_flu(frames.flu_to_frd(v)), v)
+    # East 1 m, north 2 m, up 3 m is north 2, east 1, down -3.
+    np.testing.assert_allclose(frames.enu_to_ned(np.array([1.0, 2.0, 3.0])), [2.0, 1.0, -3.0])
+
+
+def test_euler_matrix_quaternion_round_trips() -> None:
+    rho = RNG.uniform([-1.4, -1.4, -3.1], [1.4, 1.4, 3.1], (500, 3))
+    r = frames.euler_to_matrix(rho)
+    np.testing.assert_allclose(frames.matrix_to_euler(r), rho, atol=1e-12)
+    q = frames.matrix_to_quat_wxyz(r)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0)
+    assert np.all(q[:, 0] >= 0.0)
+    np.testing.assert_allclose(frames.quat_wxyz_to_matrix(q), r, atol=1e-12)
+    np.testing.assert_allclose(
+        frames.quat_ned_to_euler_enu(frames.euler_enu_to_quat_ned(rho)), rho, atol=1e-12
+    )
+
+
+def test_matrix_third_column_is_the_plant_thrust_direction() -> None:
+    rho = RNG.uniform(-1.0, 1.0, (50, 3))
+    np.testing.assert_allclose(
+        frames.euler_to_matrix(rho)[:, :, 2], thrust_direction(rho), atol=1e-14
+    )
+
+
+def test_known_attitudes_in_ned() -> None:
+    # Level, nose east (ENU yaw 0) is PX4 yaw +90°: q = [cos 45°, 0, 0, sin 45°].
+    q = frames.euler_enu_to_quat_ned(np.array([0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(q, [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)], atol=1e-12)
+    # Nose north (ENU yaw 90°) is PX4 yaw 0: the identity quaternion.
+    q = frames.euler_enu_to_quat_ned(np.array([0.0, 0.0, np.pi / 2]))
+    np.testing.assert_allclose(q, [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    # Facing north, roll keeps its sign (right wing down in both FLU and FRD), pitch flips
+    # (FLU +θ about the left axis is nose down; FRD +θ about the right axis is nose up).
+    r_frd = frames.quat_wxyz_to_matrix(
+        frames.euler_enu_to_quat_ned(np.array([0.3, 0.2, np.pi / 2]))
+    )
+    np.testing.assert_allclose(frames.matrix_to_euler(r_frd), [0.3, -0.2, 0.0], atol=1e-12)
+
+
+def test_thrust_axis_agrees_across_frames() -> None:
+    """The commanded attitude of eq. (6), sent as a NED quaternion, puts the body's −z (FRD
+    thrust axis) along the ENU thrust direction mapped to NED."""
+    u = RNG.normal(size=(20, 3))
+    rho_d, _ = attitude_thrust_from_accel(
+        u, RNG.uniform(-3, 3, 20), 0.8, 9.8, MappingLimits(tilt_max_rad=1.5, thrust_max_n=1e3)
+    )
+    q = frames.euler_enu_to_quat_ned(rho_d)
+    thrust_axis_ned = -frames.quat_wxyz_to_matrix(q)[:, :, 2]
+    np.testing.assert_allclose(
+        thrust_axis_ned, frames.enu_to_ned(thrust_direction(rho_d)), atol=1e-12
+    )
