@@ -1,0 +1,92 @@
+"""The mock's vehicle: same plant as the simulator, PX4-style inner loops, ground contact."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightapp.config import Scenario, load_scenario
+from flightapp.sim.runner import fly_period
+from mock_px4.autopilot import Guidance, GuidanceKind
+from mock_px4.dynamics import PlantInputs
+from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
+
+
+def _vehicle(scenario: Scenario, law: str = "fntsmc", **kw: float) -> MockVehicle:
+    cfg = MockVehicleConfig(attitude_law=law, **kw)  # type: ignore[arg-type]
+    return MockVehicle(scenario.vehicle, attitude_law(scenario, law), cfg)
+
+
+def _fly(v: MockVehicle, g: Guidance, seconds: float) -> np.ndarray:
+    track = []
+    for _ in range(round(seconds * v.config.physics_hz)):
+        v.step(g, v.pos, v.vel)
+        track.append(v.pos)
+    return np.array(track)
+
+
+@pytest.mark.parametrize("law", ["fntsmc", "pid"])
+def test_takeoff_then_hold(scenario: Scenario, law: str) -> None:
+    v = _vehicle(scenario, law)
+    target = np.array([0.0, 0.0, 1.5])
+    _fly(v, Guidance(GuidanceKind.TAKEOFF, target_pos=target, climb_speed_m_s=1.5), 4.0)
+    track = _fly(v, Guidance(GuidanceKind.HOLD, target_pos=target), 5.0)
+    assert np.abs(track[-500:] - target).max() < 0.05, track[-1]
+
+
+def test_motors_off_stays_on_the_floor(scenario: Scenario) -> None:
+    v = _vehicle(scenario)
+    track = _fly(v, Guidance(GuidanceKind.MOTORS_OFF), 2.0)
+    assert np.all(track[:, 2] == 0.0) and np.all(np.isfinite(track))
+
+
+def test_land_descends_and_stays_on_the_floor(scenario: Scenario) -> None:
+    v = _vehicle(scenario)
+    v.x[0, 2] = 1.0
+    track = _fly(v, Guidance(GuidanceKind.LAND, target_pos=np.zeros(3), climb_speed_m_s=-0.7), 4.0)
+    assert track[-1, 2] == 0.0 and track.min() >= 0.0
+    speeds = -np.diff(track[:, 2]) * v.config.physics_hz
+    assert speeds.max() < 1.2  # a controlled descent near the land speed, not a fall
+
+
+def test_motor_lag_delays_thrust(scenario: Scenario) -> None:
+    v = _vehicle(scenario, motor_time_constant_s=0.05)
+    v.x[0, 2] = 2.0
+    v.step(Guidance(GuidanceKind.ATTITUDE, attitude_rho=np.zeros(3), thrust_frac=0.5), v.pos, v.vel)
+    assert 0.0 < v.thrust_n[0] < 0.5 * scenario.vehicle.thrust_max_n * 0.05
+
+
+def test_same_plant_as_the_simulator(scenario: Scenario) -> None:
+    """Without motor lag and off the floor, the mock's tick is the simulator's period: the
+    same attitude law and RK4 give identical trajectories for the same commands."""
+    hz = 100
+    v = _vehicle(scenario, physics_hz=hz, attitude_hz=hz, motor_time_constant_s=0.0)
+    v.x[0, 2] = 5.0
+    other = attitude_law(scenario, "fntsmc")
+    x = v.x.copy()
+    rng = np.random.default_rng(0)
+    rho_prev = None
+    for k in range(300):
+        rho_d = 0.2 * np.sin(0.05 * k + rng.uniform(0, 0.1, 3)).reshape(1, 3)
+        frac = 0.42 + 0.02 * np.sin(0.1 * k)
+        v.step(Guidance(GuidanceKind.ATTITUDE, attitude_rho=rho_d, thrust_frac=frac), v.pos, v.vel)
+        if rho_prev is None:
+            other.reset(x[:, 6:9], x[:, 9:12], rho_d)
+            rho_prev = rho_d
+        rho_dot = (rho_d - rho_prev) / (1.0 / hz)
+        rho_prev = rho_d
+        thrust = np.array([frac * scenario.vehicle.thrust_max_n])
+        inputs = PlantInputs(
+            thrust, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1)
+        )
+        x = fly_period(scenario.vehicle, x, other, rho_d, rho_dot, thrust, inputs, 1.0 / hz, 1)
+        np.testing.assert_array_equal(v.x, x)
