@@ -107,14 +107,11 @@ class MockVehicle:
         target = est_pos.copy() if g.target_pos is None else g.target_pos.astype(np.float64).copy()
         vel_ff = np.zeros(3) if g.target_vel is None else g.target_vel.astype(np.float64)
         if g.kind is GuidanceKind.TAKEOFF:
-            # Climb at the takeoff speed towards the target altitude.
-            target[2] = min(
-                g.target_pos[2] if g.target_pos is not None else 0.0,
-                est_pos[2] + g.climb_speed_m_s * 0.5,
-            )
-            vel_ff = (
-                np.array([0.0, 0.0, g.climb_speed_m_s]) if est_pos[2] < target[2] - 0.05 else vel_ff
-            )
+            # Climb at the takeoff speed, slowing in the last metre (as PX4's takeoff
+            # ramp does) so the hold starts without overshoot.
+            remaining = target[2] - est_pos[2]
+            vel_ff = np.array([0.0, 0.0, float(np.clip(remaining, 0.0, g.climb_speed_m_s))])
+            target[2] = est_pos[2] + min(remaining, 0.5)
         elif g.kind is GuidanceKind.LAND:
             target[2] = est_pos[2] - 0.5 * abs(g.climb_speed_m_s)
             vel_ff = np.array([0.0, 0.0, g.climb_speed_m_s])

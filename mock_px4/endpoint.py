@@ -1,0 +1,462 @@
+"""The mock autopilot on the wire: one PX4-like MAVLink 2 endpoint per vehicle (asyncio).
+
+Wiring: :class:`~mock_px4.autopilot.FlightLogic` decides, :class:`~mock_px4.vehicle.MockVehicle`
+flies, and this module speaks MAVLink (pymavlink) over UDP on loopback by the PX4 SITL
+convention (vehicle N sends from ``14580 + N`` to ``14540 + N``). It converts frames only
+here (ENU/FLU inside, NED/FRD on the wire; :mod:`mock_px4.frames`).
+
+What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
+
+* HEARTBEAT at 1 Hz, and at once on every mode or armed change; MAVSDK reports
+  "connected" from it.
+* LOCAL_POSITION_NED only while the vision-based estimate is valid: MAVSDK calls any
+  LOCAL_POSITION_NED "local position ok".
+* Every COMMAND_LONG gets a COMMAND_ACK addressed to its sender.
+* MAVSDK re-sends the last offboard setpoint at 20 Hz on its own, so ``COM_OF_LOSS_T``
+  only fires when the companion process dies or the link drops.
+
+Bad frames never stop it. They are parsed robustly, and what is dropped is counted in
+:attr:`MockPx4.counters`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from mock_px4 import frames
+from mock_px4.autopilot import (
+    FlightLogic,
+    GuidanceKind,
+    MavResult,
+    Mode,
+    OffboardSetpoint,
+)
+from mock_px4.vehicle import MockVehicle
+
+log = logging.getLogger(__name__)
+
+SENSOR_BITS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+)
+VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+LANDED = {
+    1: mavlink.MAV_LANDED_STATE_ON_GROUND,
+    2: mavlink.MAV_LANDED_STATE_IN_AIR,
+    3: mavlink.MAV_LANDED_STATE_TAKEOFF,
+    4: mavlink.MAV_LANDED_STATE_LANDING,
+}
+
+
+def sitl_ports(system_id: int) -> tuple[int, int]:
+    """``(local, remote)`` UDP ports of PX4 SITL instance ``system_id``."""
+    return 14580 + system_id, 14540 + system_id
+
+
+@dataclass
+class StreamRates:
+    """Telemetry rates in Hz (SET_MESSAGE_INTERVAL changes them at run time)."""
+
+    rates: dict[int, float] = field(
+        default_factory=lambda: {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 200.0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        }
+    )
+
+
+class _Sink:
+    """File-like target of pymavlink's ``*_send`` helpers: datagrams to every peer."""
+
+    def __init__(self) -> None:
+        self.transport: asyncio.DatagramTransport | None = None
+        self.peers: set[tuple[str, int]] = set()
+
+    def write(self, data: bytes) -> None:
+        if self.transport is None:
+            return
+        for peer in self.peers:
+            self.transport.sendto(data, peer)
+
+
+class MockPx4(asyncio.DatagramProtocol):
+    """One vehicle: ``await start()``, then it runs until ``await stop()``."""
+
+    def __init__(
+        self,
+        system_id: int,
+        vehicle: MockVehicle,
+        logic: FlightLogic | None = None,
+        local_port: int | None = None,
+        remote_port: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        default_local, default_remote = sitl_ports(system_id)
+        self.system_id = system_id
+        self.vehicle = vehicle
+        self.logic = logic or FlightLogic()
+        self.local = ("127.0.0.1", local_port or default_local)
+        self.remote = ("127.0.0.1", remote_port or default_remote)
+        self.clock = clock
+        self.rng = rng or np.random.default_rng(system_id)
+        self.sink = _Sink()
+        self.sink.peers.add(self.remote)
+        self.tx = mavlink.MAVLink(self.sink, srcSystem=system_id, srcComponent=1)
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.rates = StreamRates()
+        self.counters: Counter[str] = Counter()
+        self.est_pos = np.full(3, np.nan)
+        self.est_vel = np.zeros(3)
+        self._last_vision: tuple[float, np.ndarray] | None = None
+        self._next_due: dict[int, float] = {}
+        self._tasks: list[asyncio.Task[None]] = []
+        self._t0 = 0.0
+        self._last_hb_state: tuple[int, bool] | None = None
+        self.link_down_until = -math.inf  # fault injection: drop all traffic until then
+
+    # --- life cycle -----------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=self.local)
+        self.sink.transport = transport
+        self._t0 = self.clock()
+        self._tasks = [
+            asyncio.create_task(self._run_physics(), name=f"mock{self.system_id}-physics")
+        ]
+
+    async def stop(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self.sink.transport is not None:
+            self.sink.transport.close()
+            self.sink.transport = None
+        await asyncio.sleep(0)
+
+    @property
+    def now(self) -> float:
+        return self.clock() - self._t0
+
+    def link_up(self) -> bool:
+        return self.now >= self.link_down_until
+
+    # --- receiving --------------------------------------------------------------------
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if not self.link_up():
+            self.counters["dropped_link_down"] += 1
+            return
+        if addr != self.remote and addr not in self.sink.peers:
+            self.sink.peers.add(addr)  # a ground station that talked to us gets telemetry
+        try:
+            messages = self.rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on malformed input; count, never crash
+            self.counters["parse_error"] += 1
+            return
+        for msg in messages:
+            try:
+                self._handle(msg)
+            except Exception:
+                self.counters["handler_error"] += 1
+                log.debug("dropped %s", msg.get_type(), exc_info=True)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.counters["bad_data"] += 1
+            return
+        self.counters[f"rx_{kind}"] += 1
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg)
+
+    def _for_me(self, msg: Any) -> bool:
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.system_id):
+            self.counters["not_for_me"] += 1
+            return False
+        return True
+
+    def _on_command_long(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        result = self._command(
+            int(msg.command),
+            [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7],
+        )
+        self.tx.command_ack_send(
+            msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        self._heartbeat_if_changed()
+
+    def _command(self, command: int, p: list[float]) -> MavResult:
+        now, pos = self.now, self._pos_or_zero()
+        if any(isinstance(v, float) and math.isinf(v) for v in p):
+            return MavResult.DENIED
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
+                return MavResult.DENIED
+            return self.logic.command_arm(now, p[0] == 1.0, force=p[1] == 21196.0)
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            if not all(math.isfinite(v) for v in p[:3]):
+                return MavResult.DENIED
+            mode = Mode.from_numbers(int(p[1]), int(p[2]))
+            return self.logic.command_set_mode(now, mode, pos)
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6] if math.isfinite(p[6]) else None
+            return self.logic.command_takeoff(now, pos, alt)
+        if command == mavlink.MAV_CMD_NAV_LAND:
+            return self.logic.command_land(now, pos)
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+                return MavResult.DENIED
+            msg_id, interval_us = int(p[0]), p[1]
+            if interval_us == -1:
+                self.rates.rates[msg_id] = 0.0
+            elif interval_us > 0:
+                self.rates.rates[msg_id] = min(1e6 / interval_us, 1000.0)
+            return MavResult.ACCEPTED
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            if not math.isfinite(p[0]):
+                return MavResult.DENIED
+            return MavResult.ACCEPTED if self._send_once(int(p[0])) else MavResult.UNSUPPORTED
+        return MavResult.UNSUPPORTED
+
+    def _on_set_attitude_target(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        q = np.array(msg.q, dtype=np.float64)
+        if not (np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5 and 0.0 <= msg.thrust <= 1.0):
+            self.counters["rejected_setpoint"] += 1
+            return
+        rho = frames.quat_ned_to_euler_enu(q)
+        self.logic.offboard_setpoint(
+            OffboardSetpoint(self.now, GuidanceKind.ATTITUDE, rho, float(msg.thrust))
+        )
+
+    def _on_set_position_target_local_ned(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        pos = frames.ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+        vel = frames.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+        if not np.all(np.isfinite(pos)):
+            self.counters["rejected_setpoint"] += 1
+            return
+        vel = np.where(np.isfinite(vel), vel, 0.0)
+        self.logic.offboard_setpoint(
+            OffboardSetpoint(self.now, GuidanceKind.POSITION, pos=pos, vel=vel)
+        )
+
+    def _on_vision_position_estimate(self, msg: Any) -> None:
+        pos = frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64))
+        if not np.all(np.isfinite(pos)):
+            self.counters["rejected_vision"] += 1
+            return
+        now = self.now
+        if self._last_vision is not None and now > self._last_vision[0]:
+            self.est_vel = (pos - self._last_vision[1]) / (now - self._last_vision[0])
+        self._last_vision = (now, pos)
+        self.est_pos = pos
+        self.logic.vision_received(now)
+
+    def _on_param_request_list(self, msg: Any) -> None:
+        if self._for_me(msg):
+            for i, name in enumerate(sorted(self.logic.params)):
+                self._param_value(name, i)
+
+    def _on_param_request_read(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        names = sorted(self.logic.params)
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if msg.param_index >= 0:
+            name = names[msg.param_index] if msg.param_index < len(names) else ""
+        if name in self.logic.params:
+            self._param_value(name, names.index(name))
+        else:
+            self.counters["unknown_param"] += 1
+
+    def _on_param_set(self, msg: Any) -> None:
+        if not self._for_me(msg):
+            return
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if name not in self.logic.params:
+            self.counters["unknown_param"] += 1
+            return
+        if not self.logic.set_param(name, float(msg.param_value)):
+            self.counters["rejected_param"] += 1
+        self._param_value(name, sorted(self.logic.params).index(name))  # echo the value in force
+
+    def _param_value(self, name: str, index: int) -> None:
+        self.tx.param_value_send(
+            name.encode(),
+            self.logic.params[name],
+            mavlink.MAV_PARAM_TYPE_REAL32,
+            len(self.logic.params),
+            index,
+        )
+
+    # --- flying and streaming ---------------------------------------------------------
+
+    def _pos_or_zero(self) -> np.ndarray:
+        return self.est_pos if np.all(np.isfinite(self.est_pos)) else np.zeros(3)
+
+    async def _run_physics(self) -> None:
+        """Step the vehicle in real time (catching up on late wake-ups) and stream."""
+        h = self.vehicle.h
+        ticks = 0
+        while True:
+            due = int(self.now / h)
+            for _ in range(min(due - ticks, 50)):  # at most 0.1 s of catch-up per wake-up
+                self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
+                self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
+                ticks += 1
+            ticks = max(ticks, due - 50)
+            if self.link_up():
+                self._stream()
+            await asyncio.sleep(0.002)
+
+    def _stream(self) -> None:
+        now = self.now
+        for msg_id, hz in self.rates.rates.items():
+            if hz <= 0:
+                continue
+            if now >= self._next_due.get(msg_id, 0.0):
+                self._next_due[msg_id] = now + 1.0 / hz
+                self._send_once(msg_id)
+        self._heartbeat_if_changed()
+
+    def _heartbeat_if_changed(self) -> None:
+        state = (self.logic.mode.custom_mode, self.logic.armed)
+        if state != self._last_hb_state:
+            self._send_once(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+
+    def _send_once(self, msg_id: int) -> bool:
+        sender = SENDERS.get(msg_id)
+        if sender is None:
+            return False
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED and not self.logic.position_valid(
+            self.now
+        ):
+            return True  # PX4 has no local position to report
+        sender(self)
+        return True
+
+    def _send_heartbeat(self) -> None:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.logic.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mavlink.MAV_STATE_ACTIVE if self.logic.armed else mavlink.MAV_STATE_STANDBY
+        self.tx.heartbeat_send(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            base,
+            self.logic.mode.custom_mode,
+            state,
+        )
+        self._last_hb_state = (self.logic.mode.custom_mode, self.logic.armed)
+
+    def _send_sys_status(self) -> None:
+        present = SENSOR_BITS | VISION_BIT | PREARM_BIT
+        healthy = SENSOR_BITS
+        if self.logic.position_valid(self.now):
+            healthy |= VISION_BIT
+        if self.logic.can_arm(self.now):
+            healthy |= PREARM_BIT
+        self.tx.sys_status_send(present, present, healthy, 200, 16000, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    def _send_attitude(self) -> None:
+        rho_ned = frames.matrix_to_euler(
+            frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(self.vehicle.x[0, 6:9]))
+        )
+        rates = frames.flu_to_frd(self.vehicle.x[0, 9:12])
+        self.tx.attitude_send(self._boot_ms(), *map(float, rho_ned), *map(float, rates))
+
+    def _send_attitude_quaternion(self) -> None:
+        q = frames.euler_enu_to_quat_ned(self.vehicle.x[0, 6:9])
+        rates = frames.flu_to_frd(self.vehicle.x[0, 9:12])
+        self.tx.attitude_quaternion_send(self._boot_ms(), *map(float, q), *map(float, rates))
+
+    def _send_local_position_ned(self) -> None:
+        p, v = frames.enu_to_ned(self._pos_or_zero()), frames.enu_to_ned(self.est_vel)
+        self.tx.local_position_ned_send(self._boot_ms(), *map(float, p), *map(float, v))
+
+    def _send_extended_sys_state(self) -> None:
+        self.tx.extended_sys_state_send(
+            mavlink.MAV_VTOL_STATE_UNDEFINED, LANDED[int(self.logic.landed)]
+        )
+
+    def _send_home_position(self) -> None:
+        self.tx.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+    def _send_autopilot_version(self) -> None:
+        caps = (
+            mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        )
+        self.tx.autopilot_version_send(
+            caps, 0x010F0000, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.system_id
+        )
+
+    def _send_highres_imu(self) -> None:
+        accel = np.array([0.0, 0.0, -9.8]) + 0.05 * self.rng.standard_normal(3)
+        gyro = frames.flu_to_frd(self.vehicle.x[0, 9:12]) + 0.002 * self.rng.standard_normal(3)
+        self.tx.highres_imu_send(
+            int(self.now * 1e6),
+            *map(float, accel),
+            *map(float, gyro),
+            0.2,
+            0.0,
+            0.0,
+            1013.0,
+            0.0,
+            0.0,
+            20.0,
+            0x1FFF,
+        )
+
+    def _boot_ms(self) -> int:
+        return int(self.now * 1000) & 0xFFFFFFFF
+
+
+SENDERS: dict[int, Callable[[MockPx4], None]] = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: MockPx4._send_heartbeat,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: MockPx4._send_sys_status,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: MockPx4._send_attitude,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: MockPx4._send_attitude_quaternion,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: MockPx4._send_local_position_ned,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: MockPx4._send_extended_sys_state,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: MockPx4._send_home_position,
+    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: MockPx4._send_autopilot_version,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: MockPx4._send_highres_imu,
+}
