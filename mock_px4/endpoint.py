@@ -56,6 +56,10 @@ SENSOR_BITS = (
 )
 VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+VISION_GATE_M = 0.5
+VISION_RESET_AFTER = 25
+VISION_MIN_DT_S = 0.005
+VISION_VEL_TAU_S = 0.03
 LANDED = {
     1: mavlink.MAV_LANDED_STATE_ON_GROUND,
     2: mavlink.MAV_LANDED_STATE_IN_AIR,
@@ -118,6 +122,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self.system_id = system_id
         self.vehicle = vehicle
         self.logic = logic or FlightLogic()
+        hover = vehicle.params.hover_thrust_n / vehicle.params.thrust_max_n
+        self.logic.set_param("MPC_THR_HOVER", min(max(hover, 0.1), 0.8))
         self.local = ("127.0.0.1", local_port or default_local)
         self.remote = ("127.0.0.1", remote_port or default_remote)
         self.clock = clock
@@ -132,6 +138,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.est_pos = np.full(3, np.nan)
         self.est_vel = np.zeros(3)
         self._last_vision: tuple[float, np.ndarray] | None = None
+        self._vision_rejects = 0
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._t0 = 0.0
@@ -275,13 +282,36 @@ class MockPx4(asyncio.DatagramProtocol):
         )
 
     def _on_vision_position_estimate(self, msg: Any) -> None:
+        """Vision into the estimate, gated like EKF2: a sample more than
+        :data:`VISION_GATE_M` from the prediction is rejected and counted (after
+        :data:`VISION_RESET_AFTER` rejections in a row the estimate resets to it); the
+        velocity is a low-passed difference over at least :data:`VISION_MIN_DT_S`."""
         pos = frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64))
         if not np.all(np.isfinite(pos)):
             self.counters["rejected_vision"] += 1
             return
         now = self.now
-        if self._last_vision is not None and now > self._last_vision[0]:
-            self.est_vel = (pos - self._last_vision[1]) / (now - self._last_vision[0])
+        if self._last_vision is not None:
+            t_prev, p_prev = self._last_vision
+            dt = now - t_prev
+            predicted = p_prev + self.est_vel * max(dt, 0.0)
+            if (
+                np.linalg.norm(pos - predicted) > VISION_GATE_M
+                and self._vision_rejects < VISION_RESET_AFTER
+            ):
+                self._vision_rejects += 1
+                self.counters["rejected_vision_outlier"] += 1
+                return
+            if dt < VISION_MIN_DT_S and self._vision_rejects == 0:
+                self.est_pos = pos
+                self.logic.vision_received(now)
+                return
+            if self._vision_rejects < VISION_RESET_AFTER and dt > 0:
+                raw = (pos - p_prev) / dt
+                self.est_vel = self.est_vel + min(1.0, dt / VISION_VEL_TAU_S) * (raw - self.est_vel)
+            else:
+                self.est_vel = np.zeros(3)
+        self._vision_rejects = 0
         self._last_vision = (now, pos)
         self.est_pos = pos
         self.logic.vision_received(now)
