@@ -37,6 +37,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from flightapp.sim.disturbance import Disturbance
 from mock_px4 import frames
 from mock_px4.autopilot import (
     FlightLogic,
@@ -58,8 +59,9 @@ VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 VISION_GATE_M = 0.5
 VISION_RESET_AFTER = 25
-VISION_MIN_DT_S = 0.005
-VISION_VEL_TAU_S = 0.03
+VISION_MIN_DT_S = 0.002
+VISION_POS_GAIN = 0.3
+VISION_VEL_GAIN = 0.05
 LANDED = {
     1: mavlink.MAV_LANDED_STATE_ON_GROUND,
     2: mavlink.MAV_LANDED_STATE_IN_AIR,
@@ -137,13 +139,16 @@ class MockPx4(asyncio.DatagramProtocol):
         self.counters: Counter[str] = Counter()
         self.est_pos = np.full(3, np.nan)
         self.est_vel = np.zeros(3)
-        self._last_vision: tuple[float, np.ndarray] | None = None
+        self._last_vision_s = -math.inf
         self._vision_rejects = 0
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._t0 = 0.0
         self._last_hb_state: tuple[int, bool] | None = None
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
+        self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
+        self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
+        self.internal_mocap_noise_m = 0.001
 
     # --- life cycle -----------------------------------------------------------------------
 
@@ -286,35 +291,39 @@ class MockPx4(asyncio.DatagramProtocol):
         :data:`VISION_GATE_M` from the prediction is rejected and counted (after
         :data:`VISION_RESET_AFTER` rejections in a row the estimate resets to it); the
         velocity is a low-passed difference over at least :data:`VISION_MIN_DT_S`."""
-        pos = frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64))
+        self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
+
+    def _vision_sample(self, pos: np.ndarray) -> None:
+        """Correct the IMU-propagated estimate with one vision sample (a fixed-gain,
+        EKF2-like second-order observer). A sample more than :data:`VISION_GATE_M` from the
+        estimate is rejected and counted; after :data:`VISION_RESET_AFTER` rejections in a
+        row the estimate resets to vision, as EKF2 resets on a persistent jump."""
         if not np.all(np.isfinite(pos)):
             self.counters["rejected_vision"] += 1
             return
         now = self.now
-        if self._last_vision is not None:
-            t_prev, p_prev = self._last_vision
-            dt = now - t_prev
-            predicted = p_prev + self.est_vel * max(dt, 0.0)
-            if (
-                np.linalg.norm(pos - predicted) > VISION_GATE_M
-                and self._vision_rejects < VISION_RESET_AFTER
-            ):
+        fresh = self.logic.position_valid(now) and np.all(np.isfinite(self.est_pos))
+        if not fresh or self._vision_rejects >= VISION_RESET_AFTER:
+            self.est_pos, self.est_vel = pos.copy(), np.zeros(3)
+        else:
+            innovation = pos - self.est_pos
+            if np.linalg.norm(innovation) > VISION_GATE_M:
                 self._vision_rejects += 1
                 self.counters["rejected_vision_outlier"] += 1
                 return
-            if dt < VISION_MIN_DT_S and self._vision_rejects == 0:
-                self.est_pos = pos
-                self.logic.vision_received(now)
-                return
-            if self._vision_rejects < VISION_RESET_AFTER and dt > 0:
-                raw = (pos - p_prev) / dt
-                self.est_vel = self.est_vel + min(1.0, dt / VISION_VEL_TAU_S) * (raw - self.est_vel)
-            else:
-                self.est_vel = np.zeros(3)
+            dt = max(now - self._last_vision_s, VISION_MIN_DT_S)
+            self.est_pos = self.est_pos + VISION_POS_GAIN * innovation
+            self.est_vel = self.est_vel + (VISION_VEL_GAIN / dt) * innovation
         self._vision_rejects = 0
-        self._last_vision = (now, pos)
-        self.est_pos = pos
+        self._last_vision_s = now
         self.logic.vision_received(now)
+
+    def _propagate_estimate(self, accel: np.ndarray, h: float) -> None:
+        """Between vision samples the estimate runs on the IMU (the plant's true
+        acceleration), as PX4's EKF2 predicts with the IMU."""
+        if np.all(np.isfinite(self.est_pos)):
+            self.est_vel = self.est_vel + accel * h
+            self.est_pos = self.est_pos + self.est_vel * h
 
     def _on_param_request_list(self, msg: Any) -> None:
         if self._for_me(msg):
@@ -365,10 +374,20 @@ class MockPx4(asyncio.DatagramProtocol):
         while True:
             due = int(self.now / h)
             for _ in range(min(due - ticks, 50)):  # at most 0.1 s of catch-up per wake-up
+                if self.disturbance is not None:
+                    t = ticks * h
+                    self.vehicle.force_dist_n = self.disturbance.force_n.position(t)
+                    self.vehicle.torque_dist_n_m = self.disturbance.torque_n_m.position(t)
                 self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
+                vel_before = self.vehicle.vel
                 self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
+                self._propagate_estimate((self.vehicle.vel - vel_before) / h, h)
                 ticks += 1
             ticks = max(ticks, due - 50)
+            if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
+                self._next_due[-1] = self.now + 1.0 / self.internal_mocap_hz
+                noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
+                self._vision_sample(noisy)
             if self.link_up():
                 self._stream()
             await asyncio.sleep(0.002)
