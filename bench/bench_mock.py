@@ -22,7 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from mock_px4.endpoint import mavlink as M  # noqa: E402
+from mock_px4.endpoint import mavlink  # noqa: E402
 from tests.mavlink_gcs import Gcs, free_udp_port  # noqa: E402
 
 
@@ -55,10 +55,13 @@ async def run(seconds: float) -> dict[str, float]:
     try:
         await gcs.wait_for("HEARTBEAT", 10.0)
         await asyncio.sleep(1.0)
-        assert await gcs.command(9, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == M.MAV_RESULT_ACCEPTED
         assert (
-            await gcs.command(9, M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 6), 1.5)
-            == M.MAV_RESULT_ACCEPTED
+            await gcs.command(9, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            == mavlink.MAV_RESULT_ACCEPTED
+        )
+        assert (
+            await gcs.command(9, mavlink.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 6), 1.5)
+            == mavlink.MAV_RESULT_ACCEPTED
         )
         await asyncio.sleep(5.0)
         c0, t0 = cpu_seconds(proc.pid), time.monotonic()
