@@ -83,7 +83,10 @@ def build(args: argparse.Namespace) -> MockPx4:
     scenario = load_scenario(args.scenario)
     params = load_vehicle(args.vehicle) if args.vehicle else scenario.vehicle
     config = MockVehicleConfig(
-        physics_hz=args.physics_hz, attitude_hz=args.attitude_hz, attitude_law=args.attitude_law
+        physics_hz=args.physics_hz,
+        attitude_hz=args.attitude_hz,
+        attitude_law=args.attitude_law,
+        motor_time_constant_s=params.motor_time_constant_s,
     )
     vehicle = MockVehicle(params, attitude_law(scenario, args.attitude_law), config)
     vehicle.x[0, 0:3] = _start(args.start)
@@ -96,6 +99,7 @@ def build(args: argparse.Namespace) -> MockPx4:
         rng=np.random.default_rng(args.seed),
     )
     mock.disturbance = Disturbance.draw(scenario.spec.disturbances, 1, args.seed)
+    mock.faults = [f for f in scenario.spec.faults if f.drone == args.id]
     if not 0.0 <= args.internal_mocap_hz <= 1000.0:
         raise ValueError("argument --internal-mocap-hz: must be 0..1000")
     mock.internal_mocap_hz = args.internal_mocap_hz

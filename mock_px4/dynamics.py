@@ -34,6 +34,7 @@ class VehicleParams:
     gravity_m_s2: float = 9.8
     thrust_max_n: float = 20.0
     torque_max_n_m: tuple[float, float, float] = (0.5, 0.5, 0.1)
+    motor_time_constant_s: float = 0.0  # first-order motor lag; the mock applies it
 
     @property
     def inertia(self) -> Array:

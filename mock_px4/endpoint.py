@@ -37,6 +37,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from flightapp.config.schema import Fault
 from flightapp.sim.disturbance import Disturbance
 from mock_px4 import frames
 from mock_px4.autopilot import (
@@ -148,6 +149,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
         self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
         self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
+        self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
+        self._frozen_imu: tuple[np.ndarray, np.ndarray] | None = None
         self.internal_mocap_noise_m = 0.001
 
     # --- life cycle -----------------------------------------------------------------------
@@ -176,8 +179,16 @@ class MockPx4(asyncio.DatagramProtocol):
     def now(self) -> float:
         return self.clock() - self._t0
 
+    def fault_active(self, kind: str) -> Fault | None:
+        """The scheduled fault of ``kind`` in force now, if any."""
+        now = self.now
+        for fault in self.faults:
+            if fault.kind == kind and fault.start_s <= now < fault.start_s + fault.duration_s:
+                return fault
+        return None
+
     def link_up(self) -> bool:
-        return self.now >= self.link_down_until
+        return self.now >= self.link_down_until and self.fault_active("link_outage") is None
 
     # --- receiving --------------------------------------------------------------------
 
@@ -294,6 +305,12 @@ class MockPx4(asyncio.DatagramProtocol):
         self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
 
     def _vision_sample(self, pos: np.ndarray) -> None:
+        if self.fault_active("mocap_dropout") is not None:
+            self.counters["dropped_mocap_dropout"] += 1
+            return
+        self._fuse_vision(pos)
+
+    def _fuse_vision(self, pos: np.ndarray) -> None:
         """Correct the IMU-propagated estimate with one vision sample (a fixed-gain,
         EKF2-like second-order observer). A sample more than :data:`VISION_GATE_M` from the
         estimate is rejected and counted; after :data:`VISION_RESET_AFTER` rejections in a
@@ -379,6 +396,8 @@ class MockPx4(asyncio.DatagramProtocol):
                     self.vehicle.force_dist_n = self.disturbance.force_n.position(t)
                     self.vehicle.torque_dist_n_m = self.disturbance.torque_n_m.position(t)
                 self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
+                loss = self.fault_active("thrust_loss")
+                self.vehicle.thrust_scale = 1.0 - (loss.magnitude if loss is not None else 0.0)
                 vel_before = self.vehicle.vel
                 self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
                 self._propagate_estimate((self.vehicle.vel - vel_before) / h, h)
@@ -478,8 +497,16 @@ class MockPx4(asyncio.DatagramProtocol):
         )
 
     def _send_highres_imu(self) -> None:
-        accel = np.array([0.0, 0.0, -9.8]) + 0.05 * self.rng.standard_normal(3)
-        gyro = frames.flu_to_frd(self.vehicle.x[0, 9:12]) + 0.002 * self.rng.standard_normal(3)
+        noise = self.fault_active("imu_noise")
+        gain = noise.magnitude if noise is not None else 1.0
+        accel = np.array([0.0, 0.0, -9.8]) + 0.05 * gain * self.rng.standard_normal(3)
+        gyro = frames.flu_to_frd(self.vehicle.x[0, 9:12]) + 0.002 * gain * self.rng.standard_normal(
+            3
+        )
+        if self.fault_active("imu_freeze") is not None and self._frozen_imu is not None:
+            accel, gyro = self._frozen_imu
+        else:
+            self._frozen_imu = (accel, gyro)
         self.tx.highres_imu_send(
             int(self.now * 1e6),
             *map(float, accel),

@@ -8,3 +8,4 @@ drag_rot_n_m_s: 1.0e-3
 gravity_m_s2: 9.8
 thrust_max_n: 20.0
 torque_max_n_m: [0.5, 0.5, 0.1]
+motor_time_constant_s: 0.02  # first-order motor lag, applied by mock_px4

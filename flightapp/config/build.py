@@ -115,6 +115,7 @@ def load_vehicle(path: Path) -> VehicleParams:
         gravity_m_s2=v.gravity_m_s2,
         thrust_max_n=v.thrust_max_n,
         torque_max_n_m=(t[0], t[1], t[2]),
+        motor_time_constant_s=v.motor_time_constant_s,
     )
 
 
@@ -155,6 +156,11 @@ def load_scenario(path: Path) -> Scenario:
         if bad:
             raise ConfigError(
                 path, f"mass_changes[{k}].drones", f"drone {bad[0]} is not in the graph"
+            )
+    for k, fault in enumerate(spec.faults):
+        if fault.drone not in ids:
+            raise ConfigError(
+                path, f"faults[{k}].drone", f"drone {fault.drone} is not in the graph"
             )
     _check_masses(path, spec.mass_changes, vehicle.mass_kg)
     if spec.dt_s * 10 > spec.duration_s:

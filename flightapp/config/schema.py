@@ -64,6 +64,7 @@ class VehicleFile(StrictModel):
     gravity_m_s2: Positive = 9.8
     thrust_max_n: Positive
     torque_max_n_m: Vec3Positive
+    motor_time_constant_s: Annotated[float, Field(ge=0.0, le=0.5)] = 0.02
 
     @model_validator(mode="after")
     def _can_hover(self) -> VehicleFile:
@@ -168,6 +169,28 @@ class Metrics(StrictModel):
     settle_threshold_m: Positive = 0.1
 
 
+class Fault(StrictModel):
+    """A fault the mock autopilot injects for ``duration_s`` from ``start_s`` (mock time).
+
+    ``link_outage``: no MAVLink in or out. ``imu_freeze``: HIGHRES_IMU repeats its last
+    sample. ``imu_noise``: HIGHRES_IMU noise × ``magnitude``. ``mocap_dropout``: vision for
+    this drone is lost (incoming and internal). ``thrust_loss``: ``magnitude`` (0..1) of
+    the thrust is lost, as with a failing motor.
+    """
+
+    kind: Literal["link_outage", "imu_freeze", "imu_noise", "mocap_dropout", "thrust_loss"]
+    drone: Annotated[int, Field(ge=1)]
+    start_s: NonNegative
+    duration_s: Positive
+    magnitude: NonNegative = 1.0
+
+    @model_validator(mode="after")
+    def _magnitude(self) -> Fault:
+        if self.kind == "thrust_loss" and self.magnitude > 1.0:
+            raise ValueError("magnitude of a thrust_loss must be <= 1 (a fraction of thrust)")
+        return self
+
+
 class ScenarioFile(StrictModel):
     name: str
     graph: str
@@ -179,5 +202,6 @@ class ScenarioFile(StrictModel):
     initial: Initial = Initial()
     disturbances: Disturbances = Disturbances()
     mass_changes: list[MassChange] = Field(default_factory=list)
+    faults: list[Fault] = Field(default_factory=list)
     control: Control
     metrics: Metrics = Metrics()

@@ -194,8 +194,9 @@ def build_arg_parser(prog: str | None = None) -> argparse.ArgumentParser:
             action = argparse.BooleanOptionalAction
             parser.add_argument(flag, dest=f.name, action=action, default=f.default, help=text)
         else:
-            parser.add_argument(flag, dest=f.name, type=kind, nargs=nargs, default=f.default,
-                                help=text)
+            parser.add_argument(
+                flag, dest=f.name, type=kind, nargs=nargs, default=f.default, help=text
+            )
     return parser
 
 
@@ -273,8 +274,9 @@ def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator) -> n
     for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
         layer = nn.Linear(n_in, n_out)
         last = i == len(sizes) - 2
-        nn.init.orthogonal_(layer.weight, gain=out_gain if last else math.sqrt(2.0),
-                            generator=generator)
+        nn.init.orthogonal_(
+            layer.weight, gain=out_gain if last else math.sqrt(2.0), generator=generator
+        )
         nn.init.zeros_(layer.bias)
         layers.append(layer)
         if not last:
@@ -285,8 +287,13 @@ def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator) -> n
 class Actor(nn.Module):
     """Mean of the Gaussian policy: obs → hidden (tanh) → raw actions (linear)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64, 32),
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: Sequence[int] = (64, 64, 32),
+        generator: torch.Generator | None = None,
+    ) -> None:
         super().__init__()
         gen = generator if generator is not None else torch.Generator().manual_seed(0)
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -300,8 +307,12 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """State value V(s): obs → hidden (tanh) → scalar."""
 
-    def __init__(self, obs_dim: int, hidden_sizes: Sequence[int] = (64, 64, 32),
-                 generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden_sizes: Sequence[int] = (64, 64, 32),
+        generator: torch.Generator | None = None,
+    ) -> None:
         super().__init__()
         gen = generator if generator is not None else torch.Generator().manual_seed(0)
         self.net = _mlp([obs_dim, *hidden_sizes, 1], out_gain=1.0, generator=gen)
@@ -321,8 +332,9 @@ def gaussian_entropy(act_dim: int, std: float) -> float:
     return act_dim * (0.5 + 0.5 * math.log(2.0 * math.pi) + math.log(std))
 
 
-def act_deterministic(actor: Actor, normalizer: RunningMeanStd, obs: Array,
-                      obs_clip: float = 10.0) -> Array:
+def act_deterministic(
+    actor: Actor, normalizer: RunningMeanStd, obs: Array, obs_clip: float = 10.0
+) -> Array:
     """The policy mean for raw observations (K, obs_dim): what a deployed policy outputs."""
     with torch.no_grad():
         x = torch.as_tensor(normalizer.normalize(obs, obs_clip), dtype=torch.float32)
@@ -398,15 +410,17 @@ def _stage_generator(config: PPOConfig, stage: int) -> torch.Generator:
     return torch.Generator().manual_seed(config.seed * 1009 + 1 + stage)
 
 
-def new_state(env: BatchedEnv, config: PPOConfig,
-              actor_init_bias: Sequence[float] | None = None) -> TrainState:
+def new_state(
+    env: BatchedEnv, config: PPOConfig, actor_init_bias: Sequence[float] | None = None
+) -> TrainState:
     """Fresh networks and counters; stage 0 begun.
 
     ``actor_init_bias`` sets the output bias of the actor (its raw action at any input,
     since the output weights start near zero): a warm start from known-good gains.
     """
-    actor = Actor(env.obs_dim, env.act_dim, config.hidden_sizes,
-                  torch.Generator().manual_seed(config.seed))
+    actor = Actor(
+        env.obs_dim, env.act_dim, config.hidden_sizes, torch.Generator().manual_seed(config.seed)
+    )
     if actor_init_bias is not None:
         last = actor.net[-1]
         assert isinstance(last, nn.Linear)
@@ -478,8 +492,10 @@ def load_checkpoint(path: Path, env: BatchedEnv, config: PPOConfig) -> TrainStat
     if ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: checkpoint format {ckpt.get('format')!r} is not supported")
     if (ckpt["obs_dim"], ckpt["act_dim"]) != (env.obs_dim, env.act_dim):
-        raise ValueError(f"{path}: saved for obs/act dims {ckpt['obs_dim']}/{ckpt['act_dim']}, "
-                         f"env has {env.obs_dim}/{env.act_dim}")
+        raise ValueError(
+            f"{path}: saved for obs/act dims {ckpt['obs_dim']}/{ckpt['act_dim']}, "
+            f"env has {env.obs_dim}/{env.act_dim}"
+        )
     _warn_config_changes(path, ckpt["config"], config)
     state = new_state(env, config)
     state.actor.load_state_dict(ckpt["actor"])
@@ -497,8 +513,9 @@ def load_checkpoint(path: Path, env: BatchedEnv, config: PPOConfig) -> TrainStat
     return state
 
 
-def _restore_env(ckpt: Mapping[str, Any], env: BatchedEnv, config: PPOConfig,
-                 state: TrainState) -> None:
+def _restore_env(
+    ckpt: Mapping[str, Any], env: BatchedEnv, config: PPOConfig, state: TrainState
+) -> None:
     if ckpt["env_state"] is not None and isinstance(env, SupportsState):
         env.load_state_dict(ckpt["env_state"])
         state.obs = np.asarray(ckpt["obs"], dtype=np.float64)
@@ -551,8 +568,9 @@ def collect_rollout(env: BatchedEnv, state: TrainState, config: PPOConfig, std: 
         terminated[t], truncated[t] = result.terminated, result.truncated
         finished += _track_episodes(state, result.reward, done)
         state.obs = result.obs
-    return Rollout(obs_buf, act_buf, logp_buf, rewards, values, next_values, terminated,
-                   truncated, finished)
+    return Rollout(
+        obs_buf, act_buf, logp_buf, rewards, values, next_values, terminated, truncated, finished
+    )
 
 
 def _normalized(state: TrainState, obs: Array, config: PPOConfig) -> torch.Tensor:
@@ -567,8 +585,7 @@ def _track_episodes(state: TrainState, reward: Array, done: np.ndarray) -> list[
     return ended
 
 
-def _scaled_rewards(state: TrainState, reward: Array, done: np.ndarray,
-                    config: PPOConfig) -> Array:
+def _scaled_rewards(state: TrainState, reward: Array, done: np.ndarray, config: PPOConfig) -> Array:
     """Reward / running std of the discounted return (``normalize_rewards``), else as is."""
     if not config.normalize_rewards:
         return reward
@@ -584,8 +601,14 @@ def minibatches(rng: np.random.Generator, n: int, size: int) -> Iterator[torch.T
         yield torch.as_tensor(part)
 
 
-def ppo_update(state: TrainState, rollout: Rollout, advantages: Array, returns: Array,
-               config: PPOConfig, std: float) -> dict[str, float]:
+def ppo_update(
+    state: TrainState,
+    rollout: Rollout,
+    advantages: Array,
+    returns: Array,
+    config: PPOConfig,
+    std: float,
+) -> dict[str, float]:
     """``update_epochs`` epochs of clipped-surrogate PPO; the mean of each loss term."""
     obs = rollout.obs.reshape(-1, rollout.obs.shape[-1])
     actions = rollout.actions.reshape(-1, rollout.actions.shape[-1])
@@ -596,8 +619,9 @@ def ppo_update(state: TrainState, rollout: Rollout, advantages: Array, returns: 
     steps = 0
     for _epoch in range(config.update_epochs):
         for mb in minibatches(state.rng, obs.shape[0], config.minibatch_size):
-            terms = _minibatch_step(state, config, std, obs[mb], actions[mb], old_logp[mb],
-                                    adv[mb], ret[mb])
+            terms = _minibatch_step(
+                state, config, std, obs[mb], actions[mb], old_logp[mb], adv[mb], ret[mb]
+            )
             sums = {k: sums.get(k, 0.0) + v for k, v in terms.items()}
             steps += 1
         if config.target_kl is not None and terms["approx_kl"] > config.target_kl:
@@ -605,9 +629,16 @@ def ppo_update(state: TrainState, rollout: Rollout, advantages: Array, returns: 
     return {k: v / steps for k, v in sums.items()}
 
 
-def _minibatch_step(state: TrainState, config: PPOConfig, std: float, obs: torch.Tensor,
-                    actions: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor,
-                    ret: torch.Tensor) -> dict[str, float]:
+def _minibatch_step(
+    state: TrainState,
+    config: PPOConfig,
+    std: float,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    old_logp: torch.Tensor,
+    adv: torch.Tensor,
+    ret: torch.Tensor,
+) -> dict[str, float]:
     """One gradient step of actor and critic on one minibatch."""
     new_logp = gaussian_log_prob(actions, state.actor(obs), std)
     log_ratio = new_logp - old_logp
@@ -623,12 +654,18 @@ def _minibatch_step(state: TrainState, config: PPOConfig, std: float, obs: torch
     value_loss = 0.5 * ((state.critic(obs) - ret) ** 2).mean()
     _step(state.actor_opt, state.actor, policy_loss - config.entropy_coef * entropy, config)
     _step(state.critic_opt, state.critic, config.value_coef * value_loss, config)
-    return {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
-            "entropy": entropy, "approx_kl": approx_kl, "clip_fraction": clip_fraction}
+    return {
+        "policy_loss": policy_loss.item(),
+        "value_loss": value_loss.item(),
+        "entropy": entropy,
+        "approx_kl": approx_kl,
+        "clip_fraction": clip_fraction,
+    }
 
 
-def _step(opt: torch.optim.Optimizer, net: nn.Module, loss: torch.Tensor,
-          config: PPOConfig) -> None:
+def _step(
+    opt: torch.optim.Optimizer, net: nn.Module, loss: torch.Tensor, config: PPOConfig
+) -> None:
     opt.zero_grad()
     loss.backward()  # type: ignore[no-untyped-call]
     nn.utils.clip_grad_norm_(net.parameters(), config.max_grad_norm)
@@ -663,9 +700,15 @@ def run_iteration(env: BatchedEnv, state: TrainState, config: PPOConfig) -> dict
     std = exploration_std(config, state.stage_episodes)
     actor_lr, critic_lr = _set_learning_rates(state, config)
     rollout = collect_rollout(env, state, config, std)
-    advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.next_values,
-                                      rollout.terminated, rollout.truncated,
-                                      config.gamma, config.gae_lambda)
+    advantages, returns = compute_gae(
+        rollout.rewards,
+        rollout.values,
+        rollout.next_values,
+        rollout.terminated,
+        rollout.truncated,
+        config.gamma,
+        config.gae_lambda,
+    )
     losses = ppo_update(state, rollout, advantages, returns, config, std)
     n_done = len(rollout.finished_returns)
     state.iteration += 1
@@ -714,9 +757,14 @@ def train(
         torch.set_num_threads(threads)
 
 
-def _train_loop(env: BatchedEnv, config: PPOConfig, out: Path, resume_from: str | Path | None,
-                log: Callable[[Mapping[str, float]], None] | None,
-                actor_init_bias: Sequence[float] | None = None) -> TrainResult:
+def _train_loop(
+    env: BatchedEnv,
+    config: PPOConfig,
+    out: Path,
+    resume_from: str | Path | None,
+    log: Callable[[Mapping[str, float]], None] | None,
+    actor_init_bias: Sequence[float] | None = None,
+) -> TrainResult:
     torch.manual_seed(config.seed)
     _check_buffer(env, config)
     if resume_from is not None:
@@ -737,16 +785,25 @@ def _train_loop(env: BatchedEnv, config: PPOConfig, out: Path, resume_from: str 
         if log is not None:
             log(row)
     bar.close()
-    return TrainResult(state.actor, state.critic, state.normalizer, state.history, ckpt_path,
-                       csv_path, _finished(state, config))
+    return TrainResult(
+        state.actor,
+        state.critic,
+        state.normalizer,
+        state.history,
+        ckpt_path,
+        csv_path,
+        _finished(state, config),
+    )
 
 
 def _check_buffer(env: BatchedEnv, config: PPOConfig) -> None:
     buffer = env.num_envs * config.rollout_steps
     if buffer < config.min_buffer_steps:
-        raise ValueError(f"PPOConfig.rollout_steps: buffer {env.num_envs} envs x "
-                         f"{config.rollout_steps} = {buffer} < min_buffer_steps "
-                         f"{config.min_buffer_steps}")
+        raise ValueError(
+            f"PPOConfig.rollout_steps: buffer {env.num_envs} envs x "
+            f"{config.rollout_steps} = {buffer} < min_buffer_steps "
+            f"{config.min_buffer_steps}"
+        )
 
 
 def _finished(state: TrainState, config: PPOConfig) -> bool:
@@ -780,20 +837,25 @@ def _append_csv(path: Path, row: Mapping[str, float]) -> None:
 def read_progress(path: str | Path) -> list[dict[str, float]]:
     """The rows of a ``progress.csv`` as floats (NaN where a value is missing)."""
     with Path(path).open(newline="") as fh:
-        return [{k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
-                for row in csv.DictReader(fh)]
+        return [
+            {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
+            for row in csv.DictReader(fh)
+        ]
 
 
 def _bar_text(row: Mapping[str, float], config: PPOConfig) -> str:
-    return (f"stage {int(row['stage']) + 1}/{config.stages} return "
-            f"{row['episodic_return']:9.2f} std {row['std']:.2f}")
+    return (
+        f"stage {int(row['stage']) + 1}/{config.stages} return "
+        f"{row['episodic_return']:9.2f} std {row['std']:.2f}"
+    )
 
 
 class ProgressBar:
     """A one-line bar on a terminal stream; silent when disabled or not a TTY."""
 
-    def __init__(self, total: int, enabled: bool = True, stream: Any = None,
-                 width: int = 30) -> None:
+    def __init__(
+        self, total: int, enabled: bool = True, stream: Any = None, width: int = 30
+    ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.total, self.width = max(1, total), width
         isatty = getattr(self.stream, "isatty", None)

@@ -98,8 +98,9 @@ class ToyGainEnv:
         p = self.params
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.num_envs, 1):
-            raise ValueError(f"ToyGainEnv.step: action shaped {a.shape}, expected "
-                             f"({self.num_envs}, 1)")
+            raise ValueError(
+                f"ToyGainEnv.step: action shaped {a.shape}, expected ({self.num_envs}, 1)"
+            )
         k = gain_from_action(a[:, 0], p.gain_eps)
         x_ss = p.disturbance / k
         x_new = x_ss + (self._x - x_ss) * np.exp(-k * p.dt_s)
