@@ -304,6 +304,13 @@ class MockPx4(asyncio.DatagramProtocol):
         velocity is a low-passed difference over at least :data:`VISION_MIN_DT_S`."""
         self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
 
+    def _on_odometry(self, msg: Any) -> None:
+        """ODOMETRY from a mocap bridge: position in a local NED or FRD world frame."""
+        if msg.frame_id not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
+            self.counters["rejected_odometry_frame"] += 1
+            return
+        self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
+
     def _vision_sample(self, pos: np.ndarray) -> None:
         if self.fault_active("mocap_dropout") is not None:
             self.counters["dropped_mocap_dropout"] += 1

@@ -294,3 +294,50 @@ def test_fuzz_never_stops_the_mock() -> None:
             assert await gcs.command(sid, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
 
     asyncio.run(asyncio.wait_for(run(), 90.0))
+
+
+def test_odometry_is_accepted_as_vision() -> None:
+    async def run() -> None:
+        async with mock_and_gcs(vision=False) as (mock, gcs):
+            nan_cov = [float("nan")] + [0.0] * 20
+            for _ in range(10):
+                gcs.mav.odometry_send(
+                    0,
+                    M.MAV_FRAME_LOCAL_FRD,
+                    M.MAV_FRAME_BODY_FRD,
+                    0.0,
+                    0.0,
+                    0.0,
+                    [1.0, 0.0, 0.0, 0.0],
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    nan_cov,
+                    nan_cov,
+                )
+                await asyncio.sleep(0.02)
+            assert mock.logic.position_valid(mock.now)
+            gcs.mav.odometry_send(
+                0,
+                M.MAV_FRAME_BODY_FRD,
+                M.MAV_FRAME_BODY_FRD,
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                nan_cov,
+                nan_cov,
+            )
+            await asyncio.sleep(0.1)
+            assert mock.counters["rejected_odometry_frame"] == 1
+
+    asyncio.run(asyncio.wait_for(run(), 20.0))
