@@ -297,46 +297,34 @@ def test_fuzz_never_stops_the_mock() -> None:
 
 
 def test_odometry_is_accepted_as_vision() -> None:
+    nan_cov = [float("nan")] + [0.0] * 20
+
+    def odometry(gcs: Gcs, frame: int) -> None:
+        gcs.mav.odometry_send(
+            0,
+            frame,
+            M.MAV_FRAME_BODY_FRD,
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            nan_cov,
+            nan_cov,
+        )
+
     async def run() -> None:
         async with mock_and_gcs(vision=False) as (mock, gcs):
-            nan_cov = [float("nan")] + [0.0] * 20
             for _ in range(10):
-                gcs.mav.odometry_send(
-                    0,
-                    M.MAV_FRAME_LOCAL_FRD,
-                    M.MAV_FRAME_BODY_FRD,
-                    0.0,
-                    0.0,
-                    0.0,
-                    [1.0, 0.0, 0.0, 0.0],
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    nan_cov,
-                    nan_cov,
-                )
+                odometry(gcs, M.MAV_FRAME_LOCAL_FRD)
                 await asyncio.sleep(0.02)
             assert mock.logic.position_valid(mock.now)
-            gcs.mav.odometry_send(
-                0,
-                M.MAV_FRAME_BODY_FRD,
-                M.MAV_FRAME_BODY_FRD,
-                0.0,
-                0.0,
-                0.0,
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                nan_cov,
-                nan_cov,
-            )
+            odometry(gcs, M.MAV_FRAME_BODY_FRD)  # not a world frame: rejected and counted
             await asyncio.sleep(0.1)
             assert mock.counters["rejected_odometry_frame"] == 1
 
