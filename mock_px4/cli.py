@@ -23,6 +23,7 @@ import numpy as np
 
 from flightapp.config import ConfigError, load_scenario, load_vehicle
 from flightapp.sim.disturbance import Disturbance
+from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.endpoint import MockPx4, sitl_ports
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 
@@ -100,6 +101,20 @@ def build(args: argparse.Namespace) -> MockPx4:
     )
     mock.disturbance = Disturbance.draw(scenario.spec.disturbances, 1, args.seed)
     mock.faults = [f for f in scenario.spec.faults if f.drone == args.id]
+    spec = scenario.spec
+    if spec.fans:
+        mock.fans = FanField(
+            tuple(
+                Fan(f.position_m, f.direction, f.force_n, f.width_m, f.reach_m) for f in spec.fans
+            ),
+            turbulence=spec.fan_turbulence,
+            seed=args.seed,
+        )
+    mock.suspended = [
+        SuspendedMass(w.mass_kg, w.start_s, w.stiffness_hz, w.damping, params.gravity_m_s2)
+        for w in spec.suspended_masses
+        if w.drone == args.id
+    ]
     if not 0.0 <= args.internal_mocap_hz <= 1000.0:
         raise ValueError("argument --internal-mocap-hz: must be 0..1000")
     mock.internal_mocap_hz = args.internal_mocap_hz

@@ -47,6 +47,7 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
+from mock_px4.disturbances import FanField, SuspendedMass
 from mock_px4.vehicle import MockVehicle
 
 log = logging.getLogger(__name__)
@@ -150,6 +151,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
         self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
         self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
+        self.fans: FanField | None = None
+        self.suspended: list[SuspendedMass] = []
         self._frozen_imu: tuple[np.ndarray, np.ndarray] | None = None
         self.internal_mocap_noise_m = 0.001
 
@@ -398,10 +401,7 @@ class MockPx4(asyncio.DatagramProtocol):
         while True:
             due = int(self.now / h)
             for _ in range(min(due - ticks, 50)):  # at most 0.1 s of catch-up per wake-up
-                if self.disturbance is not None:
-                    t = ticks * h
-                    self.vehicle.force_dist_n = self.disturbance.force_n.position(t)
-                    self.vehicle.torque_dist_n_m = self.disturbance.torque_n_m.position(t)
+                self._apply_disturbances(ticks * h)
                 self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
                 loss = self.fault_active("thrust_loss")
                 self.vehicle.thrust_scale = 1.0 - (loss.magnitude if loss is not None else 0.0)
@@ -417,6 +417,18 @@ class MockPx4(asyncio.DatagramProtocol):
             if self.link_up():
                 self._stream()
             await asyncio.sleep(0.002)
+
+    def _apply_disturbances(self, t: float) -> None:
+        """Sum the force terms acting on the vehicle at mock time ``t``."""
+        force = np.zeros(3)
+        if self.disturbance is not None:
+            force += self.disturbance.force_n.position(t)[0]
+            self.vehicle.torque_dist_n_m = self.disturbance.torque_n_m.position(t)
+        if self.fans is not None:
+            force += self.fans.force(self.vehicle.pos, t)
+        for weight in self.suspended:
+            force += weight.force(t)
+        self.vehicle.force_dist_n = force.reshape(1, 3)
 
     def _stream(self) -> None:
         now = self.now

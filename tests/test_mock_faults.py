@@ -121,3 +121,30 @@ def test_faults_load_from_the_scenario_and_are_validated(tmp_path: Path) -> None
             load_scenario(_scenario_with(tmp_path, [bad]))
         assert err.value.key.startswith(key), (err.value.key, key)
     assert np.isfinite(scenario.vehicle.motor_time_constant_s)
+
+
+def test_fans_and_weights_load_from_the_scenario_and_are_validated(tmp_path: Path) -> None:
+    data = yaml.safe_load((ROOT / "deploy/scenarios/p1.yaml").read_text(encoding="utf-8"))
+    data["graph"] = str(ROOT / "deploy/graphs/p1.yaml")
+    data["vehicle"] = str(ROOT / "deploy/vehicles/exp_0p722kg.yaml")
+    data["fans"] = [{"position_m": [0, -2, 1.5], "direction": [0, 1], "force_n": 0.8}]
+    data["suspended_masses"] = [{"drone": 1, "mass_kg": 0.1, "start_s": 10.0}]
+    path = tmp_path / "lab.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    spec = load_scenario(path).spec
+    assert spec.fans[0].force_n == 0.8 and spec.suspended_masses[0].drone == 1
+    for key, bad in (
+        ("fans[0]", {"fans": [{"position_m": [0, 0, 1], "direction": [0, 0], "force_n": 1.0}]}),
+        (
+            "suspended_masses[0].drone",
+            {"suspended_masses": [{"drone": 9, "mass_kg": 0.1, "start_s": 1.0}]},
+        ),
+        (
+            "suspended_masses[0].mass_kg",
+            {"suspended_masses": [{"drone": 1, "mass_kg": -1, "start_s": 1.0}]},
+        ),
+    ):
+        path.write_text(yaml.safe_dump({**data, **bad}), encoding="utf-8")
+        with pytest.raises(ConfigError) as err:
+            load_scenario(path)
+        assert err.value.key.startswith(key), (err.value.key, key)

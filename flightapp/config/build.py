@@ -157,6 +157,11 @@ def load_scenario(path: Path) -> Scenario:
             raise ConfigError(
                 path, f"mass_changes[{k}].drones", f"drone {bad[0]} is not in the graph"
             )
+    for k, weight in enumerate(spec.suspended_masses):
+        if weight.drone not in ids:
+            raise ConfigError(
+                path, f"suspended_masses[{k}].drone", f"drone {weight.drone} is not in the graph"
+            )
     for k, fault in enumerate(spec.faults):
         if fault.drone not in ids:
             raise ConfigError(

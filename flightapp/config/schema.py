@@ -191,6 +191,32 @@ class Fault(StrictModel):
         return self
 
 
+class FanSpec(StrictModel):
+    """A lab fan for the mock autopilot (see ``mock_px4.disturbances.FanField``)."""
+
+    position_m: tuple[float, float, float]
+    direction: tuple[float, float]
+    force_n: NonNegative
+    width_m: Positive = 0.5
+    reach_m: Positive = 3.0
+
+    @model_validator(mode="after")
+    def _direction(self) -> FanSpec:
+        if self.direction[0] == 0.0 and self.direction[1] == 0.0:
+            raise ValueError("direction must not be (0, 0)")
+        return self
+
+
+class SuspendedMassSpec(StrictModel):
+    """A weight on an elastic rope released under ``drone`` at ``start_s`` (mock only)."""
+
+    drone: Annotated[int, Field(ge=1)]
+    mass_kg: Positive
+    start_s: NonNegative
+    stiffness_hz: Positive = 2.0
+    damping: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+
+
 class ScenarioFile(StrictModel):
     name: str
     graph: str
@@ -203,5 +229,8 @@ class ScenarioFile(StrictModel):
     disturbances: Disturbances = Disturbances()
     mass_changes: list[MassChange] = Field(default_factory=list)
     faults: list[Fault] = Field(default_factory=list)
+    fans: list[FanSpec] = Field(default_factory=list)
+    fan_turbulence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.2
+    suspended_masses: list[SuspendedMassSpec] = Field(default_factory=list)
     control: Control
     metrics: Metrics = Metrics()
