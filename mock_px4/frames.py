@@ -10,6 +10,8 @@ Convert only at the MAVLink boundary, with these functions; every one is round-t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -67,9 +69,33 @@ def matrix_to_euler(r: Array) -> Array:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def _matrix_to_quat_one(r: Array) -> Array:
+    """Shepperd's method for one matrix in plain floats (the telemetry hot path)."""
+    m = r.tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
+    cand = [1.0 + tr, 1.0 + 2 * m[0][0] - tr, 1.0 + 2 * m[1][1] - tr, 1.0 + 2 * m[2][2] - tr]
+    k = max(range(4), key=cand.__getitem__)
+    s = math.sqrt(max(cand[k], 1e-300))
+    a, b = 0.5 * s, 0.5 / s
+    if k == 0:
+        q = [a, (m[2][1] - m[1][2]) * b, (m[0][2] - m[2][0]) * b, (m[1][0] - m[0][1]) * b]
+    elif k == 1:
+        q = [(m[2][1] - m[1][2]) * b, a, (m[0][1] + m[1][0]) * b, (m[0][2] + m[2][0]) * b]
+    elif k == 2:
+        q = [(m[0][2] - m[2][0]) * b, (m[0][1] + m[1][0]) * b, a, (m[1][2] + m[2][1]) * b]
+    else:
+        q = [(m[1][0] - m[0][1]) * b, (m[0][2] + m[2][0]) * b, (m[1][2] + m[2][1]) * b, a]
+    out = np.array(q)
+    out *= -1.0 if out[0] < 0.0 else 1.0
+    norm_q: Array = out / math.sqrt(float(out @ out))
+    return norm_q
+
+
 def matrix_to_quat_wxyz(r: Array) -> Array:
     """Unit quaternions ``[w, x, y, z]`` (…, 4) with ``w >= 0`` of rotation matrices."""
     r = np.asarray(r, dtype=np.float64)
+    if r.shape == (3, 3):
+        return _matrix_to_quat_one(r)
     tr = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
     q = np.empty((*r.shape[:-2], 4))
     # Shepperd's method, vectorised: pick the largest of w, x, y, z for stability.

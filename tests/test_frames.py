@@ -66,3 +66,20 @@ def test_thrust_axis_agrees_across_frames() -> None:
     np.testing.assert_allclose(
         thrust_axis_ned, frames.enu_to_ned(thrust_direction(rho_d)), atol=1e-12
     )
+
+
+def test_single_matrix_fast_path_matches_the_batched_one() -> None:
+    rho = RNG.uniform([-3.1, -1.5, -3.1], [3.1, 1.5, 3.1], (300, 3))
+    r = frames.euler_to_matrix(rho)
+    batched = frames.matrix_to_quat_wxyz(r)
+    for k in range(r.shape[0]):
+        np.testing.assert_allclose(frames.matrix_to_quat_wxyz(r[k]), batched[k], atol=1e-12)
+    # The four Shepperd branches: rotations of π about x, y and z, and the identity.
+    for rot in (
+        np.diag([1.0, -1.0, -1.0]),
+        np.diag([-1.0, 1.0, -1.0]),
+        np.diag([-1.0, -1.0, 1.0]),
+        np.eye(3),
+    ):
+        q = frames.matrix_to_quat_wxyz(rot)
+        np.testing.assert_allclose(frames.quat_wxyz_to_matrix(q), rot, atol=1e-12)
