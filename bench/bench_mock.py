@@ -23,7 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from mock_px4.endpoint import mavlink  # noqa: E402
-from tests.mavlink_gcs import Gcs, free_udp_port  # noqa: E402
+from tests.mavlink_gcs import Gcs  # noqa: E402
+from tests.support import free_udp_port  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:

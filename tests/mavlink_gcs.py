@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import os
-import socket
 import time
 from collections import defaultdict
 from typing import Any
@@ -14,12 +13,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mock_px4 import frames
 from mock_px4.endpoint import MockPx4
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class _Wire:

@@ -14,6 +14,8 @@ from typing import Any
 import pytest
 import yaml
 
+from tests import support
+
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 S1 = DEPLOY / "scenarios" / "s1.yaml"
@@ -34,17 +36,7 @@ def run_cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
 
 def assert_usage_error(proc: subprocess.CompletedProcess[str], *words: str) -> str:
     """Exit 2, nothing on stdout, one line ``flightapp-sim: error: …`` on stderr."""
-    assert "Traceback" not in proc.stderr, proc.stderr
-    assert proc.returncode == 2, (proc.returncode, proc.stderr)
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, proc.stderr
-    line = lines[0]
-    assert line.startswith("flightapp-sim: error: ")
-    assert line.removeprefix("flightapp-sim: error: ").strip()
-    assert proc.stdout == ""
-    for word in words:
-        assert word in line, line
-    return line
+    return support.assert_usage_error(proc, "flightapp-sim", *words)
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import numpy as np
 from flightapp.config import Scenario, load_scenario
 from flightapp.sim import controllers
 from flightapp.sim.runner import simulate
+from tests.support import assert_usage_error
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,6 +72,4 @@ def test_cli_names_a_missing_policy(tmp_path: Path) -> None:
         timeout=120,
         cwd=ROOT,
     )
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "needs a trained position policy" in lines[0]
+    assert_usage_error(proc, "flightapp-sim", "needs a trained position policy")

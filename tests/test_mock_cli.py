@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.mavlink_gcs import Gcs, free_udp_port
+from tests.mavlink_gcs import Gcs
+from tests.support import assert_usage_error, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,9 +74,7 @@ def test_bad_input_is_one_line_and_exit_2(args: list[str]) -> None:
         text=True,
         timeout=60,
     )
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mock-px4: error:"), proc.stderr
+    assert_usage_error(proc, "mock-px4")
 
 
 def test_port_in_use_is_a_clear_error() -> None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -16,7 +15,8 @@ import pytest
 from flightapp.config import load_scenario
 from mock_px4.endpoint import MockPx4, mavlink
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
-from tests.mavlink_gcs import Gcs, feed_vision, free_udp_port
+from tests.mavlink_gcs import Gcs, feed_vision
+from tests.support import free_udp_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 M = mavlink
@@ -46,11 +46,7 @@ async def mock_and_gcs(
         gcs.close()
 
 
-async def _until(pred, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        await asyncio.sleep(0.05)
+_until = wait_until
 
 
 async def _take_off(mock: MockPx4, gcs: Gcs, alt: float = 1.5) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -31,22 +30,9 @@ from flightapp.control.pid import PositionPid, PositionPidGains  # noqa: E402
 from mock_px4 import frames  # noqa: E402
 from mock_px4.endpoint import MockPx4  # noqa: E402
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noqa: E402
+from tests.support import free_udp_port, wait_until  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-async def wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.05)
 
 
 @contextlib.asynccontextmanager

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from flightapp.control.policy import GainPolicy
+from tests.support import assert_usage_error
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -67,15 +68,12 @@ def test_short_training_run_exports_a_loadable_policy(tmp_path: Path) -> None:
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], tmp_path: Path) -> None:
     proc = _train(*args, "--out", str(tmp_path / "r"), "--export", str(tmp_path / "p"))
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("flightapp-train: error:"), proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert_usage_error(proc, "flightapp-train")
 
 
 def test_resume_without_checkpoint_is_refused(tmp_path: Path) -> None:
     proc = _train("--loop", "position", "--resume", "--out", str(tmp_path / "none"))
-    assert proc.returncode == 2 and "no checkpoint" in proc.stderr
+    assert_usage_error(proc, "flightapp-train", "no checkpoint")
 
 
 def test_cmaes_smoke(tmp_path: Path) -> None:
