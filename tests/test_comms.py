@@ -1,0 +1,265 @@
+"""comms/: key expressions, payload codec, the neighbour table and the thread bridge."""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+import threading
+
+import numpy as np
+import pytest
+
+from comms import keys, payloads
+from comms.bridge import ThreadBridge
+from comms.payloads import (
+    Command,
+    CommandCode,
+    MocapPose,
+    NeighbourState,
+    PayloadError,
+    Status,
+)
+from comms.table import LinkLimits, NeighbourTable
+
+
+def state(x: float = 1.0, status: Status = Status.FLYING) -> NeighbourState:
+    return NeighbourState(
+        np.array([x, 2.0, 3.0]),
+        np.array([0.1, 0.2, 0.3]),
+        np.array([-1.0, 0.5, 0.0]),
+        np.array([0.01, -0.02, 0.03]),
+        status,
+        12.5,
+    )
+
+
+# --- keys ---------------------------------------------------------------------------
+
+
+def test_keys_layout_and_parsing() -> None:
+    assert keys.state_key("lab", 3) == "swarm/lab/drone/3/state"
+    assert keys.mocap_key("lab", 3) == "swarm/lab/drone/3/mocap"
+    assert keys.command_key("lab", 3) == "swarm/lab/drone/3/command"
+    assert keys.broadcast_command_key("lab") == "swarm/lab/command"
+    assert keys.alive_key("lab", 3) == "swarm/lab/drone/3/alive"
+    assert keys.drone_of("swarm/lab/drone/42/state") == 42
+    assert keys.drone_of("swarm/lab/command") is None
+    assert keys.drone_of("other/lab/drone/4/state") is None
+
+
+@pytest.mark.parametrize("swarm", ["", "Lab", "a/b", "a*", "-x", "x" * 33])
+def test_bad_swarm_names(swarm: str) -> None:
+    with pytest.raises(keys.KeyExprError, match="swarm name"):
+        keys.state_key(swarm, 1)
+
+
+@pytest.mark.parametrize("drone", [0, -1, 65536, True, 1.5])
+def test_bad_drone_ids(drone: object) -> None:
+    with pytest.raises(keys.KeyExprError, match="drone id"):
+        keys.state_key("lab", drone)  # type: ignore[arg-type]
+
+
+# --- payloads -----------------------------------------------------------------------
+
+
+def test_state_round_trip_is_float32_exact() -> None:
+    data = payloads.encode(state(), sender=2, seq=7, t_send_s=1234.5)
+    assert len(data) == 75
+    header, body = payloads.decode(data)
+    assert (header.kind, header.sender, header.seq, header.t_send_s) == (
+        payloads.Kind.STATE,
+        2,
+        7,
+        1234.5,
+    )
+    assert isinstance(body, NeighbourState)
+    np.testing.assert_allclose(body.eta_m, [1.0, 2.0, 3.0], rtol=1e-7)
+    np.testing.assert_allclose(body.z3, [0.01, -0.02, 0.03], rtol=1e-6)
+    assert body.status is Status.FLYING and body.t_state_s == 12.5
+
+
+def test_mocap_and_command_round_trip() -> None:
+    pose = MocapPose(3, 99.25, np.array([0.5, -1.0, 1.5]), np.array([0.0, 0.0, 0.0, 1.0]))
+    header, body = payloads.decode(payloads.encode(pose, 0, 1, 99.3))
+    assert header.kind is payloads.Kind.MOCAP and isinstance(body, MocapPose)
+    assert body.body == 3 and body.t_capture_s == 99.25
+    np.testing.assert_allclose(body.position_m, [0.5, -1.0, 1.5])
+    header, cmd = payloads.decode(payloads.encode(Command(CommandCode.LAND, 0), 9, 0, 1.0))
+    assert cmd == Command(CommandCode.LAND, 0) and header.sender == 9
+
+
+def _corrupt(data: bytes, offset: int, fmt: str, value: object) -> bytes:
+    buf = bytearray(data)
+    struct.pack_into(fmt, buf, offset, value)
+    return bytes(buf)
+
+
+GOOD = payloads.encode(state(), 2, 1, 10.0)
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"", "short"),
+        (GOOD[:10], "short"),
+        (_corrupt(GOOD, 0, "<H", 0x1234), "magic"),
+        (_corrupt(GOOD, 2, "<B", 2), "version"),
+        (_corrupt(GOOD, 3, "<B", 77), "kind"),
+        (GOOD + b"\0", "length"),
+        (GOOD[:-1], "length"),
+        (_corrupt(GOOD, 10, "<d", float("nan")), "nonfinite"),
+        (_corrupt(GOOD, 18, "<f", float("inf")), "nonfinite"),
+        (_corrupt(GOOD, 66, "<B", 9), "status"),
+        (_corrupt(GOOD, 67, "<d", float("nan")), "nonfinite"),
+    ],
+)
+def test_decode_rejects_with_a_reason(data: bytes, reason: str) -> None:
+    with pytest.raises(PayloadError) as info:
+        payloads.decode(data)
+    assert info.value.reason == reason
+
+
+def test_decode_rejects_bad_quaternion_and_command() -> None:
+    pose = MocapPose(1, 1.0, np.zeros(3), np.array([0.5, 0.0, 0.0, 0.0]))
+    with pytest.raises(PayloadError, match="quaternion"):
+        payloads.decode(payloads.encode(pose, 0, 0, 1.0))
+    bad_cmd = _corrupt(payloads.encode(Command(CommandCode.HOLD, 0), 0, 0, 1.0), 18, "<B", 200)
+    with pytest.raises(PayloadError, match="command"):
+        payloads.decode(bad_cmd)
+
+
+def test_decode_raises_only_payload_errors_on_random_bytes() -> None:
+    rng = np.random.default_rng(5)
+    reasons: set[str] = set()
+    for _ in range(2000):
+        data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 90)), dtype=np.uint8))
+        if rng.random() < 0.5 and len(data) >= 4:  # keep a plausible header more often
+            data = GOOD[:4] + data[4:]
+        try:
+            payloads.decode(data)
+        except PayloadError as exc:  # anything else fails the test
+            reasons.add(exc.reason)
+    assert {"short", "magic", "kind", "length"} <= reasons
+
+
+def test_encode_refuses_unrepresentable_values() -> None:
+    with pytest.raises(PayloadError, match="encode"):
+        payloads.encode(state(x=1e40), 2, 0, 1.0)
+
+
+# --- table --------------------------------------------------------------------------
+
+
+def table(**limits: float) -> NeighbourTable:
+    # Drone 1 of a 4-drone graph listens to 2 and 3; 4 is in the graph but not a neighbour.
+    return NeighbourTable(1, frozenset({1, 2, 3, 4}), frozenset({2, 3}), LinkLimits(**limits))
+
+
+def msg(sender: int, seq: int, t_send: float) -> bytes:
+    return payloads.encode(state(), sender, seq, t_send)
+
+
+def test_table_accepts_and_ages() -> None:
+    t = table(stale_after_s=0.2)
+    assert t.offer(msg(2, 0, 100.0), 2, 100.001)
+    assert t.offer(msg(3, 0, 100.0), 3, 100.001)
+    assert sorted(t.fresh(100.1)) == [2, 3] and t.stale(100.1) == []
+    assert t.entries[2].age_s(100.05) == pytest.approx(0.05)
+    assert t.stale(100.25) == [2, 3]
+    assert t.counters["accepted"] == 2
+
+
+@pytest.mark.parametrize(
+    ("data", "key_drone", "reason"),
+    [
+        (b"garbage", 2, "short"),
+        (payloads.encode(Command(CommandCode.LAND, 0), 2, 0, 100.0), 2, "kind"),
+        (msg(9, 0, 100.0), 2, "unknown_sender"),
+        (msg(4, 0, 100.0), 4, "not_neighbour"),
+        (msg(1, 0, 100.0), 2, "not_neighbour"),  # its own id echoed back
+        (msg(3, 0, 100.0), 2, "key_mismatch"),
+        (msg(2, 0, 100.5), 2, "future"),
+    ],
+)
+def test_table_rejections_are_counted_and_harmless(
+    data: bytes, key_drone: int, reason: str
+) -> None:
+    t = table(future_tolerance_s=0.05)
+    assert not t.offer(data, key_drone, 100.0)
+    assert t.counters[f"rejected_{reason}"] == 1
+    assert t.entries == {}
+
+
+def test_replays_are_rejected_but_a_restart_is_accepted() -> None:
+    t = table()
+    assert t.offer(msg(2, 5, 100.0), 2, 100.0)
+    assert not t.offer(msg(2, 5, 100.0), 2, 100.01)  # duplicate
+    assert not t.offer(msg(2, 3, 99.9), 2, 100.01)  # old message replayed
+    assert t.counters["rejected_replay"] == 2
+    assert t.entries[2].header.seq == 5
+    assert t.offer(msg(2, 0, 101.0), 2, 101.0)  # process restarted: seq 0, newer time
+    assert t.counters["sequence_restart"] == 1
+
+
+def test_sequence_numbers_wrap() -> None:
+    t = table()
+    assert t.offer(msg(2, 0xFFFFFFFF, 100.0), 2, 100.0)
+    assert t.offer(msg(2, 0, 100.01), 2, 100.01)
+    assert t.entries[2].header.seq == 0
+
+
+def test_table_rejects_neighbours_outside_the_graph() -> None:
+    with pytest.raises(ValueError, match="not in the graph"):
+        NeighbourTable(1, frozenset({1, 2}), frozenset({2, 5}))
+    with pytest.raises(ValueError, match="stale_after_s"):
+        LinkLimits(stale_after_s=0.0)
+
+
+# --- bridge -------------------------------------------------------------------------
+
+
+def test_bridge_delivers_in_order_from_another_thread() -> None:
+    async def main() -> tuple[list[bytes], ThreadBridge]:
+        got: list[bytes] = []
+        bridge = ThreadBridge(
+            asyncio.get_running_loop(), lambda d, k, t: got.append(d), float, maxlen=1000
+        )
+        done = threading.Event()
+
+        def producer() -> None:
+            for i in range(500):
+                bridge.push((i.to_bytes(2, "little"), "k", 0.0))
+            done.set()
+
+        threading.Thread(target=producer).start()
+        while not done.is_set() or len(got) < 500:
+            await asyncio.sleep(0.001)
+        return got, bridge
+
+    got, bridge = asyncio.run(asyncio.wait_for(main(), 10))
+    assert [int.from_bytes(d, "little") for d in got] == list(range(500))
+    assert bridge.counters["overflow"] == 0
+
+
+def test_bridge_bounds_its_queue_when_the_loop_stalls() -> None:
+    async def main() -> tuple[list[bytes], ThreadBridge]:
+        got: list[bytes] = []
+        bridge = ThreadBridge(
+            asyncio.get_running_loop(), lambda d, k, t: got.append(d), float, maxlen=10
+        )
+        for i in range(25):  # the loop cannot drain while this runs
+            bridge.push((bytes([i]), "k", 0.0))
+        await asyncio.sleep(0.01)
+        return got, bridge
+
+    got, bridge = asyncio.run(main())
+    assert bridge.counters["overflow"] == 15
+    assert got == [bytes([i]) for i in range(15, 25)]  # the newest ten survive
+
+
+def test_bridge_counts_samples_after_the_loop_closed() -> None:
+    loop = asyncio.new_event_loop()
+    bridge = ThreadBridge(loop, lambda d, k, t: None, float)
+    loop.close()
+    bridge.push((b"x", "k", 0.0))
+    assert bridge.counters["loop_closed"] == 1
