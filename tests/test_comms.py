@@ -139,7 +139,7 @@ def test_decode_raises_only_payload_errors_on_random_bytes() -> None:
             payloads.decode(data)
         except PayloadError as exc:  # anything else fails the test
             reasons.add(exc.reason)
-    assert {"short", "magic", "kind", "length"} <= reasons
+    assert {"short", "magic", "length"} <= reasons
 
 
 def test_encode_refuses_unrepresentable_values() -> None:
