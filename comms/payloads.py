@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+MOCAP_SENDER = 0  # the sender id of a motion-capture system (drones are 1..65535)
 MAGIC = 0x5346
 VERSION = 1
 # magic, version, kind, sender, seq, t_send_s

@@ -83,6 +83,7 @@ DEFAULT_PARAMS: dict[str, float] = {
     "COM_POS_FS_DELAY": 1.0,  # s without a position estimate before the failsafe
     "EKF2_EV_CTRL": 15.0,  # vision fusion bitmask (horizontal, vertical, velocity, yaw)
     "EKF2_EV_DELAY": 0.0,  # ms vision delay
+    "SYS_FAILURE_EN": 0.0,  # 1 enables MAV_CMD_INJECT_FAILURE (PX4: off by default)
 }
 PARAM_RANGES: dict[str, tuple[float, float]] = {
     "COM_OF_LOSS_T": (0.0, 60.0),
@@ -99,6 +100,7 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "COM_POS_FS_DELAY": (0.0, 60.0),
     "EKF2_EV_CTRL": (0.0, 15.0),
     "EKF2_EV_DELAY": (0.0, 300.0),
+    "SYS_FAILURE_EN": (0.0, 1.0),
 }
 POSITION_VALID_S = 0.5  # vision older than this: no local position (EKF2 fusion timeout)
 TOUCHDOWN_ALT_M = 0.05

@@ -2,6 +2,7 @@
 
     mock-px4 --id 2                                  # sends 14582 -> 14542 (PX4 SITL)
     mock-px4 --id 2 --scenario deploy/scenarios/p1.yaml --seed 3 --attitude-law pid
+    mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
 
 The scenario supplies the attitude-loop gains and the seeded disturbance; the vehicle file
 (default: the scenario's) the airframe. Several run side by side on distinct ids or ports.
@@ -18,13 +19,17 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
 from flightapp.sim.disturbance import Disturbance
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.endpoint import MockPx4, sitl_ports
+from mock_px4.mocap_out import MocapPublisher
+from mock_px4.sensors import MocapEmulator, MocapModel
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,6 +59,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="feed the vehicle's own truth (1 mm noise) as vision at this rate; "
         "0: vision only from MAVLink (VISION_POSITION_ESTIMATE)",
+    )
+    mocap = p.add_argument_group("motion capture on Zenoh (what the flight app reads)")
+    mocap.add_argument("--mocap-zenoh", action="store_true", help="publish this body's pose")
+    mocap.add_argument("--swarm", default="lab", help="swarm name in the key expressions")
+    mocap.add_argument("--zenoh-listen", type=int, help="TCP port on 127.0.0.1 to listen on")
+    mocap.add_argument(
+        "--zenoh-connect", default="", help="comma-separated TCP ports of peers to connect to"
+    )
+    mocap.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
+    mocap.add_argument("--mocap-hz", type=float, default=200.0)
+    mocap.add_argument("--mocap-noise-mm", type=float, default=1.0)
+    mocap.add_argument("--mocap-latency-ms", type=float, default=6.0)
+    mocap.add_argument("--mocap-jitter-ms", type=float, default=2.0)
+    mocap.add_argument(
+        "--mocap-dropout", type=float, default=0.0, help="probability of losing each frame"
     )
     p.add_argument(
         "--duration",
@@ -118,10 +138,41 @@ def build(args: argparse.Namespace) -> MockPx4:
     if not 0.0 <= args.internal_mocap_hz <= 1000.0:
         raise ValueError("argument --internal-mocap-hz: must be 0..1000")
     mock.internal_mocap_hz = args.internal_mocap_hz
+    if args.mocap_zenoh:
+        mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([args.seed, args.id]))
     return mock
 
 
-async def serve(mock: MockPx4, duration_s: float) -> None:
+def _mocap_model(args: argparse.Namespace) -> MocapModel:
+    if args.zenoh_listen is None:
+        raise ValueError("argument --mocap-zenoh: needs --zenoh-listen PORT")
+    return MocapModel(
+        rate_hz=args.mocap_hz,
+        position_noise_m=args.mocap_noise_mm * 1e-3,
+        latency_s=args.mocap_latency_ms * 1e-3,
+        latency_jitter_s=args.mocap_jitter_ms * 1e-3,
+        dropout_probability=args.mocap_dropout,
+    )
+
+
+def _ports(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"argument --zenoh-connect: '{text}' is not a list of ports") from None
+
+
+def open_mocap(mock: MockPx4, args: argparse.Namespace) -> Any:
+    """The Zenoh session of the mocap output, wired into ``mock`` (None if disabled)."""
+    if mock.mocap is None:
+        return None
+    endpoints = loopback(args.zenoh_listen, _ports(args.zenoh_connect))
+    session = open_session(endpoints, args.zenoh_config)
+    mock.mocap_sink = MocapPublisher(session, args.swarm, mock.system_id, lambda: mock.now)
+    return session
+
+
+async def serve(mock: MockPx4, duration_s: float, session: Any = None) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -137,6 +188,8 @@ async def serve(mock: MockPx4, duration_s: float) -> None:
             await stop.wait()
     finally:
         await mock.stop()
+        if session is not None:
+            session.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -144,11 +197,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         mock = build(args)
-    except (ValueError, ConfigError) as exc:
+        session = open_mocap(mock, args)
+    except (ValueError, ConfigError, ZenohConfigError) as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(serve(mock, args.duration))
+        asyncio.run(serve(mock, args.duration, session))
     except OSError as exc:
         print(
             f"mock-px4: error: cannot open UDP {mock.local[0]}:{mock.local[1]} ({exc.strerror})",

@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from flightapp.config.schema import Fault
 from flightapp.sim.disturbance import Disturbance
-from mock_px4 import frames
+from mock_px4 import failure, frames
 from mock_px4.autopilot import (
     FlightLogic,
     GuidanceKind,
@@ -48,6 +48,7 @@ from mock_px4.autopilot import (
     OffboardSetpoint,
 )
 from mock_px4.disturbances import FanField, SuspendedMass
+from mock_px4.sensors import Imu, ImuModel, ImuSample, MocapEmulator, MocapFrame
 from mock_px4.vehicle import MockVehicle
 
 log = logging.getLogger(__name__)
@@ -60,6 +61,7 @@ SENSOR_BITS = (
 VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 VISION_GATE_M = 0.5
+WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
 VISION_RESET_AFTER = 25
 VISION_MIN_DT_S = 0.002
 VISION_POS_GAIN = 0.3
@@ -153,8 +155,14 @@ class MockPx4(asyncio.DatagramProtocol):
         self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
         self.fans: FanField | None = None
         self.suspended: list[SuspendedMass] = []
-        self._frozen_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._frozen_imu: ImuSample | None = None
         self.internal_mocap_noise_m = 0.001
+        self.imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
+        self._imu_next_s = 0.0
+        self._imu_queue: list[ImuSample] = []
+        self._accel = np.zeros(3)  # true world acceleration over the last tick
+        self.mocap: MocapEmulator | None = None  # the lab's motion capture, fed from truth
+        self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
 
     # --- life cycle -----------------------------------------------------------------------
 
@@ -269,11 +277,28 @@ class MockPx4(asyncio.DatagramProtocol):
             elif interval_us > 0:
                 self.rates.rates[msg_id] = min(1e6 / interval_us, 1000.0)
             return MavResult.ACCEPTED
+        if command == mavlink.MAV_CMD_INJECT_FAILURE:
+            return self._inject_failure(p)
         if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if not math.isfinite(p[0]):
                 return MavResult.DENIED
             return MavResult.ACCEPTED if self._send_once(int(p[0])) else MavResult.UNSUPPORTED
         return MavResult.UNSUPPORTED
+
+    def _inject_failure(self, p: list[float]) -> MavResult:
+        if self.logic.params["SYS_FAILURE_EN"] != 1.0:
+            return MavResult.DENIED
+        injection = failure.interpret(self.system_id, self.now, p)
+        if injection.clear:
+            self.clear_faults(injection.clear)
+        if injection.add is not None:
+            self.faults.append(injection.add)
+            log.warning("mock %d: injected %s", self.system_id, injection.add)
+        return injection.result
+
+    def clear_faults(self, kinds: tuple[str, ...]) -> None:
+        """End every fault of ``kinds`` now (scheduled ones that have not begun included)."""
+        self.faults = [f for f in self.faults if f.kind not in kinds]
 
     def _on_set_attitude_target(self, msg: Any) -> None:
         if not self._for_me(msg):
@@ -401,22 +426,64 @@ class MockPx4(asyncio.DatagramProtocol):
         while True:
             due = int(self.now / h)
             for _ in range(min(due - ticks, 50)):  # at most 0.1 s of catch-up per wake-up
-                self._apply_disturbances(ticks * h)
-                self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
-                loss = self.fault_active("thrust_loss")
-                self.vehicle.thrust_scale = 1.0 - (loss.magnitude if loss is not None else 0.0)
-                vel_before = self.vehicle.vel
-                self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
-                self._propagate_estimate((self.vehicle.vel - vel_before) / h, h)
+                self._tick(ticks * h, h)
                 ticks += 1
+                self._sample_sensors(ticks * h)
             ticks = max(ticks, due - 50)
             if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
                 self._next_due[-1] = self.now + 1.0 / self.internal_mocap_hz
                 noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
                 self._vision_sample(noisy)
+            self._release_mocap()
             if self.link_up():
                 self._stream()
-            await asyncio.sleep(0.002)
+            await asyncio.sleep(WAKE_PERIOD_S)
+
+    def _tick(self, t: float, h: float) -> None:
+        """One physics period at mock time ``t``: commander, inner loops, plant."""
+        self._apply_disturbances(t)
+        self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
+        efficiency = np.ones(4)
+        loss = self.fault_active("thrust_loss")
+        if loss is not None:
+            efficiency[loss.motor - 1] = 1.0 - loss.magnitude
+        self.vehicle.motor_efficiency = efficiency
+        vel_before = self.vehicle.vel
+        self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
+        self._accel = (self.vehicle.vel - vel_before) / h
+        self._propagate_estimate(self._accel, h)
+
+    def _sample_sensors(self, t: float) -> None:
+        """IMU samples at the HIGHRES_IMU rate and mocap frames, at physics instants, so a
+        late wake-up sends every sample it owes with its own timestamp."""
+        imu_hz = self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0)
+        if imu_hz > 0 and t >= self._imu_next_s:
+            period = 1.0 / imu_hz
+            self._imu_next_s = max(self._imu_next_s + period, t - period)
+            self._imu_queue.append(self._imu_sample(t))
+            del self._imu_queue[:-64]  # bounded while the link is down
+        mocap = self.mocap
+        if mocap is not None and mocap.capture_due(t):
+            x = self.vehicle.x[0]
+            blacked_out = self.fault_active("mocap_dropout") is not None
+            mocap.capture(t, x[0:3].copy(), x[6:9].copy(), blacked_out)
+
+    def _imu_sample(self, t: float) -> ImuSample:
+        if self.fault_active("imu_freeze") is not None and self._frozen_imu is not None:
+            return ImuSample(t, self._frozen_imu.accel_flu_m_s2, self._frozen_imu.gyro_flu_rad_s)
+        noise = self.fault_active("imu_noise")
+        gain = noise.magnitude if noise is not None else 1.0
+        x = self.vehicle.x[0]
+        sample = self.imu.sample(t, x[6:9], x[9:12], self._accel, gain)
+        self._frozen_imu = sample
+        return sample
+
+    def _release_mocap(self) -> None:
+        if self.mocap is None:
+            return
+        for frame in self.mocap.released(self.now):
+            if self.mocap_sink is not None:
+                self.mocap_sink(frame)
 
     def _apply_disturbances(self, t: float) -> None:
         """Sum the force terms acting on the vehicle at mock time ``t``."""
@@ -433,11 +500,17 @@ class MockPx4(asyncio.DatagramProtocol):
     def _stream(self) -> None:
         now = self.now
         for msg_id, hz in self.rates.rates.items():
-            if hz <= 0:
+            if hz <= 0 or msg_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
                 continue
-            if now >= self._next_due.get(msg_id, 0.0):
-                self._next_due[msg_id] = now + 1.0 / hz
+            due = self._next_due.get(msg_id, 0.0)
+            if now >= due:
+                period = 1.0 / hz
+                # Keep the phase (no drift from late wake-ups) but never burst to catch up.
+                self._next_due[msg_id] = due + period if now - due < period else now + period
                 self._send_once(msg_id)
+        for sample in self._imu_queue:
+            self._send_highres_imu(sample)
+        self._imu_queue.clear()
         self._heartbeat_if_changed()
 
     def _heartbeat_if_changed(self) -> None:
@@ -515,19 +588,13 @@ class MockPx4(asyncio.DatagramProtocol):
             caps, 0x010F0000, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.system_id
         )
 
-    def _send_highres_imu(self) -> None:
-        noise = self.fault_active("imu_noise")
-        gain = noise.magnitude if noise is not None else 1.0
-        accel = np.array([0.0, 0.0, -9.8]) + 0.05 * gain * self.rng.standard_normal(3)
-        gyro = frames.flu_to_frd(self.vehicle.x[0, 9:12]) + 0.002 * gain * self.rng.standard_normal(
-            3
-        )
-        if self.fault_active("imu_freeze") is not None and self._frozen_imu is not None:
-            accel, gyro = self._frozen_imu
-        else:
-            self._frozen_imu = (accel, gyro)
+    def _send_highres_imu(self, sample: ImuSample | None = None) -> None:
+        if sample is None:  # on request (MAV_CMD_REQUEST_MESSAGE)
+            sample = self._imu_sample(self.now)
+        accel = frames.flu_to_frd(sample.accel_flu_m_s2)
+        gyro = frames.flu_to_frd(sample.gyro_flu_rad_s)
         self.tx.highres_imu_send(
-            int(self.now * 1e6),
+            int(sample.t_s * 1e6),
             *map(float, accel),
             *map(float, gyro),
             0.2,

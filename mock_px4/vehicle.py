@@ -38,6 +38,8 @@ class MockVehicleConfig:
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     motor_time_constant_s: float = 0.02
     ground_friction: float = 0.9  # fraction of horizontal velocity lost per tick on the floor
+    arm_length_m: float = 0.15  # quad-X, centre to motor
+    yaw_moment_per_thrust_m: float = 0.016  # rotor drag torque / thrust
 
     def __post_init__(self) -> None:
         if self.physics_hz % self.attitude_hz != 0:
@@ -63,6 +65,26 @@ def attitude_law(scenario: Scenario, kind: str) -> AttitudeLaw:
     )
 
 
+def quad_x_mix(arm_length_m: float, yaw_moment_per_thrust_m: float) -> Array:
+    """``[T, τx, τy, τz] = M f`` for PX4's quad-X motors 1..4 (front-right, rear-left,
+    front-left, rear-right; 1 and 2 spin counter-clockwise), body FLU."""
+    a = arm_length_m / np.sqrt(2.0)
+    k = yaw_moment_per_thrust_m
+    xy = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])  # motor positions (x fwd, y left)
+    spin = np.array([-1.0, -1.0, 1.0, 1.0])  # CCW props push the body clockwise (−z)
+    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], k * spin])
+
+
+def with_motor_efficiency(
+    mix: Array, efficiency: Array, thrust_n: Array, torque_n_m: Array
+) -> tuple[Array, Array]:
+    """What the airframe delivers when motor i gives ``efficiency[i]`` of its command."""
+    wrench = np.concatenate([thrust_n, torque_n_m[0]])
+    motors = np.linalg.solve(mix, wrench) * efficiency
+    out = mix @ motors
+    return out[:1], out[1:].reshape(1, 3)
+
+
 class MockVehicle:
     """One simulated quadrotor stepped at ``physics_hz``."""
 
@@ -86,7 +108,8 @@ class MockVehicle:
         self.force_dist_n = np.zeros((1, 3))
         self.torque_dist_n_m = np.zeros((1, 3))
         self.mass_delta_kg = np.zeros(1)
-        self.thrust_scale = 1.0  # < 1 models a weak or failed motor
+        self.motor_efficiency = np.ones(4)  # < 1: a weak or failed motor (fault injection)
+        self.mix = quad_x_mix(config.arm_length_m, config.yaw_moment_per_thrust_m)
         self._tick = 0
         self._cmd_thrust = np.zeros(1)
         self._cmd_torque = np.zeros((1, 3))
@@ -151,13 +174,17 @@ class MockVehicle:
 
     def _integrate(self) -> None:
         p, h, tau = self.params, self.h, self.config.motor_time_constant_s
-        target_thrust = self._cmd_thrust * self.thrust_scale
+        target_thrust, target_torque = self._cmd_thrust, self._cmd_torque
+        if np.any(self.motor_efficiency != 1.0):
+            target_thrust, target_torque = with_motor_efficiency(
+                self.mix, self.motor_efficiency, target_thrust, target_torque
+            )
         if tau == 0.0:
-            self.thrust_n, self.torque_n_m = target_thrust, self._cmd_torque
+            self.thrust_n, self.torque_n_m = target_thrust, target_torque
         else:
             alpha = min(1.0, h / tau)
             self.thrust_n = self.thrust_n + alpha * (target_thrust - self.thrust_n)
-            self.torque_n_m = self.torque_n_m + alpha * (self._cmd_torque - self.torque_n_m)
+            self.torque_n_m = self.torque_n_m + alpha * (target_torque - self.torque_n_m)
         thrust = np.clip(self.thrust_n, 0.0, p.thrust_max_n)
         torque = np.clip(self.torque_n_m, -p.torque_max, p.torque_max)
         inputs = PlantInputs(

@@ -59,25 +59,28 @@ def test_short_mocap_dropout_is_coasted_through() -> None:
 
 
 def test_thrust_loss_is_flown_through_when_thrust_allows() -> None:
-    """30 % thrust lost for 3 s: hover needs 51 % of what is left, so the vehicle sags
-    while the altitude integrator catches up, stays airborne and recovers afterwards."""
+    """Motor 1 loses 60 % for 3 s: lift drops and a roll/pitch/yaw torque appears; the
+    attitude loop holds the vehicle level, it sags while the altitude integrator catches
+    up, stays airborne and recovers afterwards."""
 
     async def run() -> None:
         async with mock_and_gcs() as (mock, gcs):
             await _take_off(mock, gcs)
             start = mock.now
             mock.faults = [
-                Fault(kind="thrust_loss", drone=3, start_s=start, duration_s=3.0, magnitude=0.3)
+                Fault(kind="thrust_loss", drone=3, start_s=start, duration_s=3.0, magnitude=0.6)
             ]
             await asyncio.sleep(0.2)
-            assert mock.vehicle.thrust_scale == pytest.approx(0.7)
-            lowest = 10.0
+            np.testing.assert_allclose(mock.vehicle.motor_efficiency, [0.4, 1.0, 1.0, 1.0])
+            lowest, tilt = 10.0, 0.0
             while mock.now < start + 3.0:
                 lowest = min(lowest, float(mock.vehicle.pos[2]))
+                tilt = max(tilt, float(np.abs(mock.vehicle.x[0, 6:8]).max()))
                 await asyncio.sleep(0.02)
             assert mock.logic.armed and lowest > 0.5
+            assert 0.002 < tilt < 0.5  # the torque was felt, and fought
             await asyncio.sleep(0.3)
-            assert mock.vehicle.thrust_scale == 1.0
+            np.testing.assert_allclose(mock.vehicle.motor_efficiency, 1.0)
             await _until(lambda: abs(mock.vehicle.pos[2] - 1.5) < 0.15, 6.0, "recovery to 1.5 m")
 
     asyncio.run(asyncio.wait_for(run(), 40.0))

@@ -169,20 +169,25 @@ class Metrics(StrictModel):
     settle_threshold_m: Positive = 0.1
 
 
+FaultKind = Literal["link_outage", "imu_freeze", "imu_noise", "mocap_dropout", "thrust_loss"]
+
+
 class Fault(StrictModel):
     """A fault the mock autopilot injects for ``duration_s`` from ``start_s`` (mock time).
 
     ``link_outage``: no MAVLink in or out. ``imu_freeze``: HIGHRES_IMU repeats its last
     sample. ``imu_noise``: HIGHRES_IMU noise × ``magnitude``. ``mocap_dropout``: vision for
-    this drone is lost (incoming and internal). ``thrust_loss``: ``magnitude`` (0..1) of
-    the thrust is lost, as with a failing motor.
+    this drone is lost (incoming and internal). ``thrust_loss``: motor ``motor`` (PX4's
+    quad-X numbering, 1..4) delivers ``1 - magnitude`` of its commanded thrust, so the
+    vehicle loses lift and gains a roll, pitch and yaw torque that its attitude loop must fight.
     """
 
-    kind: Literal["link_outage", "imu_freeze", "imu_noise", "mocap_dropout", "thrust_loss"]
+    kind: FaultKind
     drone: Annotated[int, Field(ge=1)]
     start_s: NonNegative
     duration_s: Positive
     magnitude: NonNegative = 1.0
+    motor: Annotated[int, Field(ge=1, le=4)] = 1
 
     @model_validator(mode="after")
     def _magnitude(self) -> Fault:

@@ -1,0 +1,107 @@
+"""The mock's IMU and motion-capture models, and the quad-X motor mix behind thrust loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapModel
+from mock_px4.vehicle import quad_x_mix, with_motor_efficiency
+
+G = 9.8
+QUIET = ImuModel(0.0, 0.0, 0.0, 0.0)
+
+
+def test_accelerometer_reads_specific_force() -> None:
+    imu = Imu(QUIET, np.random.default_rng(0), G)
+    level = np.zeros(3)
+    # At rest it reads +g up; in free fall nothing; accelerating up at 2 m/s² reads g + 2.
+    np.testing.assert_allclose(imu.specific_force(level, np.zeros(3)), [0, 0, G])
+    np.testing.assert_allclose(imu.specific_force(level, [0, 0, -G]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(imu.specific_force(level, [0, 0, 2.0]), [0, 0, G + 2.0])
+    # Rolled 30° right-side up (φ > 0 lifts the left side) hovering: gravity seen tilted.
+    phi = np.deg2rad(30)
+    f = imu.specific_force(np.array([phi, 0, 0]), np.zeros(3))
+    np.testing.assert_allclose(f, [0.0, G * np.sin(phi), G * np.cos(phi)], atol=1e-12)
+
+
+def test_imu_bias_is_constant_and_noise_has_its_sigma() -> None:
+    model = ImuModel(accel_noise_m_s2=0.05, gyro_noise_rad_s=0.002, accel_bias_sigma_m_s2=0.1)
+    imu = Imu(model, np.random.default_rng(4), G)
+    samples = [
+        imu.sample(i * 0.005, np.zeros(3), np.zeros(3), np.zeros(3), 1.0) for i in range(4000)
+    ]
+    accel = np.array([s.accel_flu_m_s2 for s in samples])
+    gyro = np.array([s.gyro_flu_rad_s for s in samples])
+    np.testing.assert_allclose(accel.mean(0), imu.accel_bias + np.array([0, 0, G]), atol=0.005)
+    np.testing.assert_allclose(accel.std(0), 0.05, rtol=0.1)
+    np.testing.assert_allclose(gyro.std(0), 0.002, rtol=0.1)
+    assert np.abs(imu.accel_bias).max() > 0.01  # a bias was drawn
+    again = Imu(model, np.random.default_rng(4), G)
+    np.testing.assert_array_equal(again.accel_bias, imu.accel_bias)  # seeded
+    noisy = imu.sample(0.0, np.zeros(3), np.zeros(3), np.zeros(3), 20.0)
+    assert np.abs(noisy.accel_flu_m_s2 - imu.accel_bias - [0, 0, G]).max() > 0.1
+
+
+def run_mocap(model: MocapModel, seconds: float = 2.0, blackout: tuple[float, float] = (9, 9)):
+    mocap = MocapEmulator(model, np.random.default_rng(1))
+    frames = []
+    h = 0.002
+    for k in range(int(seconds / h)):
+        t = k * h
+        pos = np.array([np.sin(t), 0.0, 1.0])
+        if mocap.capture_due(t):
+            mocap.capture(t, pos, np.zeros(3), blacked_out=blackout[0] <= t < blackout[1])
+        frames += mocap.released(t)
+    return mocap, frames
+
+
+def test_mocap_rate_latency_and_noise() -> None:
+    model = MocapModel(rate_hz=200, position_noise_m=0.001, latency_s=0.008, latency_jitter_s=0.002)
+    _, frames = run_mocap(model)
+    assert 395 <= len(frames) <= 401  # 200 Hz over 2 s, less the last latency
+    latency = np.array([f.t_release_s - f.t_capture_s for f in frames])
+    assert latency.min() >= 0.006 - 1e-12 and latency.max() <= 0.010 + 1e-12
+    captures = np.array([f.t_capture_s for f in frames])
+    gaps = np.diff(np.sort(captures))  # on the 2 ms physics grid: 4 or 6 ms, 5 on average
+    assert gaps.min() >= 0.004 - 1e-9 and gaps.mean() == pytest.approx(0.005, rel=0.01)
+    err = np.array([f.position_m - [np.sin(f.t_capture_s), 0, 1] for f in frames])
+    np.testing.assert_allclose(err.std(0), 0.001, rtol=0.2)
+    q = np.array([f.quat_wxyz for f in frames])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+
+
+def test_mocap_dropouts_random_and_scheduled() -> None:
+    mocap, _ = run_mocap(MocapModel(dropout_probability=0.3), seconds=4.0)
+    assert mocap.dropped / (mocap.dropped + mocap.captured) == pytest.approx(0.3, abs=0.05)
+    mocap, frames = run_mocap(MocapModel(), seconds=2.0, blackout=(0.5, 1.0))
+    gap = [f for f in frames if 0.5 <= f.t_capture_s < 1.0]
+    assert gap == [] and mocap.dropped == 100
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "word"),
+    [
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"position_noise_m": -1.0}, "position_noise_m"),
+        ({"latency_s": 0.001, "latency_jitter_s": 0.002}, "jitter"),
+        ({"dropout_probability": 1.0}, "dropout"),
+    ],
+)
+def test_mocap_model_rejects_bad_values(kwargs: dict[str, float], word: str) -> None:
+    with pytest.raises(ValueError, match=word):
+        MocapModel(**kwargs)
+
+
+def test_quad_x_mix_and_a_weak_motor() -> None:
+    mix = quad_x_mix(0.15, 0.016)
+    thrust, torque = np.array([8.0]), np.zeros((1, 3))
+    same = with_motor_efficiency(mix, np.ones(4), thrust, torque)
+    np.testing.assert_allclose(same[0], thrust)
+    np.testing.assert_allclose(same[1], torque, atol=1e-12)
+    # Motor 1 (front-right, counter-clockwise) at 40 %: lift drops by 0.6 × 2 N, the right
+    # side drops (τx > 0 in FLU), the nose drops (τy > 0) and the body yaws left (τz > 0).
+    t2, tau2 = with_motor_efficiency(mix, np.array([0.4, 1, 1, 1]), thrust, torque)
+    assert t2[0] == pytest.approx(8.0 - 0.6 * 2.0)
+    a = 0.15 / np.sqrt(2)
+    np.testing.assert_allclose(tau2[0], [1.2 * a, 1.2 * a, 1.2 * 0.016], atol=1e-12)
