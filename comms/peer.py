@@ -8,6 +8,11 @@ neighbour states it read. Example, two peers on loopback::
     python -m comms.peer --id 1 --members 1,2 --listens 2 --listen-port 7501 --duration 5
     python -m comms.peer --id 2 --members 1,2 --listens 1 --listen-port 7502 \\
         --connect 7501 --duration 5 --report /tmp/p2.json
+
+With ``--protocol tls --zenoh-config swarm.json5`` (a filled-in copy of
+``deploy/zenoh/swarm-tls.json5``) the peer uses mutual TLS and access control; ``peers`` in
+the report is the most Zenoh sessions it was linked to at once, so a peer that could not
+authenticate shows 0.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import numpy as np
 
 from comms.link import NeighbourLink
 from comms.payloads import NeighbourState, Status
-from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, make_config
+from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from comms.table import LinkLimits, NeighbourTable
 
 
@@ -49,6 +54,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--duration", type=float, default=5.0, help="seconds; 0 = until SIGTERM")
     p.add_argument("--stale-after", type=float, default=0.2)
     p.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
+    p.add_argument(
+        "--protocol", choices=("tcp", "tls"), default="tcp", help="link protocol of the endpoints"
+    )
     p.add_argument("--report", type=Path, default=None)
     return p.parse_args(argv)
 
@@ -71,10 +79,8 @@ def _percentiles_ms(samples: list[float]) -> dict[str, float]:
 
 
 async def run(args: argparse.Namespace) -> dict[str, Any]:
-    import zenoh
-
-    config = make_config(loopback(args.listen_port, args.connect), args.zenoh_config)
-    session = zenoh.open(config)
+    endpoints = loopback(args.listen_port, args.connect, args.protocol)
+    session = open_session(endpoints, args.zenoh_config)
     table = NeighbourTable(
         args.id, frozenset(args.members), frozenset(args.listens), LinkLimits(args.stale_after)
     )
@@ -89,8 +95,10 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     period = 1.0 / args.hz
     t_end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
     next_tick = time.monotonic()
+    peers = 0
     try:
         while not stop.is_set() and time.monotonic() < t_end:
+            peers = max(peers, len(list(session.info.peers_zid())))  # ≈ 1 µs
             now = time.time()
             link.publish(synthetic_state(args.id, now))
             ages.extend(e.age_s(now) for e in link.neighbours().values())
@@ -108,6 +116,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         "rejections": link.rejections,
         "published": link.counters["published"],
         "departures": link.counters["departures"],
+        "peers": peers,
         "latency_ms": _percentiles_ms(link.latencies_s),
         "neighbour_age_ms": _percentiles_ms(ages),
     }

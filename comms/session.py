@@ -31,10 +31,13 @@ class Endpoints:
     connect: tuple[str, ...] = field(default_factory=tuple)
 
 
-def loopback(listen_port: int, connect_ports: list[int] | tuple[int, ...] = ()) -> Endpoints:
+def loopback(
+    listen_port: int, connect_ports: list[int] | tuple[int, ...] = (), protocol: str = "tcp"
+) -> Endpoints:
+    """Endpoints on 127.0.0.1; ``protocol`` "tls" for a config like ``swarm-tls.json5``."""
     return Endpoints(
-        listen=(f"tcp/127.0.0.1:{listen_port}",),
-        connect=tuple(f"tcp/127.0.0.1:{p}" for p in connect_ports),
+        listen=(f"{protocol}/127.0.0.1:{listen_port}",),
+        connect=tuple(f"{protocol}/127.0.0.1:{p}" for p in connect_ports),
     )
 
 
