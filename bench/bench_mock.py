@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/bench_mock.py [--seconds 10]
 
-Starts ``mock-px4`` as its own process with its internal 200 Hz mocap, arms it and takes
+Starts ``mock-px4`` as its own process with its internal 200 Hz mocap (and with
+``--zenoh-mocap`` its 200 Hz mocap emulator publishing on Zenoh too), arms it and takes
 off to 1.5 m over MAVLink (pymavlink as the ground station), then measures the process's
 CPU time (user + system, from /proc) over ``--seconds`` of hover and reports it as a
 share of one core. Prints JSON.
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from mock_px4.endpoint import mavlink  # noqa: E402
 from tests.mavlink_gcs import Gcs  # noqa: E402
-from tests.support import free_udp_port  # noqa: E402
+from tests.support import free_tcp_port, free_udp_port  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -32,8 +33,9 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-async def run(seconds: float) -> dict[str, float]:
+async def run(seconds: float, zenoh_mocap: bool) -> dict[str, float]:
     gcs_port, mock_port = free_udp_port(), free_udp_port()
+    extra = ["--mocap-zenoh", "--zenoh-listen", str(free_tcp_port())] if zenoh_mocap else []
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -47,6 +49,7 @@ async def run(seconds: float) -> dict[str, float]:
             str(gcs_port),
             "--internal-mocap-hz",
             "200",
+            *extra,
         ],
         cwd=ROOT,
         stderr=subprocess.DEVNULL,
@@ -89,8 +92,11 @@ async def run(seconds: float) -> dict[str, float]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument(
+        "--zenoh-mocap", action="store_true", help="also publish 200 Hz mocap poses on Zenoh"
+    )
     args = p.parse_args()
-    print(json.dumps(asyncio.run(run(args.seconds)), indent=2))
+    print(json.dumps(asyncio.run(run(args.seconds, args.zenoh_mocap)), indent=2))
 
 
 if __name__ == "__main__":
