@@ -25,7 +25,7 @@ import numpy as np
 
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
-from flightapp.sim.disturbance import Disturbance
+from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.endpoint import MockPx4, sitl_ports
 from mock_px4.mocap_out import MocapPublisher
@@ -130,6 +130,11 @@ def build(args: argparse.Namespace) -> MockPx4:
             turbulence=spec.fan_turbulence,
             seed=args.seed,
         )
+    drone_ids = scenario.formation.drone_ids
+    if spec.mass_changes and args.id in drone_ids:
+        schedule = MassSchedule.build(spec.mass_changes, drone_ids)
+        column = drone_ids.index(args.id)
+        mock.mass_schedule = lambda t: float(schedule.at(t)[column])
     mock.suspended = [
         SuspendedMass(w.mass_kg, w.start_s, w.stiffness_hz, w.damping, params.gravity_m_s2)
         for w in spec.suspended_masses

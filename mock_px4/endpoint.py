@@ -155,6 +155,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
         self.fans: FanField | None = None
         self.suspended: list[SuspendedMass] = []
+        self.mass_schedule: Callable[[float], float] | None = None  # Δm(t) of this vehicle
         self._frozen_imu: ImuSample | None = None
         self.internal_mocap_noise_m = 0.001
         self.imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
@@ -496,6 +497,8 @@ class MockPx4(asyncio.DatagramProtocol):
         for weight in self.suspended:
             force += weight.force(t)
         self.vehicle.force_dist_n = force.reshape(1, 3)
+        if self.mass_schedule is not None:
+            self.vehicle.mass_delta_kg[0] = self.mass_schedule(t)
 
     def _stream(self) -> None:
         now = self.now

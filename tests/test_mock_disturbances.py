@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 import numpy as np
+import pytest
 
+from mock_px4.cli import build, build_parser
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from tests.test_mock_ground_station import _take_off, mock_and_gcs
 
+ROOT = Path(__file__).resolve().parents[1]
 FAN = Fan(position_m=(0.0, 0.0, 1.5), direction=(1.0, 0.0), force_n=0.8, width_m=0.5, reach_m=3.0)
 
 
@@ -57,3 +61,22 @@ def test_mock_holds_through_a_released_weight() -> None:
             assert abs(mock.vehicle.pos[2] - 1.5) < 0.15 and mock.logic.armed
 
     asyncio.run(asyncio.wait_for(run(), 40.0))
+
+
+def test_scenario_mass_changes_reach_the_mock_vehicle() -> None:
+    """s1 takes 0.2 kg off every drone for 0-10 s and puts 0.2 kg on for 10-20 s; the mock
+    of drone 2 built from it applies the same Δm(t) as the simulator's schedule."""
+    args = build_parser().parse_args(
+        ["--id", "2", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
+    )
+    mock = build(args)
+    assert mock.mass_schedule is not None
+    for t, expected in ((5.0, -0.2), (15.0, 0.2), (25.0, 0.0)):
+        mock._apply_disturbances(t)
+        assert mock.vehicle.mass_delta_kg[0] == pytest.approx(expected)
+    other = build(
+        build_parser().parse_args(
+            ["--id", "9", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
+        )
+    )
+    assert other.mass_schedule is None  # drone 9 is not in s1's graph
