@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -153,3 +154,34 @@ def test_every_bad_message_over_the_wire_is_counted(tmp_path: Path) -> None:
     got = json.loads(report.read_text())
     assert got["accepted"] == 1
     assert got["rejections"] == {reason: 1 for reason in bad}
+
+
+def test_a_frozen_neighbour_goes_stale_by_age_and_comes_back() -> None:
+    """SIGSTOP freezes the peer whole, Zenoh threads included: its liveliness token stays
+    (the link lease is 10 s), so only the table's age watchdog can notice."""
+    mine, theirs = free_tcp_port(), free_tcp_port()
+    args = ["--id", "2", "--members", "1,2", "--listens", "1", "--listen-port", str(theirs)]
+    with peer(*args, "--connect", str(mine), "--duration", "0") as proc:
+
+        async def main() -> tuple[float, bool]:
+            session = open_session(loopback(mine))
+            table = NeighbourTable(1, frozenset({1, 2}), frozenset({2}), LinkLimits(0.2))
+            link = NeighbourLink(session, SWARM, table)
+            await link.start()
+            try:
+                assert await link.wait_for_neighbours(timeout_s=10.0) == []
+                frozen_at = time.monotonic()
+                proc.send_signal(signal.SIGSTOP)
+                await wait_until(lambda: link.missing() == [2], 3.0, "drone 2 stale")
+                stale_after = time.monotonic() - frozen_at
+                still_present = 2 in link.present
+                proc.send_signal(signal.SIGCONT)
+                assert await link.wait_for_neighbours(timeout_s=5.0) == []
+                return stale_after, still_present
+            finally:
+                await link.stop()
+                session.close()
+
+        stale_after_s, still_present = asyncio.run(asyncio.wait_for(main(), 30))
+    assert still_present  # liveliness could not have told
+    assert 0.15 <= stale_after_s < 1.0, stale_after_s
