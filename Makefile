@@ -21,10 +21,10 @@ test: lint typecheck unit
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check flightapp/control mock_px4/dynamics.py
+	$(BIN)/ruff format --check flightapp/control mock_px4/dynamics.py mock_px4/sensors.py comms estimation
 
 typecheck: $(STAMP)
-	$(BIN)/mypy flightapp mock_px4
+	$(BIN)/mypy flightapp mock_px4 comms estimation
 
 unit: $(STAMP)
 	$(BIN)/pytest
