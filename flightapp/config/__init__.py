@@ -6,9 +6,11 @@ key and the rule; the CLIs print it and exit with status 2.
 
 from flightapp.config.build import (
     FormationConfig,
+    SafetyConfig,
     Scenario,
     ftdo_params,
     load_formation,
+    load_geofence,
     load_scenario,
     load_vehicle,
     smc_gains,
@@ -18,9 +20,11 @@ from flightapp.config.errors import ConfigError
 __all__ = [
     "ConfigError",
     "FormationConfig",
+    "SafetyConfig",
     "Scenario",
     "ftdo_params",
     "load_formation",
+    "load_geofence",
     "load_scenario",
     "load_vehicle",
     "smc_gains",

@@ -15,6 +15,7 @@ from flightapp.control.fntsmc import SmcGains
 from flightapp.control.ftdo import FtdoParams
 from flightapp.control.graph import Graph, GraphError, make_graph
 from flightapp.control.trajectory import SineSignals
+from flightapp.safety.geofence import Fence, FenceError
 from mock_px4.dynamics import VehicleParams
 
 
@@ -116,6 +117,50 @@ def load_vehicle(path: Path) -> VehicleParams:
         thrust_max_n=v.thrust_max_n,
         torque_max_n_m=(t[0], t[1], t[2]),
         motor_time_constant_s=v.motor_time_constant_s,
+    )
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """``deploy/geofence.yaml`` resolved: the fence and every safety threshold."""
+
+    path: Path
+    name: str
+    fence: Fence
+    brake_accel_m_s2: float
+    action: str  # "hold" | "land"
+    speed_max_m_s: float
+    accel_max_m_s2: float
+    tilt_max_rad: float
+    mocap_timeout_s: float
+    neighbour_stale_after_s: float
+    neighbour_land_after_s: float
+
+
+def load_geofence(path: Path) -> SafetyConfig:
+    g = load(schema.GeofenceFile, path)
+    if g.box is not None:
+        corners = [(g.box.x_m[0], g.box.y_m[0]), (g.box.x_m[1], g.box.y_m[0])]
+        corners += [(g.box.x_m[1], g.box.y_m[1]), (g.box.x_m[0], g.box.y_m[1])]
+    else:
+        assert g.polygon_m is not None
+        corners = list(g.polygon_m)
+    try:
+        fence = Fence(np.array(corners, dtype=np.float64), g.floor_m, g.ceiling_m, g.margin_m)
+    except FenceError as exc:
+        raise ConfigError(path, "box" if g.box is not None else "polygon_m", str(exc)) from None
+    return SafetyConfig(
+        path=path,
+        name=g.name,
+        fence=fence,
+        brake_accel_m_s2=g.brake_accel_m_s2,
+        action=g.action,
+        speed_max_m_s=g.limits.speed_max_m_s,
+        accel_max_m_s2=g.limits.accel_max_m_s2,
+        tilt_max_rad=float(np.deg2rad(g.limits.tilt_max_deg)),
+        mocap_timeout_s=g.mocap_timeout_s,
+        neighbour_stale_after_s=g.neighbours.stale_after_s,
+        neighbour_land_after_s=g.neighbours.land_after_s,
     )
 
 

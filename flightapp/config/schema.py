@@ -239,3 +239,55 @@ class ScenarioFile(StrictModel):
     suspended_masses: list[SuspendedMassSpec] = Field(default_factory=list)
     control: Control
     metrics: Metrics = Metrics()
+
+
+# --- safety (deploy/geofence.yaml) ---------------------------------------------------------
+
+
+class BoxFence(StrictModel):
+    x_m: tuple[float, float]
+    y_m: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> BoxFence:
+        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1]):
+            raise ValueError("each of x_m, y_m must be [min, max] with min < max")
+        return self
+
+
+class Limits(StrictModel):
+    """The paper's flight envelope (Section 6): 3 m/s, 2 g, tilt π/3."""
+
+    speed_max_m_s: Positive = 3.0
+    accel_max_m_s2: Positive = 19.6
+    tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 60.0
+
+
+class NeighbourPolicy(StrictModel):
+    """A neighbour stale for ``hold_after_s``: hold in place; still gone after ``land_after_s``
+    of holding: land. If it returns while holding, the formation resumes."""
+
+    stale_after_s: Positive = 0.3
+    land_after_s: Positive = 5.0
+
+
+class GeofenceFile(StrictModel):
+    name: str
+    box: BoxFence | None = None
+    polygon_m: list[tuple[float, float]] | None = None
+    floor_m: float = 0.0
+    ceiling_m: Positive
+    margin_m: NonNegative = 0.3
+    brake_accel_m_s2: Positive = 3.0
+    action: Literal["hold", "land"] = "hold"
+    limits: Limits = Limits()
+    mocap_timeout_s: Positive = 0.5
+    neighbours: NeighbourPolicy = NeighbourPolicy()
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> GeofenceFile:
+        if (self.box is None) == (self.polygon_m is None):
+            raise ValueError("give exactly one of box or polygon_m")
+        if self.polygon_m is not None and len(self.polygon_m) < 3:
+            raise ValueError("polygon_m needs at least 3 vertices")
+        return self
