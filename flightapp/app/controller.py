@@ -1,0 +1,148 @@
+"""One drone's formation step at 100 Hz, as the flight app runs it (pure, no I/O).
+
+The same :class:`~flightapp.control.loops.ConsensusSmcLoop` the simulator runs for every
+row, here for one row: filter state + the neighbours' latest states → consensus error
+(SPEC §4) → FTDO → gains (policy under a budget) → translational FNTSMC → limited ``u``,
+then eq. (6) → attitude + thrust. Neighbour positions are moved forward by their age
+(``η_j + η̇_j · age``, at most :data:`MAX_EXTRAPOLATION_S`), since they were estimated
+up to a period and a network hop ago.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from comms.payloads import NeighbourState
+from flightapp.app.gains import DEFAULT_BUDGET_S, BudgetedGains
+from flightapp.config.build import FormationConfig, ftdo_params, smc_gains
+from flightapp.config.schema import Control
+from flightapp.control.consensus import ConsensusRows, Reference
+from flightapp.control.fntsmc import SmcExponents, SmcGains
+from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
+from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
+from flightapp.control.policy import PolicyGainSource
+from mock_px4.dynamics import VehicleParams
+
+Array = NDArray[np.float64]
+MAX_EXTRAPOLATION_S = 0.1
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    u_m_s2: Array  # (3,) virtual acceleration commanded (after the norm limit)
+    e: Array  # (3,) consensus error
+    e_dot: Array
+    z3: Array  # (3,) disturbance estimate after this step (what neighbours receive)
+    gains: SmcGains
+    gain_fallback: str | None  # why the constant gains flew this step, or None
+    target_m: Array  # (3,) η_d + v_i: where the formation wants this drone now
+    neighbour_age_s: dict[int, float]
+
+
+def gains_vector(g: SmcGains) -> Array:
+    """``[k1, k2, k4]`` per axis, (9,), for the flight log."""
+    return np.concatenate([np.broadcast_to(np.asarray(k, dtype=np.float64), (1, 3))[0]
+                           for k in (g.k1, g.k2, g.k4)])  # fmt: skip
+
+
+class FormationController:
+    def __init__(
+        self,
+        formation: FormationConfig,
+        drone_id: int,
+        control: Control,
+        vehicle: VehicleParams,
+        policy: PolicyGainSource | None,
+        budget_s: float = DEFAULT_BUDGET_S,
+    ) -> None:
+        self.formation = formation
+        self.drone_id = drone_id
+        self.index = formation.index_of(drone_id)
+        graph = formation.graph
+        self.listens_to = {formation.drone_ids[j]: j for j in graph.neighbours(self.index)}
+        self.vehicle = vehicle
+        self.gains = BudgetedGains(policy, smc_gains(control.translational), budget_s)
+        self.loop = ConsensusSmcLoop(
+            rows=ConsensusRows.of(graph, [self.index]),
+            gains=self.gains,
+            exponents=SmcExponents(),
+            observer=FixedTimeObserver(ftdo_params(control.translational_ftdo), 1),
+            drag_over_mass=vehicle.drag_trans_n_s_m / vehicle.mass_kg,
+            accel_limit_m_s2=control.accel_limit_m_s2,
+        )
+        self.limits = MappingLimits(
+            tilt_max_rad=math.radians(control.tilt_max_deg), thrust_max_n=vehicle.thrust_max_n
+        )
+        n = graph.size
+        self._pos, self._vel = np.zeros((n, 3)), np.zeros((n, 3))
+        self._u, self._z3 = np.zeros((n, 3)), np.zeros((n, 3))
+
+    def target(self, t_mission_s: float) -> Array:
+        """Where the formation wants this drone at mission time ``t``: ``η_d + v_i``."""
+        leader = self.formation.leader.position(t_mission_s)[0]
+        return np.asarray(leader + self.formation.offsets.position(t_mission_s)[self.index])
+
+    def reset(self, pos: Array, vel: Array) -> None:
+        """Start the observer at the drone's state (call when the formation begins)."""
+        self.loop.reset(pos[None], vel[None])
+
+    def step(
+        self,
+        t_mission_s: float,
+        pos: Array,
+        vel: Array,
+        neighbours: Mapping[int, NeighbourState],
+        now_s: float,
+        dt_s: float,
+    ) -> StepOutput:
+        ages = self._take_neighbours(neighbours, now_s)
+        f = self.formation
+        lp, lv, la = f.leader.evaluate(t_mission_s)
+        op, ov, oa = f.offsets.evaluate(t_mission_s)
+        i = [self.index]
+        ref = Reference(lp[0], lv[0], la[0], op[i], ov[i], oa[i])
+        nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)
+        out = self.loop.step(pos[None], vel[None], nb, ref, dt_s)
+        return StepOutput(
+            u_m_s2=out.u[0],
+            e=out.e[0],
+            e_dot=out.e_dot[0],
+            z3=self.loop.z3[0].copy(),
+            gains=out.gains,
+            gain_fallback=self.gains.last_fallback,
+            target_m=lp[0] + op[self.index],
+            neighbour_age_s=ages,
+        )
+
+    def _take_neighbours(
+        self, neighbours: Mapping[int, NeighbourState], now_s: float
+    ) -> dict[int, float]:
+        """Copy the neighbours' latest states into the graph-sized arrays; a missing one
+        keeps its last value (the safety monitor decides what a gap means)."""
+        ages: dict[int, float] = {}
+        for drone, j in self.listens_to.items():
+            s = neighbours.get(drone)
+            if s is None:
+                continue
+            age = now_s - s.t_state_s
+            ages[drone] = age
+            ahead = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
+            self._pos[j] = s.eta_m + s.eta_dot_m_s * ahead
+            self._vel[j] = s.eta_dot_m_s
+            self._u[j] = s.u_m_s2
+            self._z3[j] = s.z3
+        return ages
+
+    def attitude_thrust(self, u_m_s2: Array, yaw_rad: float = 0.0) -> tuple[Array, float]:
+        """Eq. (6): ``(ρ_d (3,) ENU/FLU Euler, thrust in N)``."""
+        v = self.vehicle
+        rho, thrust = attitude_thrust_from_accel(
+            u_m_s2[None], np.array([yaw_rad]), v.mass_kg, v.gravity_m_s2, self.limits
+        )
+        return rho[0], float(thrust[0])

@@ -1,0 +1,64 @@
+"""The gain policy under the control loop's time budget.
+
+Each period the policy maps ``(e, ė)`` to gains. If it takes longer than ``budget_s``,
+returns anything non-finite, or no policy is installed, the period flies the documented
+constant gains of the scenario instead (``control.translational``) and the reason is
+counted. The policy's own result for an over-budget step is discarded, not used late.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flightapp.control.fntsmc import SmcGains
+from flightapp.control.policy import PolicyGainSource
+
+Array = NDArray[np.float64]
+DEFAULT_BUDGET_S = 0.005
+
+
+def _finite(g: SmcGains) -> bool:
+    return all(np.all(np.isfinite(np.asarray(v))) for v in (g.k1, g.k2, g.k3, g.k4))
+
+
+class BudgetedGains:
+    """A :class:`flightapp.control.loops.GainSource` with a deadline and a fallback."""
+
+    def __init__(
+        self,
+        policy: PolicyGainSource | None,
+        constant: SmcGains,
+        budget_s: float = DEFAULT_BUDGET_S,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.policy = policy
+        self.constant = constant
+        self.budget_s = budget_s
+        self.clock = clock
+        self.counters: Counter[str] = Counter()
+        self.last_fallback: str | None = None
+        self.last_elapsed_s = 0.0
+
+    def gains(self, e: Array, e_dot: Array) -> SmcGains:
+        if self.policy is None:
+            return self._fallback("no_policy")
+        start = self.clock()
+        g = self.policy.gains(e, e_dot)
+        self.last_elapsed_s = self.clock() - start
+        if self.last_elapsed_s > self.budget_s:
+            return self._fallback("over_budget")
+        if not _finite(g):
+            return self._fallback("non_finite")
+        self.last_fallback = None
+        self.counters["policy"] += 1
+        return g
+
+    def _fallback(self, reason: str) -> SmcGains:
+        self.counters[reason] += 1
+        self.last_fallback = reason
+        return self.constant

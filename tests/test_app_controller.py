@@ -1,0 +1,103 @@
+"""The flight app's per-drone step is the simulator's law, one row at a time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from comms.payloads import NeighbourState, Status
+from flightapp.app.controller import FormationController
+from flightapp.app.gains import BudgetedGains
+from flightapp.config import ftdo_params, load_scenario, smc_gains
+from flightapp.control.consensus import ConsensusRows
+from flightapp.control.fntsmc import SmcExponents
+from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.loops import ConsensusSmcLoop, ConstantGains, NeighbourStates
+from flightapp.sim.runner import reference_at
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
+
+
+def test_one_row_per_drone_equals_the_whole_formation() -> None:
+    """Equal to rounding: numpy's SIMD kernels for the observer's fractional powers differ
+    by an ulp between a (4, 3) and a (1, 3) array; 2 s of flight keep it below 1e-9."""
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    n, dt = f.graph.size, 0.01
+    full = ConsensusSmcLoop(
+        ConsensusRows.of(f.graph),
+        ConstantGains(smc_gains(c.translational)),
+        SmcExponents(),
+        FixedTimeObserver(ftdo_params(c.translational_ftdo), n),
+        v.drag_trans_n_s_m / v.mass_kg,
+        c.accel_limit_m_s2,
+    )
+    apps = [FormationController(f, d, c, v, policy=None) for d in f.drone_ids]
+    rng = np.random.default_rng(3)
+    pos = reference_at(SCENARIO, 0.0).offset_pos + [0, 0.2, 1.5] + 0.3 * rng.standard_normal((n, 3))
+    vel = 0.2 * rng.standard_normal((n, 3))
+    full.reset(pos, vel)
+    for i, app in enumerate(apps):
+        app.reset(pos[i], vel[i])
+    u_prev, z3_prev = np.zeros((n, 3)), np.zeros((n, 3))
+    for k in range(200):
+        t = k * dt
+        ref = reference_at(SCENARIO, t)
+        nb = NeighbourStates(
+            pos, vel, u_prev, z3_prev, ref.offset_pos, ref.offset_vel, ref.offset_acc
+        )
+        expected = full.step(pos, vel, nb, ref, dt)
+        states = {
+            d: NeighbourState(pos[j], vel[j], u_prev[j], z3_prev[j], Status.FLYING, 100.0 + t)
+            for j, d in enumerate(f.drone_ids)
+        }
+        for i, app in enumerate(apps):
+            own = {d: s for d, s in states.items() if d != f.drone_ids[i]}
+            out = app.step(t, pos[i], vel[i], own, now_s=100.0 + t, dt_s=dt)
+            np.testing.assert_allclose(out.u_m_s2, expected.u[i], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(out.e, expected.e[i], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(out.z3, full.z3[i], rtol=1e-9, atol=1e-9)
+            assert out.gain_fallback == "no_policy"
+        u_prev, z3_prev = expected.u.copy(), full.z3.copy()
+        vel = vel + expected.u * dt
+        pos = pos + vel * dt
+
+
+def test_neighbour_positions_are_moved_forward_by_their_age() -> None:
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    app = FormationController(f, 2, c, v, policy=None)  # drone 2 listens to drone 1 only
+    assert set(app.listens_to) == {1}
+    state = NeighbourState(np.array([1.0, 0, 1]), np.array([2.0, 0, 0]), np.zeros(3), np.zeros(3),
+                           Status.FLYING, 10.0)  # fmt: skip
+    out = app.step(0.0, np.zeros(3), np.zeros(3), {1: state}, now_s=10.05, dt_s=0.01)
+    assert out.neighbour_age_s == {1: pytest.approx(0.05)}
+    np.testing.assert_allclose(app._pos[0], [1.1, 0, 1])
+    app.step(0.0, np.zeros(3), np.zeros(3), {1: state}, now_s=11.0, dt_s=0.01)
+    np.testing.assert_allclose(app._pos[0], [1.2, 0, 1])  # capped at 0.1 s
+
+
+class SlowPolicy:
+    def __init__(self, seconds: float, value: float) -> None:
+        self.seconds, self.value, self.clock = seconds, value, [0.0]
+
+    def gains(self, e, e_dot):
+        self.clock[0] += self.seconds
+        base = smc_gains(SCENARIO.spec.control.translational)
+        return type(base)(base.k1, base.k2, base.k3, self.value, base.sign_boundary)
+
+
+def test_policy_over_budget_or_non_finite_falls_back_and_counts() -> None:
+    constant = smc_gains(SCENARIO.spec.control.translational)
+    for seconds, value, reason in (
+        (0.006, 3.0, "over_budget"),
+        (0.001, float("nan"), "non_finite"),
+    ):
+        policy = SlowPolicy(seconds, value)
+        gains = BudgetedGains(policy, constant, budget_s=0.005, clock=lambda p=policy: p.clock[0])  # type: ignore[arg-type]
+        assert gains.gains(np.zeros(3), np.zeros(3)) is constant
+        assert gains.counters[reason] == 1 and gains.last_fallback == reason
+    ok = SlowPolicy(0.001, 3.0)
+    gains = BudgetedGains(ok, constant, budget_s=0.005, clock=lambda: ok.clock[0])  # type: ignore[arg-type]
+    assert gains.gains(np.zeros(3), np.zeros(3)).k4 == 3.0 and gains.last_fallback is None
