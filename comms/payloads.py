@@ -5,7 +5,7 @@ Each message is an 18-byte header followed by a body of fixed size for its kind:
     header   magic u16 = 0x5346 ("FS"), version u8, kind u8, sender u16, seq u32, t_send_s f64
     STATE    η, η̇, u, z3 (4 × 3 f32), status u8, t_state_s f64            → 75 bytes in all
     MOCAP    body u16, t_capture_s f64, position (3 f32), quaternion wxyz (4 f32) → 56 bytes
-    COMMAND  code u8, target u16 (0 = all)                                  → 21 bytes
+    COMMAND  code u8, target u16 (0 = all), time_s f64 (START: mission t = 0)  → 29 bytes
 
 ``seq`` counts per sender and kind from 0 and wraps at 2³²; receivers use it to drop replays.
 Floats on the wire are float32 for vectors (0.1 µm at 10 m) and float64 for times.
@@ -104,13 +104,14 @@ class MocapPose:
 class Command:
     code: CommandCode
     target: int  # 0 = every drone
+    time_s: float = 0.0  # START: the wall-clock instant of mission time 0
 
 
 Body = NeighbourState | MocapPose | Command
 
 _STATE = struct.Struct("<12fBd")
 _MOCAP = struct.Struct("<Hd7f")
-_COMMAND = struct.Struct("<BH")
+_COMMAND = struct.Struct("<BHd")
 _BODY = {Kind.STATE: _STATE, Kind.MOCAP: _MOCAP, Kind.COMMAND: _COMMAND}
 _KIND_OF = {NeighbourState: Kind.STATE, MocapPose: Kind.MOCAP, Command: Kind.COMMAND}
 QUAT_NORM_TOL = 1e-3
@@ -133,7 +134,7 @@ def _encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
     if isinstance(body, MocapPose):
         vec = np.concatenate([body.position_m, body.quat_wxyz])
         return head + _MOCAP.pack(body.body, body.t_capture_s, *vec.tolist())
-    return head + _COMMAND.pack(int(body.code), body.target)
+    return head + _COMMAND.pack(int(body.code), body.target, body.time_s)
 
 
 def decode(data: bytes) -> tuple[Header, Body]:
@@ -196,4 +197,6 @@ def _command(fields: tuple[float | int, ...]) -> Command:
         code = CommandCode(int(fields[0]))
     except ValueError:
         raise PayloadError("command", f"unknown command {fields[0]}") from None
-    return Command(code, int(fields[1]))
+    if not math.isfinite(float(fields[2])):
+        raise PayloadError("nonfinite", "command time")
+    return Command(code, int(fields[1]), float(fields[2]))

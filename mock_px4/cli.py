@@ -17,6 +17,7 @@ import contextlib
 import logging
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ import numpy as np
 
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
+from flightapp.flightlog import FlightLog
 from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.endpoint import MockPx4, sitl_ports
@@ -75,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     mocap.add_argument(
         "--mocap-dropout", type=float, default=0.0, help="probability of losing each frame"
     )
+    p.add_argument("--truth-log", type=Path, help="record the true state (50 Hz) to this MCAP file")
     p.add_argument(
         "--duration",
         type=float,
@@ -177,6 +180,19 @@ def open_mocap(mock: MockPx4, args: argparse.Namespace) -> Any:
     return session
 
 
+def open_truth_log(mock: MockPx4, path: Path | None) -> FlightLog | None:
+    """The true state as ``/truth`` records (wall-clock stamped) for ``flightapp-report``."""
+    if path is None:
+        return None
+    truth = FlightLog(path, {"source": "mock-px4", "drone_id": str(mock.system_id)})
+
+    def write(x: np.ndarray) -> None:
+        truth.write("/truth", time.time(), {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
+
+    mock.truth_sink = write
+    return truth
+
+
 async def serve(mock: MockPx4, duration_s: float, session: Any = None) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -203,7 +219,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         mock = build(args)
         session = open_mocap(mock, args)
-    except (ValueError, ConfigError, ZenohConfigError) as exc:
+        truth = open_truth_log(mock, args.truth_log)
+    except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -214,6 +231,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    finally:
+        if truth is not None:
+            truth.close()
     return 0
 
 

@@ -161,9 +161,12 @@ class MockPx4(asyncio.DatagramProtocol):
         self.imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
         self._imu_next_s = 0.0
         self._imu_queue: list[ImuSample] = []
+        self._imu_prev: tuple[float, np.ndarray] = (-1.0, np.zeros(3))  # time, velocity
         self._accel = np.zeros(3)  # true world acceleration over the last tick
         self.mocap: MocapEmulator | None = None  # the lab's motion capture, fed from truth
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
+        self.truth_sink: Callable[[np.ndarray], None] | None = None  # the state, at truth_hz
+        self.truth_hz = 50.0
 
     # --- life cycle -----------------------------------------------------------------------
 
@@ -436,6 +439,9 @@ class MockPx4(asyncio.DatagramProtocol):
                 noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
                 self._vision_sample(noisy)
             self._release_mocap()
+            if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
+                self._next_due[-2] = self.now + 1.0 / self.truth_hz
+                self.truth_sink(self.vehicle.x[0].copy())
             if self.link_up():
                 self._stream()
             await asyncio.sleep(WAKE_PERIOD_S)
@@ -475,7 +481,12 @@ class MockPx4(asyncio.DatagramProtocol):
         noise = self.fault_active("imu_noise")
         gain = noise.magnitude if noise is not None else 1.0
         x = self.vehicle.x[0]
-        sample = self.imu.sample(t, x[6:9], x[9:12], self._accel, gain)
+        # Like a real IMU's anti-aliasing, the sample is the mean acceleration since the
+        # previous one (Δv / Δt), not the last physics tick's (which aliases the inner loop).
+        dt = t - self._imu_prev[0]
+        accel = (x[3:6] - self._imu_prev[1]) / dt if 0.0 < dt < 0.1 else self._accel
+        self._imu_prev = (t, x[3:6].copy())
+        sample = self.imu.sample(t, x[6:9], x[9:12], accel, gain)
         self._frozen_imu = sample
         return sample
 

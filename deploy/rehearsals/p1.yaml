@@ -1,0 +1,14 @@
+# The README's main job (make demo): experiment group 1 rehearsed on this machine.
+# Four mock-px4 processes (with the mocap emulator) and four flight apps, each its own OS
+# process, on loopback. Schema: deploy/README.md ("Rehearsals").
+name: p1
+graph: ../graphs/p1.yaml
+scenario: ../scenarios/p1.yaml       # gains, airframe and the mocks' disturbances
+geofence: ../geofence.yaml
+swarm: rehearsal
+duration_s: 40.0                      # formation flight, after START
+seed: 0
+attitude_law: fntsmc                  # the mocks' inner loop: fntsmc | pid
+policy: true                          # the apps adapt gains with deploy/policies/position
+mocap: {rate_hz: 200, noise_mm: 1.0, latency_ms: 6.0, jitter_ms: 2.0, dropout: 0.0}
+faults: []                            # e.g. {kind: mocap_blackout, drone: 2, at_s: 10, duration_s: 1}

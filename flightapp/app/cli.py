@@ -1,0 +1,164 @@
+"""``flightapp --id N --graph deploy/graphs/p1.yaml``: fly drone N of a formation.
+
+Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N`` (SITL convention),
+mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the policies
+in ``deploy/policies/``, the control gains and airframe of ``deploy/scenarios/<graph>.yaml``
+and a flight log under ``logs/``. Every config is validated before anything connects; a
+bad one (or an ``--id`` the graph does not have) is one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import hashlib
+import logging
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from comms.keys import KeyExprError, check_swarm
+from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, make_config
+from flightapp.app.flight import AppConfig, FlightApp
+from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
+from flightapp.control.policy import GainPolicy, PolicyFormatError, PolicyGainSource
+
+ROOT = Path(__file__).resolve().parents[2]
+log = logging.getLogger("flightapp")
+
+
+class UsageError(ValueError):
+    """A bad command line or config: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="flightapp", description=__doc__.splitlines()[0])
+    p.add_argument("--id", type=int, required=True, help="this drone's id in the graph")
+    p.add_argument("--graph", type=Path, required=True, help="graph + formation file")
+    p.add_argument("--scenario", type=Path, help="gains and airframe (default: by graph name)")
+    p.add_argument("--geofence", type=Path, default=ROOT / "deploy" / "geofence.yaml")
+    p.add_argument("--policies", type=Path, default=ROOT / "deploy" / "policies")
+    p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
+    p.add_argument("--px4", help="MAVSDK URL (default udpin://127.0.0.1:14540+id)")
+    p.add_argument("--swarm", default="lab")
+    p.add_argument("--zenoh-listen", type=int, help="TCP port (default 7400+id)")
+    p.add_argument("--zenoh-connect", default="", help="host:port,... of peers (or ports)")
+    p.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
+    p.add_argument("--log-dir", type=Path, help="flight log folder (default logs/<time>/)")
+    p.add_argument("--duration", type=float, help="formation seconds (default: scenario's)")
+    p.add_argument("--barrier-timeout", type=float, default=60.0)
+    p.add_argument("--start-timeout", type=float, default=120.0)
+    p.add_argument("--profile", type=Path, help="write cProfile statistics here at exit")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def _endpoint(text: str) -> str:
+    text = text.strip()
+    if text.isdigit():
+        return f"tcp/127.0.0.1:{text}"
+    if "/" in text:
+        return text
+    return f"tcp/{text}"
+
+
+def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
+    if args.no_policy:
+        return None, {"path": None}
+    stem = args.policies / "position"
+    policy = GainPolicy.load(stem, loop="position")  # PolicyFormatError if missing or bad
+    digest = hashlib.sha256(stem.with_suffix(".npz").read_bytes()).hexdigest()
+    info = {"path": str(stem), "sha256": digest, "header": dict(policy.header)}
+    return PolicyGainSource(policy, base), info
+
+
+def build_config(args: argparse.Namespace) -> AppConfig:
+    formation = load_formation(args.graph)
+    if args.id not in formation.drone_ids:
+        raise UsageError(
+            f"argument --id: drone {args.id} is not in {args.graph} "
+            f"(ids {', '.join(map(str, formation.drone_ids))})"
+        )
+    scenario_path = args.scenario or ROOT / "deploy" / "scenarios" / f"{formation.name}.yaml"
+    scenario = load_scenario(scenario_path)
+    safety = load_geofence(args.geofence)
+    policy, policy_info = _policy(args, smc_gains(scenario.spec.control.translational))
+    try:
+        swarm = check_swarm(args.swarm)
+    except KeyExprError as exc:
+        raise UsageError(f"argument --swarm: {exc}") from None
+    listen = args.zenoh_listen or 7400 + args.id
+    if not 1024 <= listen <= 65535:
+        raise UsageError("argument --zenoh-listen: must be 1024..65535")
+    connect = tuple(_endpoint(t) for t in args.zenoh_connect.split(",") if t.strip())
+    zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
+    make_config(zenoh, args.zenoh_config)  # ZenohConfigError if the file is bad
+    duration = args.duration if args.duration is not None else scenario.spec.duration_s
+    if not duration > 0:
+        raise UsageError("argument --duration: must be > 0")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    texts = {
+        "argv": " ".join(sys.argv),
+        "graph": args.graph.read_text(),
+        "scenario": scenario_path.read_text(),
+        "geofence": args.geofence.read_text(),
+        "policy": policy_info,
+    }
+    return AppConfig(
+        drone_id=args.id,
+        swarm=swarm,
+        formation=formation,
+        scenario=scenario,
+        safety=safety,
+        policy=policy,
+        px4_url=args.px4 or f"udpin://127.0.0.1:{14540 + args.id}",
+        zenoh=zenoh,
+        zenoh_config=args.zenoh_config,
+        log_path=(args.log_dir or ROOT / "logs" / stamp) / f"drone{args.id}.mcap",
+        config_texts=texts,
+        duration_s=duration,
+        barrier_timeout_s=args.barrier_timeout,
+        start_timeout_s=args.start_timeout,
+    )
+
+
+async def serve(app: FlightApp) -> int:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, app.stop.set)
+    return await app.run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose else logging.INFO,
+            format="%(asctime)s %(name)s: %(message)s",
+        )
+        cfg = build_config(args)
+    except (UsageError, ConfigError, PolicyFormatError, ZenohConfigError, OSError) as exc:
+        print(f"flightapp: error: {exc}", file=sys.stderr)
+        return 2
+    if args.profile is None:
+        return asyncio.run(serve(FlightApp(cfg)))
+    import cProfile
+
+    with cProfile.Profile() as profiler:
+        code = asyncio.run(serve(FlightApp(cfg)))
+    profiler.dump_stats(args.profile)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""``flightapp-command start|hold|resume|land``: the operator's word to the swarm over Zenoh.
+
+    flightapp-command start --swarm lab --connect 7401,7402   # formation t = 0 in 1 s
+    flightapp-command land --drone 3 --connect 7403            # one drone lands
+
+START carries the wall-clock instant of mission time 0 (``--in`` seconds from now), so
+every drone starts the formation on the same clock. Published a few times (``--repeat``)
+because a peer that connects late misses the first sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+from comms import keys, payloads
+from comms.payloads import Command, CommandCode
+from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, open_session
+
+
+def send(session: object, swarm: str, command: Command, repeat: int, gap_s: float) -> None:
+    key = (
+        keys.broadcast_command_key(swarm)
+        if command.target == 0
+        else keys.command_key(swarm, command.target)
+    )
+    publisher = session.declare_publisher(key)  # type: ignore[attr-defined]
+    for seq in range(repeat):
+        publisher.put(payloads.encode(command, 0, seq, time.time()))
+        time.sleep(gap_s)
+    publisher.undeclare()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="flightapp-command", description=__doc__.splitlines()[0])
+    p.add_argument("command", choices=[c.name.lower() for c in CommandCode])
+    p.add_argument("--swarm", default="lab")
+    p.add_argument("--drone", type=int, default=0, help="one drone (default: all)")
+    p.add_argument("--in", dest="in_s", type=float, default=1.0, help="START: seconds from now")
+    p.add_argument("--connect", default="", help="ports or host:port of swarm members")
+    p.add_argument("--listen", type=int, default=0, help="own TCP port (0: none)")
+    p.add_argument("--repeat", type=int, default=5)
+    args = p.parse_args(argv)
+    try:
+        keys.check_swarm(args.swarm)
+        connect = tuple(
+            f"tcp/127.0.0.1:{t}" if t.strip().isdigit() else f"tcp/{t.strip()}"
+            for t in args.connect.split(",")
+            if t.strip()
+        )
+        listen = (f"tcp/127.0.0.1:{args.listen}",) if args.listen else ()
+        session = open_session(Endpoints(listen=listen, connect=connect), LOOPBACK_CONFIG)
+    except (keys.KeyExprError, ZenohConfigError) as exc:
+        print(f"flightapp-command: error: {exc}", file=sys.stderr)
+        return 2
+    code = CommandCode[args.command.upper()]
+    t0 = time.time() + args.in_s if code is CommandCode.START else 0.0
+    time.sleep(0.5)  # let the links come up
+    send(session, args.swarm, Command(code, args.drone, t0), args.repeat, 0.1)
+    session.close()  # type: ignore[no-untyped-call]
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

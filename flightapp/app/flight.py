@@ -1,0 +1,502 @@
+"""The flight app's life cycle on one drone, and the tasks that feed it.
+
+``FlightApp.run`` connects to PX4, joins the swarm, and flies the mission:
+
+    health → barrier (neighbours seen) → arm → takeoff → go to the formation start →
+    wait for START → formation (100 Hz) → land → disarmed
+
+One ``asyncio.TaskGroup`` owns every long-lived task (telemetry, IMU, vision forwarding,
+idle publishing, the loop watchdog, the mission); a task that fails takes the group down,
+and the app then lands the drone before it exits. A stop request (SIGINT/SIGTERM) lands
+an airborne drone, disarms one on the ground, and exits cleanly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mavsdk.asyncio.plugins.telemetry import LandedState
+
+from comms import keys, payloads
+from comms.bridge import ThreadBridge
+from comms.link import NeighbourLink
+from comms.payloads import Command, CommandCode, MocapPose, NeighbourState, Status
+from comms.session import Endpoints, open_session
+from comms.table import LinkLimits, NeighbourTable
+from flightapp.app.controller import FormationController
+from flightapp.app.cycle import ControlCycle, CycleResult
+from flightapp.app.px4 import Px4, Px4Error
+from flightapp.app.sensing import Sensing
+from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
+from flightapp.control.policy import PolicyGainSource
+from flightapp.flightlog import FlightLog
+from flightapp.safety.monitor import Action, SafetyMonitor
+
+log = logging.getLogger(__name__)
+ARRIVED_M = 0.3  # at the start point: PX4's position hold wanders under the lab's gusts
+SETTLED_M_S = 0.5
+WATCHDOG_S = 0.25  # control loop silent this long in formation: PX4 hold
+
+
+class MissionAbortError(RuntimeError):
+    """The mission cannot go on (a timeout, a refused command); the drone is made safe."""
+
+
+class StopRequestedError(Exception):
+    """SIGINT/SIGTERM while a phase was waiting."""
+
+
+@dataclass(frozen=True)
+class AppConfig:
+    drone_id: int
+    swarm: str
+    formation: FormationConfig
+    scenario: Scenario
+    safety: SafetyConfig
+    policy: PolicyGainSource | None
+    px4_url: str
+    zenoh: Endpoints
+    zenoh_config: Path
+    log_path: Path
+    config_texts: dict[str, Any]
+    duration_s: float = 40.0
+    rate_hz: float = 100.0
+    vision_hz: float = 50.0
+    connect_timeout_s: float = 5.0
+    connect_attempts: int = 3
+    health_timeout_s: float = 30.0
+    barrier_timeout_s: float = 60.0
+    takeoff_timeout_s: float = 30.0
+    start_timeout_s: float = 120.0
+    land_timeout_s: float = 40.0
+
+
+@dataclass
+class Mission:
+    """What the tasks share: the latest command, the loop's heartbeat, the own status."""
+
+    phase: str = "connect"
+    t0_s: float | None = None  # wall time of mission t = 0 (from START)
+    hold_requested: bool = False
+    land_requested: bool = False
+    status: Status = Status.LANDED
+    in_formation: bool = False
+    loop_beat_s: float = 0.0
+    counters: Counter[str] = field(default_factory=Counter)
+
+
+class FlightApp:
+    def __init__(self, cfg: AppConfig, clock: Callable[[], float] = time.time) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.sensing = Sensing()
+        self.mission = Mission()
+        s = cfg.scenario
+        self.controller = FormationController(
+            cfg.formation, cfg.drone_id, s.spec.control, s.vehicle, cfg.policy
+        )
+        self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
+        self.cycle = ControlCycle(self.controller, self.safety, 1.0 / cfg.rate_hz)
+        self.flight_log = FlightLog(cfg.log_path, {"drone_id": str(cfg.drone_id)})
+        self.timing: list[tuple[float, float, float]] = []  # (period, compute, late) in s
+        self.stop = asyncio.Event()
+
+    # --- top level ------------------------------------------------------------------------
+
+    async def run(self) -> int:
+        """0 after a completed (or cleanly stopped) flight; 1 if it had to abort."""
+        self._log("/config", {"drone_id": self.cfg.drone_id, **self.cfg.config_texts})
+        try:
+            async with Px4.connect(
+                self.cfg.px4_url, self.cfg.connect_timeout_s, self.cfg.connect_attempts
+            ) as px4:
+                return await self._with_px4(px4)
+        except Px4Error as exc:
+            log.error("%s", exc)
+            self._phase("abort", str(exc))
+            return 1
+        finally:
+            self.flight_log.close()
+
+    async def _with_px4(self, px4: Px4) -> int:
+        session = open_session(self.cfg.zenoh, self.cfg.zenoh_config)
+        members = frozenset(self.cfg.formation.drone_ids)
+        table = NeighbourTable(
+            self.cfg.drone_id,
+            members,
+            frozenset(self.controller.listens_to),
+            LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
+        )
+        link = NeighbourLink(session, self.cfg.swarm, table, self.clock)
+        subscribers: list[Any] = []
+        try:
+            await link.start()
+            subscribers = self._subscribe(session)
+            return await self._fly(px4, link)
+        finally:
+            for sub in subscribers:
+                sub.undeclare()
+            await link.stop()
+            session.close()  # type: ignore[no-untyped-call]
+
+    def _subscribe(self, session: Any) -> list[Any]:
+        loop = asyncio.get_running_loop()
+        mocap = ThreadBridge(loop, self._on_mocap, self.clock)
+        commands = ThreadBridge(loop, self._on_command, self.clock)
+        swarm, me = self.cfg.swarm, self.cfg.drone_id
+        return [
+            session.declare_subscriber(keys.mocap_key(swarm, me), mocap),
+            session.declare_subscriber(keys.command_key(swarm, me), commands),
+            session.declare_subscriber(keys.broadcast_command_key(swarm), commands),
+        ]
+
+    async def _fly(self, px4: Px4, link: NeighbourLink) -> int:
+        try:
+            async with asyncio.TaskGroup() as tg:
+                background = [
+                    tg.create_task(px4.run_telemetry(), name="telemetry"),
+                    tg.create_task(self._run_imu(px4), name="imu"),
+                    tg.create_task(self._run_vision(px4), name="vision"),
+                    tg.create_task(self._run_idle_publisher(link), name="publisher"),
+                    tg.create_task(self._run_watchdog(px4), name="watchdog"),
+                ]
+                try:
+                    code = await self._mission(px4, link)
+                finally:
+                    for task in background:
+                        task.cancel()
+            return code
+        except* (MissionAbortError, Px4Error) as group:
+            reason = "; ".join(str(e) for e in group.exceptions)
+        except* Exception as group:
+            reason = "; ".join(f"{type(e).__name__}: {e}" for e in group.exceptions)
+            log.exception("task failed", exc_info=group)
+        log.error("aborting: %s", reason)
+        self._phase("abort", reason)
+        await self._make_safe(px4)
+        return 1
+
+    # --- the mission ---------------------------------------------------------------------
+
+    async def _mission(self, px4: Px4, link: NeighbourLink) -> int:
+        try:
+            await self._before_takeoff(px4, link)
+            await self._takeoff(px4)
+            await self._goto_start(px4)
+            await self._wait_start()
+            await self._formation(px4, link)
+        except StopRequestedError:
+            self._phase("stopping", "stop requested")
+            await self._make_safe(px4)
+            return 0
+        await self._land(px4)
+        self._phase("done", "landed and disarmed")
+        return 0
+
+    async def _before_takeoff(self, px4: Px4, link: NeighbourLink) -> None:
+        self._phase("health", "waiting for mocap, the filter and PX4's local position")
+
+        def healthy() -> bool:
+            h = self.sensing.filter.health(self.clock())
+            return h.ok and px4.state.local_position_ok and px4.state.armable
+
+        await self._wait(healthy, self.cfg.health_timeout_s, "a healthy filter and PX4")
+        self._phase("barrier", f"waiting for neighbours {sorted(self.controller.listens_to)}")
+        missing = await self._interruptible(link.wait_for_neighbours(self.cfg.barrier_timeout_s))
+        if missing:
+            raise MissionAbortError(
+                f"neighbours {missing} not seen within {self.cfg.barrier_timeout_s:.0f} s"
+            )
+        self._phase("arm", "")
+        await px4.command("arm", px4.action.arm)
+
+    async def _takeoff(self, px4: Px4) -> None:
+        start = self.controller.target(0.0)
+        self._phase("takeoff", f"to {start[2]:.2f} m")
+        await px4.command(
+            "takeoff altitude", lambda: px4.action.set_takeoff_altitude(float(start[2]))
+        )
+        await px4.command("takeoff", px4.action.takeoff)
+        self.mission.status = Status.FLYING
+
+        def up() -> bool:
+            own = self.sensing.state(self.clock())
+            return own is not None and abs(own.pos_m[2] - start[2]) < ARRIVED_M
+
+        await self._wait(up, self.cfg.takeoff_timeout_s, f"takeoff to {start[2]:.2f} m")
+
+    async def _goto_start(self, px4: Px4) -> None:
+        start = self.controller.target(0.0)
+        self._phase("goto_start", f"to {np.round(start, 2).tolist()}")
+        await px4.position(start)
+        await px4.command("offboard start", px4.offboard.start)
+
+        def there() -> bool:
+            own = self.sensing.state(self.clock())
+            return (
+                own is not None
+                and float(np.linalg.norm(own.pos_m - start)) < ARRIVED_M
+                and float(np.linalg.norm(own.vel_m_s)) < SETTLED_M_S
+            )
+
+        await self._wait(there, self.cfg.takeoff_timeout_s, "the formation start point")
+
+    async def _wait_start(self) -> None:
+        self._phase("wait_start", "at the start point, waiting for START")
+        self.mission.status = Status.HOLDING  # what the operator waits for
+        await self._wait(lambda: self.mission.t0_s is not None, self.cfg.start_timeout_s, "START")
+        t0 = self.mission.t0_s
+        assert t0 is not None
+        await self._wait(lambda: self.clock() >= t0, max(t0 - self.clock(), 0.0) + 5.0, "t0")
+
+    async def _formation(self, px4: Px4, link: NeighbourLink) -> None:
+        assert self.mission.t0_s is not None
+        t0 = self.mission.t0_s
+        self._phase("formation", f"t0 = {t0:.3f}, {self.cfg.duration_s:.0f} s")
+        own = self.sensing.state(self.clock())
+        assert own is not None
+        self.controller.reset(own.pos_m, own.vel_m_s)
+        period = 1.0 / self.cfg.rate_hz
+        loop = asyncio.get_running_loop()
+        next_tick = loop.time()
+        last_start = next_tick
+        self.mission.in_formation = True
+        try:
+            while not self.stop.is_set() and not self.mission.land_requested:
+                now = self.clock()
+                if now - t0 >= self.cfg.duration_s:
+                    return
+                started = loop.time()
+                late = started - next_tick
+                result = self._cycle(now, now - t0, link)
+                if result is None or result.action is Action.LAND:
+                    return
+                link.publish(result.publish)
+                compute = loop.time() - started  # the cycle's own work, before the I/O wait
+                await self._send(px4, result)
+                self._timing(now, started - last_start, compute, late, period)
+                last_start = started
+                self.mission.loop_beat_s = loop.time()
+                next_tick += period
+                if loop.time() > next_tick:  # overran: skip to the next slot, no burst
+                    next_tick = loop.time()
+                await asyncio.sleep(max(next_tick - loop.time(), 0.0))
+        finally:
+            self.mission.in_formation = False
+        if self.stop.is_set():
+            raise StopRequestedError
+
+    def _cycle(self, now: float, t_mission: float, link: NeighbourLink) -> CycleResult | None:
+        own = self.sensing.state(now)
+        if own is None:
+            return None
+        health = self.sensing.filter.health(now)
+        neighbours = {j: e.state for j, e in link.neighbours().items()}
+        missing = link.missing()
+        if self.mission.hold_requested:
+            missing = [*missing, -1]  # an operator HOLD is handled like a missing neighbour
+        result = self.cycle.step(
+            now, t_mission, own, neighbours, missing, self.sensing.mocap_age_s(now)
+        )
+        self._log(
+            "/estimate",
+            {
+                "pos": own.pos_m,
+                "vel": own.vel_m_s,
+                "accel_bias": np.zeros(3),
+                "yaw": own.yaw_rad,
+                "pos_sigma": health.position_sigma_m,
+                "ok": health.ok,
+            },
+        )
+        for topic, record in result.records:
+            self._log(topic, record)
+        self.mission.status = result.publish.status
+        return result
+
+    async def _send(self, px4: Px4, result: CycleResult) -> None:
+        if result.action is Action.HOLD and result.hold_point_m is not None:
+            await px4.position(result.hold_point_m)
+        else:
+            await px4.attitude(result.rho_d, result.thrust_frac)
+
+    async def _land(self, px4: Px4) -> None:
+        self._phase("land", "")
+        self.mission.status = Status.LANDED
+        await px4.command("land", px4.action.land)
+
+        def down() -> bool:
+            return not px4.state.armed and px4.state.landed == LandedState.ON_GROUND
+
+        await self._wait(down, self.cfg.land_timeout_s, "touchdown and disarm", stoppable=False)
+
+    async def _make_safe(self, px4: Px4) -> None:
+        """Land if airborne, disarm if armed on the ground; never raises. Runs its own
+        telemetry, because the task group that had it may be gone."""
+        telemetry = asyncio.create_task(px4.run_telemetry(), name="telemetry-safe")
+        try:
+            await asyncio.sleep(0.3)  # fresh armed / landed state
+            if px4.state.armed and px4.state.landed == LandedState.ON_GROUND:
+                await px4.command("disarm", px4.action.disarm)
+            elif px4.state.armed:
+                await self._land(px4)
+        except (Px4Error, MissionAbortError) as exc:
+            log.error("could not make the drone safe: %s", exc)
+        finally:
+            telemetry.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await telemetry
+
+    # --- waiting -------------------------------------------------------------------------
+
+    async def _wait(
+        self, done: Callable[[], bool], timeout_s: float, what: str, stoppable: bool = True
+    ) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            if stoppable and self.stop.is_set():
+                raise StopRequestedError
+            if time.monotonic() > deadline:
+                raise MissionAbortError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            await asyncio.sleep(0.05)
+
+    async def _interruptible(self, aw: Any) -> Any:
+        task = asyncio.ensure_future(aw)
+        stopper = asyncio.ensure_future(self.stop.wait())
+        try:
+            done, _ = await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopper.cancel()
+        if task not in done:
+            task.cancel()
+            raise StopRequestedError
+        return task.result()
+
+    # --- background tasks ----------------------------------------------------------------
+
+    async def _run_imu(self, px4: Px4) -> None:
+        async for s in px4.imu_samples(200.0):
+            a, g = s.acceleration_frd, s.angular_velocity_frd
+            accel = np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2])
+            gyro = np.array([g.forward_rad_s, g.right_rad_s, g.down_rad_s])
+            now = self.clock()
+            stamp = s.timestamp_us * 1e-6
+            self.sensing.on_imu(stamp, accel, gyro, now)
+            self._log("/imu", {"accel_frd": accel, "gyro_frd": gyro, "stamp": stamp}, now)
+
+    async def _run_vision(self, px4: Px4) -> None:
+        """Forward fresh mocap to PX4's estimator, so PX4 has local position (and loses it
+        when mocap stops, as it would on a real indoor vehicle)."""
+        period = 1.0 / self.cfg.vision_hz
+        sent_for: float | None = None
+        while True:
+            pose = self.sensing.last_pose
+            fresh = pose is not None and self.clock() - pose.t_capture_s < 0.2
+            if pose is not None and fresh and pose.t_capture_s != sent_for:
+                await px4.send_vision(pose.position_m, int(pose.t_capture_s * 1e6))
+                sent_for = pose.t_capture_s
+            await asyncio.sleep(period)
+
+    async def _run_idle_publisher(self, link: NeighbourLink) -> None:
+        """Outside the formation the app still publishes its state (20 Hz), so neighbours see
+        it for the start barrier and know what it is doing."""
+        while True:
+            if not self.mission.in_formation:
+                own = self.sensing.state(self.clock())
+                if own is not None:
+                    z = np.zeros(3)
+                    link.publish(
+                        NeighbourState(
+                            own.pos_m, own.vel_m_s, z, z, self.mission.status, self.clock()
+                        )
+                    )
+            await asyncio.sleep(0.05)
+
+    async def _run_watchdog(self, px4: Px4) -> None:
+        """MAVSDK re-sends the last setpoint forever, so a stalled loop would keep flying
+        it: if the formation loop misses its beat for WATCHDOG_S, put PX4 in hold."""
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(0.05)
+            m = self.mission
+            if m.in_formation and m.loop_beat_s and loop.time() - m.loop_beat_s > WATCHDOG_S:
+                m.counters["watchdog_hold"] += 1
+                self._log(
+                    "/safety",
+                    {"kind": "watchdog", "detail": "control loop stalled", "action": "hold"},
+                )
+                await px4.command("hold", px4.action.hold)
+                m.land_requested = True
+
+    # --- inputs from Zenoh ----------------------------------------------------------------
+
+    def _on_mocap(self, data: bytes, key: str, t_recv: float) -> None:
+        try:
+            _, body = payloads.decode(data)
+        except payloads.PayloadError as exc:
+            self.mission.counters[f"mocap_rejected_{exc.reason}"] += 1
+            return
+        if not isinstance(body, MocapPose) or body.body != self.cfg.drone_id:
+            self.mission.counters["mocap_rejected_body"] += 1
+            return
+        verdict = self.sensing.on_mocap(body, t_recv)
+        self._log(
+            "/mocap",
+            {
+                "t_capture": body.t_capture_s,
+                "pos": body.position_m,
+                "quat_wxyz": body.quat_wxyz,
+                "verdict": "pending" if verdict is None else verdict.value,
+            },
+            t_recv,
+        )
+
+    def _on_command(self, data: bytes, key: str, t_recv: float) -> None:
+        try:
+            _, body = payloads.decode(data)
+        except payloads.PayloadError as exc:
+            self.mission.counters[f"command_rejected_{exc.reason}"] += 1
+            return
+        if not isinstance(body, Command) or body.target not in (0, self.cfg.drone_id):
+            self.mission.counters["command_rejected_target"] += 1
+            return
+        self.mission.counters[f"command_{body.code.name.lower()}"] += 1
+        if body.code is CommandCode.START and self.mission.t0_s is None:
+            self.mission.t0_s = body.time_s
+        elif body.code is CommandCode.HOLD:
+            self.mission.hold_requested = True
+        elif body.code is CommandCode.RESUME:
+            self.mission.hold_requested = False
+        elif body.code is CommandCode.LAND:
+            self.mission.land_requested = True
+            self.stop.set()
+
+    # --- logging -------------------------------------------------------------------------
+
+    def _phase(self, phase: str, detail: str) -> None:
+        self.mission.phase = phase
+        log.info("drone %d: %s %s", self.cfg.drone_id, phase, detail)
+        self._log("/lifecycle", {"phase": phase, "detail": detail})
+
+    def _timing(self, now: float, period: float, compute: float, late: float, dt: float) -> None:
+        miss = late > dt or compute > dt
+        if miss:
+            self.mission.counters["deadline_miss"] += 1
+        self.timing.append((period, compute, late))
+        self._log(
+            "/timing",
+            {"period_s": period, "compute_s": compute, "late_s": late, "deadline_miss": miss},
+            now,
+        )
+
+    def _log(self, topic: str, record: dict[str, Any], t_s: float | None = None) -> None:
+        self.flight_log.write(topic, self.clock() if t_s is None else t_s, record)

@@ -1,0 +1,147 @@
+"""PX4 through MAVSDK (native 4.x): connect with timeouts and retries, a latest-value cache
+of the telemetry the app needs, and the few commands it sends.
+
+Facts this relies on are in ``docs/mavsdk.md``: ``udpin://`` URLs, discovery on the first
+HEARTBEAT, offboard setpoints re-sent by MAVSDK at 20 Hz (so the app keeps its own loop
+watchdog), and ``destroy()`` hanging while a command awaits its ack (so :meth:`close`
+runs only when no command is pending).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mocap import (
+    AngleBody,
+    Covariance,
+    MocapAsync,
+    PositionBody,
+    VisionPositionEstimate,
+)
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from numpy.typing import NDArray
+
+from mock_px4 import frames
+
+Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+
+class Px4Error(RuntimeError):
+    """A PX4 connection or command failure, with a one-line message."""
+
+
+@dataclass
+class Px4State:
+    """Latest telemetry (updated by :meth:`Px4.run_telemetry`)."""
+
+    armed: bool = False
+    landed: LandedState = LandedState.UNKNOWN
+    mode: FlightMode = FlightMode.UNKNOWN
+    local_position_ok: bool = False
+    armable: bool = False
+    connected: bool = False
+
+
+class Px4:
+    def __init__(self, sdk: Mavsdk, system: Any) -> None:
+        self.sdk = sdk
+        self.system = system
+        self.telemetry = TelemetryAsync(system)
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.mocap = MocapAsync(system)
+        self.state = Px4State(connected=True)
+        self._cov = Covariance([math.nan])
+
+    @staticmethod
+    @contextlib.asynccontextmanager
+    async def connect(url: str, timeout_s: float, attempts: int) -> AsyncIterator[Px4]:
+        """Discover the autopilot at ``url``; :class:`Px4Error` after ``attempts`` tries."""
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(cfg) as sdk:
+            try:
+                await sdk.add_any_connection(url)
+            except Exception as exc:
+                raise Px4Error(f"cannot open {url}: {exc}") from None
+            system = None
+            for attempt in range(1, attempts + 1):
+                system = await sdk.first_autopilot(timeout_s=timeout_s)
+                if system is not None:
+                    break
+                log.warning("no autopilot on %s after %.0f s (try %d/%d)", url, timeout_s,
+                            attempt, attempts)  # fmt: skip
+            if system is None:
+                raise Px4Error(f"no PX4 heartbeat on {url} after {attempts} × {timeout_s:.0f} s")
+            yield Px4(sdk, system)
+
+    # --- telemetry ------------------------------------------------------------------------
+
+    async def run_telemetry(self) -> None:
+        """Keep :attr:`state` current (one task per stream, all in this coroutine)."""
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._follow(self.telemetry.subscribe_armed(), "armed"))
+            tg.create_task(self._follow(self.telemetry.subscribe_landed_state(), "landed"))
+            tg.create_task(self._follow(self.telemetry.subscribe_flight_mode(), "mode"))
+            tg.create_task(self._follow_health())
+
+    async def _follow(self, stream: Any, field: str) -> None:
+        async with contextlib.aclosing(stream) as updates:
+            async for value in updates:
+                setattr(self.state, field, value)
+
+    async def _follow_health(self) -> None:
+        async with contextlib.aclosing(self.telemetry.subscribe_health()) as updates:
+            async for h in updates:
+                self.state.local_position_ok = bool(h.is_local_position_ok)
+                self.state.armable = bool(h.is_armable)
+
+    async def imu_samples(self, rate_hz: float) -> AsyncIterator[Any]:
+        """HIGHRES_IMU samples (FRD) as MAVSDK delivers them."""
+        with contextlib.suppress(Exception):  # not every autopilot accepts a rate request
+            await self.telemetry.set_rate_imu(rate_hz)
+        async with contextlib.aclosing(self.telemetry.subscribe_imu()) as samples:
+            async for sample in samples:
+                yield sample
+
+    # --- commands -------------------------------------------------------------------------
+
+    async def send_vision(self, pos_enu: Array, time_usec: int) -> None:
+        """Mocap into PX4's estimator (VISION_POSITION_ESTIMATE, local NED)."""
+        n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
+        estimate = VisionPositionEstimate(
+            time_usec, PositionBody(n, e, d), AngleBody(0.0, 0.0, 0.0), self._cov
+        )
+        await self.mocap.set_vision_position_estimate(estimate)
+
+    async def attitude(self, rho_enu: Array, thrust_frac: float) -> None:
+        """Offboard attitude + thrust: ENU/FLU Euler → NED/FRD degrees for MAVSDK."""
+        r_ned = frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(rho_enu))
+        roll, pitch, yaw = np.degrees(frames.matrix_to_euler(r_ned))
+        thrust = min(max(thrust_frac, 0.0), 1.0)
+        await self.offboard.set_attitude(Attitude(float(roll), float(pitch), float(yaw), thrust))
+
+    async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None:
+        """Offboard position setpoint (PX4's own position controller flies to it)."""
+        n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
+        yaw_ned_deg = math.degrees(math.pi / 2 - yaw_enu_rad)
+        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_ned_deg))
+
+    async def command(self, what: str, call: Callable[[], Any], timeout_s: float = 5.0) -> None:
+        """Run one MAVSDK command; :class:`Px4Error` naming ``what`` if it fails."""
+        try:
+            await asyncio.wait_for(call(), timeout_s)
+        except TimeoutError:
+            raise Px4Error(f"{what}: no answer from PX4 within {timeout_s:.0f} s") from None
+        except Exception as exc:
+            raise Px4Error(f"{what}: {exc}") from None

@@ -1,0 +1,98 @@
+"""The rehearsal file (``deploy/rehearsals/*.yaml``): which formation, which mocks, which
+faults, and how long; validated like every config (one line naming file, key and rule)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
+from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
+from flightapp.config.loader import StrictModel, load
+
+NonNegative = Annotated[float, Field(ge=0.0)]
+Positive = Annotated[float, Field(gt=0.0)]
+
+
+class MocapSpec(StrictModel):
+    rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 200.0
+    noise_mm: NonNegative = 1.0
+    latency_ms: NonNegative = 6.0
+    jitter_ms: NonNegative = 2.0
+    dropout: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+
+
+class FaultSpec(StrictModel):
+    """A fault at mission time ``at_s`` (after START).
+
+    ``kill_app``: SIGKILL drone N's flight app. ``mocap_blackout``: the mocap loses drone N
+    for ``duration_s``. ``link_outage``: drone N's MAVLink link is cut for ``duration_s``.
+    The last two go to the mock through MAV_CMD_INJECT_FAILURE, as on PX4.
+    """
+
+    kind: Literal["kill_app", "mocap_blackout", "link_outage"]
+    drone: Annotated[int, Field(ge=1)]
+    at_s: NonNegative
+    duration_s: Positive = 1.0
+
+
+class RehearsalFile(StrictModel):
+    name: str
+    graph: str
+    scenario: str
+    geofence: str = "../geofence.yaml"
+    swarm: str = "rehearsal"
+    duration_s: Positive = 40.0
+    seed: int = 0
+    attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
+    policy: bool = True
+    mocap: MocapSpec = MocapSpec()
+    faults: list[FaultSpec] = Field(default_factory=list)
+    start_timeout_s: Positive = 120.0
+    total_timeout_s: Positive = 300.0
+
+
+@dataclass(frozen=True)
+class Rehearsal:
+    path: Path
+    spec: RehearsalFile
+    graph_path: Path
+    scenario_path: Path
+    geofence_path: Path
+    formation: FormationConfig
+    scenario: Scenario
+    safety: SafetyConfig
+
+
+def _ref(path: Path, key: str, name: str) -> Path:
+    ref = (path.parent / name).resolve()
+    if not ref.is_file():
+        raise ConfigError(path, key, f"no such file: {ref}")
+    return ref
+
+
+def load_rehearsal(path: Path) -> Rehearsal:
+    spec = load(RehearsalFile, path)
+    graph_path = _ref(path, "graph", spec.graph)
+    scenario_path = _ref(path, "scenario", spec.scenario)
+    geofence_path = _ref(path, "geofence", spec.geofence)
+    formation = load_formation(graph_path)
+    for k, fault in enumerate(spec.faults):
+        if fault.drone not in formation.drone_ids:
+            where, rule = f"faults[{k}].drone", f"drone {fault.drone} is not in the graph"
+            raise ConfigError(path, where, rule)
+        if fault.at_s >= spec.duration_s:
+            raise ConfigError(path, f"faults[{k}].at_s", "must be within duration_s")
+    return Rehearsal(
+        path=path,
+        spec=spec,
+        graph_path=graph_path,
+        scenario_path=scenario_path,
+        geofence_path=geofence_path,
+        formation=formation,
+        scenario=load_scenario(scenario_path),
+        safety=load_geofence(geofence_path),
+    )
