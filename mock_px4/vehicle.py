@@ -114,6 +114,9 @@ class MockVehicle:
         self._cmd_thrust = np.zeros(1)
         self._cmd_torque = np.zeros((1, 3))
         self._rho_d_prev: Array | None = None
+        self._rho_d_dot = np.zeros((1, 3))
+        self._since_change_s = 0.0
+        self._update_interval_s = 0.0
         self.attitude.reset(self.x[:, RHO], self.x[:, OMEGA], np.zeros((1, 3)))
 
     @property
@@ -163,14 +166,34 @@ class MockVehicle:
                 if self._rho_d_prev is None:
                     self.attitude.reset(self.x[:, RHO], self.x[:, OMEGA], rho_d)
                     self._rho_d_prev = rho_d
-                rho_d_dot = (rho_d - self._rho_d_prev) / dt_att
-                self._rho_d_prev = rho_d
+                    self._rho_d_dot = np.zeros_like(rho_d)
+                    self._since_change_s, self._update_interval_s = 0.0, dt_att
+                    rho_d_dot = self._rho_d_dot
+                else:
+                    rho_d_dot = self._setpoint_rate(rho_d, dt_att)
                 self._cmd_torque = self.attitude.step(
                     self.x[:, RHO], self.x[:, OMEGA], rho_d, rho_d_dot, dt_att
                 )
                 self._cmd_thrust = thrust
         self._tick += 1
         self._integrate()
+
+    def _setpoint_rate(self, rho_d: Array, dt_att: float) -> Array:
+        """ρ̇_d for the attitude law. An offboard setpoint arrives at 100 Hz while the loop
+        runs at 250 Hz: differencing per tick would give one spike and two zeros per
+        update, so the rate is the change between updates over the time between them,
+        held until the next one."""
+        assert self._rho_d_prev is not None
+        self._since_change_s += dt_att
+        if np.array_equal(rho_d, self._rho_d_prev):
+            # Unchanged for longer than the last update interval: the setpoint is steady.
+            if self._since_change_s > self._update_interval_s + 0.5 * dt_att:
+                self._rho_d_dot = np.zeros_like(rho_d)
+            return self._rho_d_dot
+        self._rho_d_dot = (rho_d - self._rho_d_prev) / self._since_change_s
+        self._update_interval_s = self._since_change_s
+        self._rho_d_prev, self._since_change_s = rho_d, 0.0
+        return self._rho_d_dot
 
     def _integrate(self) -> None:
         p, h, tau = self.params, self.h, self.config.motor_time_constant_s

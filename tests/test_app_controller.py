@@ -34,7 +34,7 @@ def test_one_row_per_drone_equals_the_whole_formation() -> None:
         v.drag_trans_n_s_m / v.mass_kg,
         c.accel_limit_m_s2,
     )
-    apps = [FormationController(f, d, c, v, policy=None) for d in f.drone_ids]
+    apps = [FormationController(f, d, c, v, policy=None, start_ramp_s=0.0) for d in f.drone_ids]
     rng = np.random.default_rng(3)
     pos = reference_at(SCENARIO, 0.0).offset_pos + [0, 0.2, 1.5] + 0.3 * rng.standard_normal((n, 3))
     vel = 0.2 * rng.standard_normal((n, 3))
@@ -101,3 +101,19 @@ def test_policy_over_budget_or_non_finite_falls_back_and_counts() -> None:
     ok = SlowPolicy(0.001, 3.0)
     gains = BudgetedGains(ok, constant, budget_s=0.005, clock=lambda: ok.clock[0])  # type: ignore[arg-type]
     assert gains.gains(np.zeros(3), np.zeros(3)).k4 == 3.0 and gains.last_fallback is None
+
+
+def test_the_formation_clock_starts_from_rest_and_joins_real_time() -> None:
+    from flightapp.app.controller import mission_clock
+
+    assert mission_clock(0.0, 4.0) == (0.0, 0.0, 0.0)
+    s, s_dot, s_ddot = mission_clock(2.0, 4.0)
+    assert (s, s_dot, s_ddot) == (0.5, 0.5, 0.25)
+    s, s_dot, s_ddot = mission_clock(10.0, 4.0)
+    assert (s, s_dot, s_ddot) == (8.0, 1.0, 0.0)
+    # Continuous in s and ṡ at the end of the ramp.
+    a, b = mission_clock(4.0 - 1e-9, 4.0), mission_clock(4.0 + 1e-9, 4.0)
+    assert a[0] == pytest.approx(b[0]) and a[1] == pytest.approx(b[1])
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    app = FormationController(f, 1, c, v, policy=None)
+    np.testing.assert_allclose(app.target(0.0), app.target(1e-3), atol=1e-6)  # at rest

@@ -10,7 +10,10 @@ disturbances:
   force_n: {amp_max: 1.0, period_min_s: 2.0, period_max_s: 4.0, sines_per_axis: 1}
   torque_n_m: {amp_max: 0.01, period_min_s: 2.0, period_max_s: 4.0, sines_per_axis: 1}
 control:
-  translational: {k1: 0.3, k2: 1.0, k3: 2.0, k4: 2.0, sign_boundary: 0.07}
+  # sign_boundary 0.3 (the simulator's s1/s2 use 0.07): flown through PX4 the loop sees
+  # 20 ms of motor lag and about one period of delay, and a thin boundary layer chatters.
+  # The lockstep check in deploy/README.md ("Flight gains") measured 13 -> 4.4 cm RMS.
+  translational: {k1: 0.3, k2: 1.0, k3: 2.0, k4: 2.0, sign_boundary: 0.3}
   attitude: {k1: 2.0, k2: 0.1, k3: 20.0, k4: 100.0, sign_boundary: 0.05}
   accel_limit_m_s2: 9.8
 metrics: {settle_threshold_m: 0.1}

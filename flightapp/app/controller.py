@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +32,24 @@ from mock_px4.dynamics import VehicleParams
 
 Array = NDArray[np.float64]
 MAX_EXTRAPOLATION_S = 0.1
+START_RAMP_S = 4.0  # the formation's clock accelerates from rest over this long
+
+
+def mission_clock(t_s: float, ramp_s: float) -> tuple[float, float, float]:
+    """``(s, ṡ, s̈)``: the formation runs on ``s(t)``, which starts at rest (ṡ = 0) and
+    reaches real time (ṡ = 1) after ``ramp_s``, so drones hovering at their start points
+    are not asked for the reference's full speed at t = 0. ``s = t²/(2T)`` then ``t − T/2``."""
+    if ramp_s <= 0.0 or t_s >= ramp_s:
+        return t_s - 0.5 * max(ramp_s, 0.0), 1.0, 0.0
+    if t_s <= 0.0:
+        return 0.0, 0.0, 0.0
+    return t_s * t_s / (2.0 * ramp_s), t_s / ramp_s, 1.0 / ramp_s
+
+
+def _warped(signals: Any, t_s: float, ramp_s: float) -> tuple[Array, Array, Array]:
+    s, s_dot, s_ddot = mission_clock(t_s, ramp_s)
+    p, v, a = signals.evaluate(s)
+    return p, v * s_dot, a * s_dot * s_dot + v * s_ddot
 
 
 @dataclass(frozen=True)
@@ -60,8 +79,10 @@ class FormationController:
         vehicle: VehicleParams,
         policy: PolicyGainSource | None,
         budget_s: float = DEFAULT_BUDGET_S,
+        start_ramp_s: float = START_RAMP_S,
     ) -> None:
         self.formation = formation
+        self.start_ramp_s = start_ramp_s
         self.drone_id = drone_id
         self.index = formation.index_of(drone_id)
         graph = formation.graph
@@ -85,8 +106,9 @@ class FormationController:
 
     def target(self, t_mission_s: float) -> Array:
         """Where the formation wants this drone at mission time ``t``: ``η_d + v_i``."""
-        leader = self.formation.leader.position(t_mission_s)[0]
-        return np.asarray(leader + self.formation.offsets.position(t_mission_s)[self.index])
+        s = mission_clock(t_mission_s, self.start_ramp_s)[0]
+        leader = self.formation.leader.position(s)[0]
+        return np.asarray(leader + self.formation.offsets.position(s)[self.index])
 
     def reset(self, pos: Array, vel: Array) -> None:
         """Start the observer at the drone's state (call when the formation begins)."""
@@ -103,8 +125,8 @@ class FormationController:
     ) -> StepOutput:
         ages = self._take_neighbours(neighbours, now_s)
         f = self.formation
-        lp, lv, la = f.leader.evaluate(t_mission_s)
-        op, ov, oa = f.offsets.evaluate(t_mission_s)
+        lp, lv, la = _warped(f.leader, t_mission_s, self.start_ramp_s)
+        op, ov, oa = _warped(f.offsets, t_mission_s, self.start_ramp_s)
         i = [self.index]
         ref = Reference(lp[0], lv[0], la[0], op[i], ov[i], oa[i])
         nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)

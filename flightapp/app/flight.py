@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 ARRIVED_M = 0.3  # at the start point: PX4's position hold wanders under the lab's gusts
 SETTLED_M_S = 0.5
 WATCHDOG_S = 0.25  # control loop silent this long in formation: PX4 hold
+OFFBOARD_PRIME = 6  # setpoints at 20 Hz before asking for OFFBOARD
 
 
 class MissionAbortError(RuntimeError):
@@ -237,7 +238,9 @@ class FlightApp:
     async def _goto_start(self, px4: Px4) -> None:
         start = self.controller.target(0.0)
         self._phase("goto_start", f"to {np.round(start, 2).tolist()}")
-        await px4.position(start)
+        for _ in range(OFFBOARD_PRIME):  # PX4 refuses OFFBOARD before a setpoint stream
+            await px4.position(start)
+            await asyncio.sleep(0.05)
         await px4.command("offboard start", px4.offboard.start)
 
         def there() -> bool:
