@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit bench results clean
+.PHONY: demo compare test lint typecheck unit bench results clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/flightapp-rehearse deploy/rehearsals/p1.yaml --out results/rehearsal-p1
+
+compare: $(STAMP)
 	$(BIN)/flightapp-sim compare deploy/scenarios/s1.yaml --seeds 0-9 --jobs 2 \
 		--out results/s1_compare.md --plots results/s1
 

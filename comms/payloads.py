@@ -47,8 +47,9 @@ class Status(enum.IntEnum):
 
     LANDED = 0
     FLYING = 1
-    HOLDING = 2
+    HOLDING = 2  # stopped by its own cause (fence, operator): neighbours stop too
     FAILSAFE = 3
+    WAITING = 4  # stopped because one of its own neighbours stopped: does not propagate
 
 
 class CommandCode(enum.IntEnum):

@@ -99,6 +99,8 @@ def fly_point_mass(monitor: SafetyMonitor, u_cmd, seconds: float, missing=lambda
             u = np.array([0.0, 0.0, -0.5]) - vel
         vel = vel + u * dt
         pos = pos + vel * dt
+        if pos[2] < 0.0:  # the floor
+            pos[2], vel[2] = 0.0, 0.0
         worst = min(worst, SAFETY.fence.clearance(pos))
         actions.append(d.action)
     return pos, vel, worst, actions

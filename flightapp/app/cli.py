@@ -91,6 +91,13 @@ def build_config(args: argparse.Namespace) -> AppConfig:
     scenario_path = args.scenario or ROOT / "deploy" / "scenarios" / f"{formation.name}.yaml"
     scenario = load_scenario(scenario_path)
     safety = load_geofence(args.geofence)
+    index = formation.drone_ids.index(args.id)
+    start = formation.leader.position(0.0)[0] + formation.offsets.position(0.0)[index]
+    if not safety.fence.inside(start):
+        raise UsageError(
+            f"drone {args.id} would start at {[round(float(v), 2) for v in start]}, "
+            f"not {safety.fence.margin_m} m inside the fence of {args.geofence}"
+        )
     policy, policy_info = _policy(args, smc_gains(scenario.spec.control.translational))
     try:
         swarm = check_swarm(args.swarm)

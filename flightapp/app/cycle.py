@@ -17,6 +17,11 @@ from numpy.typing import NDArray
 from comms.payloads import NeighbourState, Status
 from flightapp.app.controller import FormationController, gains_vector
 from flightapp.app.sensing import OwnState
+from flightapp.control.consensus import ConsensusRows, Reference
+from flightapp.control.fntsmc import SmcExponents
+from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.graph import make_graph
+from flightapp.control.loops import ConsensusSmcLoop, ConstantGains, NeighbourStates
 from flightapp.safety.monitor import Action, SafetyMonitor
 
 Array = NDArray[np.float64]
@@ -31,11 +36,39 @@ STATUS_OF = {
 @dataclass(frozen=True)
 class CycleResult:
     action: Action
-    rho_d: Array  # attitude setpoint (ENU/FLU Euler) for FLY and BRAKE
+    rho_d: Array  # attitude setpoint (ENU/FLU Euler) for FLY, BRAKE and HOLD
     thrust_frac: float
-    hold_point_m: Array | None  # for HOLD
+    hold_point_m: Array | None  # for HOLD (flown by PositionHold, logged)
     publish: NeighbourState  # this drone's state for its neighbours
     records: list[tuple[str, dict[str, Any]]]  # (flight-log topic, record)
+
+
+class PositionHold:
+    """Holding a point with the same FNTSMC + FTDO as the formation (a one-drone graph
+    pinned to the point), which rejects the lab's gusts far better than PX4's position hold
+    (0.33 m of drift under p1's 1 N gusts in a rehearsal)."""
+
+    def __init__(self, controller: FormationController) -> None:
+        c = controller
+        self.loop = ConsensusSmcLoop(
+            rows=ConsensusRows.of(make_graph([[0.0]], [1.0])),
+            gains=ConstantGains(c.gains.constant),
+            exponents=SmcExponents(),
+            observer=FixedTimeObserver(c.loop.observer.params, 1) if c.loop.observer else None,
+            drag_over_mass=c.loop.drag_over_mass,
+            accel_limit_m_s2=c.loop.accel_limit_m_s2,
+        )
+        self.point: Array | None = None
+
+    def step(self, point: Array, pos: Array, vel: Array, dt_s: float) -> Array:
+        if self.point is None or not np.array_equal(point, self.point):
+            self.point = point.copy()
+            self.loop.reset(pos[None], vel[None])
+        z = np.zeros((1, 3))
+        ref = Reference(point, np.zeros(3), np.zeros(3), z, z, z)
+        nb = NeighbourStates(pos[None], vel[None], z, z, z, z, z)
+        u: Array = self.loop.step(pos[None], vel[None], nb, ref, dt_s).u[0]
+        return u
 
 
 class ControlCycle:
@@ -46,6 +79,7 @@ class ControlCycle:
         self.safety = safety
         self.dt_s = dt_s
         self.thrust_max_n = controller.vehicle.thrust_max_n
+        self.hold = PositionHold(controller)
 
     def step(
         self,
@@ -59,11 +93,17 @@ class ControlCycle:
         c = self.controller
         out = c.step(t_mission_s, own.pos_m, own.vel_m_s, neighbours, now_s, self.dt_s)
         d = self.safety.step(t_mission_s, own.pos_m, own.vel_m_s, out.u_m_s2, mocap_age_s, missing)
-        u_flown = d.u_m_s2 if d.action in (Action.FLY, Action.BRAKE) else np.zeros(3)
+        if d.action is Action.HOLD and d.hold_point_m is not None:
+            u_flown = self.hold.step(d.hold_point_m, own.pos_m, own.vel_m_s, self.dt_s)
+        elif d.action in (Action.FLY, Action.BRAKE):
+            u_flown = d.u_m_s2
+        else:
+            u_flown = np.zeros(3)
         rho, thrust = c.attitude_thrust(u_flown)
-        publish = NeighbourState(
-            own.pos_m, own.vel_m_s, u_flown, out.z3, STATUS_OF[d.action], now_s
-        )
+        status = STATUS_OF[d.action]
+        if status is Status.HOLDING and self.safety.reason == "neighbour_stale":
+            status = Status.WAITING  # its hold is a neighbour's doing: do not pass it on
+        publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, out.z3, status, now_s)
         records: list[tuple[str, dict[str, Any]]] = [
             ("/setpoint", {
                 "t_mission": t_mission_s,

@@ -255,7 +255,7 @@ class FlightApp:
 
     async def _wait_start(self) -> None:
         self._phase("wait_start", "at the start point, waiting for START")
-        self.mission.status = Status.HOLDING  # what the operator waits for
+        self.mission.status = Status.WAITING  # ready: what the operator waits for
         await self._wait(lambda: self.mission.t0_s is not None, self.cfg.start_timeout_s, "START")
         t0 = self.mission.t0_s
         assert t0 is not None
@@ -278,15 +278,18 @@ class FlightApp:
                 now = self.clock()
                 if now - t0 >= self.cfg.duration_s:
                     return
-                started = loop.time()
+                started, cpu_started = loop.time(), time.thread_time()
                 late = started - next_tick
                 result = self._cycle(now, now - t0, link)
                 if result is None or result.action is Action.LAND:
                     return
                 link.publish(result.publish)
-                compute = loop.time() - started  # the cycle's own work, before the I/O wait
+                # The cycle's own work before the I/O wait: wall time (what the deadline
+                # sees, preemption included) and this thread's CPU time (the work itself).
+                compute = loop.time() - started
+                cpu = time.thread_time() - cpu_started
                 await self._send(px4, result)
-                self._timing(now, started - last_start, compute, late, period)
+                self._timing(now, started - last_start, compute, cpu, late, period)
                 last_start = started
                 self.mission.loop_beat_s = loop.time()
                 next_tick += period
@@ -304,7 +307,13 @@ class FlightApp:
             return None
         health = self.sensing.filter.health(now)
         neighbours = {j: e.state for j, e in link.neighbours().items()}
-        missing = link.missing()
+        # A neighbour that stopped for its own reason (fence, operator hold, failsafe, landed)
+        # no longer flies the formation: it counts as missing, so this drone holds too (and
+        # lands if it does not come back). A neighbour only WAITING for another one does not
+        # count, or two waiting drones would hold each other forever.
+        stopped = (Status.HOLDING, Status.FAILSAFE, Status.LANDED)
+        gone = [j for j, s in neighbours.items() if s.status in stopped]
+        missing = sorted({*link.missing(), *gone})
         if self.mission.hold_requested:
             missing = [*missing, -1]  # an operator HOLD is handled like a missing neighbour
         result = self.cycle.step(
@@ -327,10 +336,7 @@ class FlightApp:
         return result
 
     async def _send(self, px4: Px4, result: CycleResult) -> None:
-        if result.action is Action.HOLD and result.hold_point_m is not None:
-            await px4.position(result.hold_point_m)
-        else:
-            await px4.attitude(result.rho_d, result.thrust_frac)
+        await px4.attitude(result.rho_d, result.thrust_frac)
 
     async def _land(self, px4: Px4) -> None:
         self._phase("land", "")
@@ -490,16 +496,17 @@ class FlightApp:
         log.info("drone %d: %s %s", self.cfg.drone_id, phase, detail)
         self._log("/lifecycle", {"phase": phase, "detail": detail})
 
-    def _timing(self, now: float, period: float, compute: float, late: float, dt: float) -> None:
+    def _timing(
+        self, now: float, period: float, compute: float, cpu: float, late: float, dt: float
+    ) -> None:
+        """A deadline miss: the cycle started a whole period late, or ran longer than one."""
         miss = late > dt or compute > dt
         if miss:
             self.mission.counters["deadline_miss"] += 1
         self.timing.append((period, compute, late))
-        self._log(
-            "/timing",
-            {"period_s": period, "compute_s": compute, "late_s": late, "deadline_miss": miss},
-            now,
-        )
+        record = {"period_s": period, "compute_s": compute, "cpu_s": cpu, "late_s": late,
+                  "deadline_miss": miss}  # fmt: skip
+        self._log("/timing", record, now)
 
     def _log(self, topic: str, record: dict[str, Any], t_s: float | None = None) -> None:
         self.flight_log.write(topic, self.clock() if t_s is None else t_s, record)

@@ -3,7 +3,7 @@ drone, each its own OS process on loopback, then collect the logs and write the 
 
 Ports are all free ones picked at start (MAVLink UDP per drone, a Zenoh TCP listener per
 process); multicast scouting is off, every process connects explicitly. The rehearsal
-sends START once every drone reports HOLDING at its start point, injects the file's faults
+sends START once every drone reports WAITING at its start point, injects the file's faults
 at their mission times, and waits for every app to land and exit.
 """
 
@@ -203,7 +203,7 @@ async def _start_when_ready(
     deadline = time.monotonic() + r.spec.start_timeout_s
     drones = r.formation.drone_ids
     while time.monotonic() < deadline:
-        if all(watcher.status.get(d) is Status.HOLDING for d in drones):
+        if all(watcher.status.get(d) is Status.WAITING for d in drones):
             t0 = time.time() + 2.0
             send(session, r.spec.swarm, Command(CommandCode.START, 0, t0), 5, 0.05)
             seen["start_sent"] = True

@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 PATH_SAMPLES = 8  # points checked along the braking path (for non-convex polygons)
+REACTION_S = 0.3  # measured: at 3 m/s a 4-drone rehearsal overshot a bare v²/2a by 0.9 m
+_PATH_FRACTIONS = np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None]
 
 
 class FenceError(ValueError):
@@ -52,8 +54,14 @@ class Fence:
 
     def clearance(self, p: Array) -> float:
         """Signed distance from ``p`` (3,) to the fence boundary: > 0 inside."""
-        horizontal = _polygon_clearance(self.polygon_xy, p[:2])
-        return float(min(horizontal, p[2] - self.floor_m, self.ceiling_m - p[2]))
+        return float(self.clearances(np.asarray(p, dtype=np.float64)[None, :])[0])
+
+    def clearances(self, points: Array) -> Array:
+        """:meth:`clearance` of each of ``points`` (P, 3), in one vectorised pass."""
+        horizontal = _polygon_clearance(self.polygon_xy, points[:, :2])
+        vertical = np.minimum(points[:, 2] - self.floor_m, self.ceiling_m - points[:, 2])
+        out: Array = np.minimum(horizontal, vertical)
+        return out
 
     def inside(self, p: Array) -> bool:
         """``p`` is at least ``margin_m`` inside."""
@@ -74,15 +82,22 @@ def stopping_point(pos: Array, vel: Array, brake_m_s2: float) -> Array:
 
 
 def check_setpoint(
-    fence: Fence, pos: Array, vel: Array, u: Array, dt_s: float, brake_m_s2: float
+    fence: Fence,
+    pos: Array,
+    vel: Array,
+    u: Array,
+    dt_s: float,
+    brake_m_s2: float,
+    reaction_s: float = REACTION_S,
 ) -> FenceVerdict:
     """Can the drone at ``pos``/``vel`` fly ``u`` (m/s², net of gravity) for ``dt_s`` and
-    still stop inside the fence (with its margin)?"""
+    still stop inside the fence (with its margin)? Braking starts only after
+    ``reaction_s``: the vehicle must first tilt the other way (motor lag, attitude loop)."""
     pos_next = pos + vel * dt_s + 0.5 * u * dt_s**2
     vel_next = vel + u * dt_s
-    stop = stopping_point(pos_next, vel_next, brake_m_s2)
-    path = pos + np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None] * (stop - pos)
-    clearance = min(fence.clearance(q) for q in path)
+    stop = stopping_point(pos_next + vel_next * reaction_s, vel_next, brake_m_s2)
+    path = pos + _PATH_FRACTIONS * (stop - pos)
+    clearance = float(fence.clearances(path).min())
     return FenceVerdict(clearance >= fence.margin_m, stop, clearance)
 
 
@@ -98,16 +113,20 @@ def _signed_area(poly: Array) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _polygon_clearance(poly: Array, q: Array) -> float:
-    """Distance from ``q`` to the polygon's edges, positive inside (even-odd rule)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
+def _polygon_clearance(poly: Array, q: Array) -> Array:
+    """Distance from each point of ``q`` (P, 2) to the polygon's edges, positive inside
+    (even-odd rule); shape (P,)."""
+    a, b = poly, np.roll(poly, -1, axis=0)  # (K, 2) edge starts and ends
     ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
-    nearest = a + t[:, None] * ab
-    dist = float(np.min(np.linalg.norm(q - nearest, axis=1)))
+    rel = q[:, None, :] - a[None, :, :]  # (P, K, 2)
+    t = np.clip(np.einsum("pkj,kj->pk", rel, ab) / np.einsum("kj,kj->k", ab, ab), 0.0, 1.0)
+    nearest = a[None, :, :] + t[:, :, None] * ab[None, :, :]
+    dist = np.sqrt(np.min(np.sum((q[:, None, :] - nearest) ** 2, axis=2), axis=1))
     # Even-odd ray casting along +x.
-    crosses = (a[:, 1] > q[1]) != (b[:, 1] > q[1])
+    qy = q[:, 1:2]
+    crosses = (a[None, :, 1] > qy) != (b[None, :, 1] > qy)
     with np.errstate(divide="ignore", invalid="ignore"):
-        x_at = a[:, 0] + (q[1] - a[:, 1]) * ab[:, 0] / ab[:, 1]
-    inside = bool(np.count_nonzero(crosses & (q[0] < x_at)) % 2)
-    return dist if inside else -dist
+        x_at = a[None, :, 0] + (qy - a[None, :, 1]) * ab[None, :, 0] / ab[None, :, 1]
+    inside = np.count_nonzero(crosses & (q[:, 0:1] < x_at), axis=1) % 2 == 1
+    out: Array = np.where(inside, dist, -dist)
+    return out

@@ -27,7 +27,8 @@ from flightapp.config.build import SafetyConfig
 from flightapp.safety.geofence import braking_accel, check_setpoint
 
 Array = NDArray[np.float64]
-STOPPED_M_S = 0.1
+STOPPED_M_S = 0.3  # slow enough to hand over to the position hold
+BRAKE_MAX_S = 2.0  # under gusts the speed may never drop below that: hold anyway
 
 
 class Action(enum.Enum):
@@ -60,6 +61,7 @@ class SafetyMonitor:
     reason: str = ""
     hold_point: Array | None = None
     _hold_since_s: float = 0.0
+    _brake_since_s: float = 0.0
     _log: list[SafetyEvent] = field(default_factory=list)
 
     def step(
@@ -88,7 +90,8 @@ class SafetyMonitor:
             detail = f"stop point {np.round(verdict.stop_point_m, 2).tolist()} too close"
             self._to(Action.BRAKE, "fence", detail, t_s, events)
         if self.action is Action.BRAKE:
-            if float(np.linalg.norm(vel)) > STOPPED_M_S:
+            braking_s = t_s - self._brake_since_s
+            if float(np.linalg.norm(vel)) > STOPPED_M_S and braking_s < BRAKE_MAX_S:
                 u = braking_accel(vel, c.brake_accel_m_s2)
                 return Decision(Action.BRAKE, u, events=tuple(events))
             self.hold_point = pos.copy()
@@ -127,6 +130,8 @@ class SafetyMonitor:
     def _to(
         self, action: Action, kind: str, detail: str, t_s: float, events: list[SafetyEvent]
     ) -> None:
+        if action is Action.BRAKE:
+            self._brake_since_s = t_s
         if action is Action.BRAKE or (action is Action.HOLD and self.action is not Action.BRAKE):
             self._hold_since_s = t_s
         if action is Action.FLY:

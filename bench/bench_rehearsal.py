@@ -1,0 +1,117 @@
+"""Control-loop timing of a rehearsed swarm on this machine (not a test).
+
+    .venv/bin/python bench/bench_rehearsal.py [--seconds 60] [--sweep 1,2,3]
+
+1. The p1 rehearsal (four mock-px4 with the mocap emulator and four flightapp, each its own
+   process) flying the formation for ``--seconds``: deadline misses, period jitter p99
+   (|period − 10 ms|), compute per cycle p99 (wall time of the cycle's own work, what the
+   deadline sees, and this thread's CPU time), neighbour-state age p99, formation RMS.
+2. The same for star swarms of each size in ``--sweep`` (drones 1..N of p1's formation,
+   20 s of formation): the largest with no deadline miss.
+
+Prints JSON; the figures go to docs/performance.md with the command that made them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from flightapp.flightlog import read_flight  # noqa: E402
+
+DEPLOY = ROOT / "deploy"
+
+
+def star_graph(n: int, path: Path) -> Path:
+    """Drones 1..n of p1: drone 1 pinned to the leader, the others listen to it."""
+    p1 = yaml.safe_load((DEPLOY / "graphs" / "p1.yaml").read_text())
+    adj = [[0] * n for _ in range(n)]
+    for j in range(1, n):
+        adj[0][j] = adj[j][0] = 1
+    graph = {
+        "name": f"star{n}",
+        "drone_ids": list(range(1, n + 1)),
+        "adjacency": adj,
+        "leader_links": [1] + [0] * (n - 1),
+        "formation": {"leader": p1["formation"]["leader"],
+                      "offsets": p1["formation"]["offsets"][:n]},
+    }  # fmt: skip
+    path.write_text(yaml.safe_dump(graph))
+    return path
+
+
+def rehearse(tmp: Path, seconds: float, graph: Path | None) -> tuple[dict[str, Any], Path]:
+    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
+    text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
+    if graph is not None:
+        text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
+    spec = tmp / f"rehearsal_{graph.stem if graph else 'p1'}.yaml"
+    spec.write_text(text)
+    out = tmp / spec.stem
+    proc = subprocess.run(
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=seconds + 300,
+    )  # fmt: skip
+    return json.loads(proc.stdout), out
+
+
+def timing(out: Path, drones: list[int]) -> dict[str, float]:
+    period, compute, cpu, ages, misses = [], [], [], [], 0
+    for d in drones:
+        log = read_flight(out / f"drone{d}.mcap")
+        t = log.topics["/timing"]
+        period += [r["period_s"] for r in t[1:]]
+        compute += [r["compute_s"] for r in t]
+        cpu += [r.get("cpu_s", float("nan")) for r in t]
+        misses += sum(bool(r["deadline_miss"]) for r in t)
+        ages += [a for r in log.topics["/neighbours"] for a in r["ages"].values()]
+    jitter = np.abs(np.asarray(period) - 0.01)
+    return {
+        "cycles": float(len(compute)),
+        "deadline_misses": float(misses),
+        "period_jitter_ms_p99": float(np.percentile(jitter, 99) * 1e3),
+        "compute_wall_ms_p50": float(np.percentile(compute, 50) * 1e3),
+        "compute_wall_ms_p99": float(np.percentile(compute, 99) * 1e3),
+        "compute_cpu_ms_p50": float(np.nanpercentile(cpu, 50) * 1e3),
+        "compute_cpu_ms_p99": float(np.nanpercentile(cpu, 99) * 1e3),
+        "neighbour_age_ms_p99": float(np.percentile(ages, 99) * 1e3) if ages else float("nan"),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--sweep", default="1,2,3")
+    args = p.parse_args()
+    goals = {"deadline_misses": 0, "period_jitter_ms_p99": 2.0, "compute_ms_p99": 0.5}
+    out: dict[str, Any] = {"goals": {**goals, "neighbour_age_ms_p99": 20.0}}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        result, logs = rehearse(tmp, args.seconds, None)
+        out["p1"] = {
+            "exit_codes": result["exit_codes"],
+            "formation_rms_last10s_m": result["report"]["total"]["tracking"]["rms_last10s_m"],
+            **timing(logs, [1, 2, 3, 4]),
+        }
+        sweep = {}
+        for n in (int(v) for v in args.sweep.split(",") if v.strip()):
+            result, logs = rehearse(tmp, 20.0, star_graph(n, tmp / f"star{n}.yaml"))
+            sweep[n] = {"exit_codes": result["exit_codes"], **timing(logs, list(range(1, n + 1)))}
+        out["sweep"] = sweep
+        clean = [n for n, s in sweep.items() if s["deadline_misses"] == 0]
+        out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

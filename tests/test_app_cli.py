@@ -1,0 +1,114 @@
+"""``flightapp`` and ``flightapp-rehearse`` refuse bad input before anything flies: one line
+on stderr, exit status 2, no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GRAPH = str(ROOT / "deploy" / "graphs" / "p1.yaml")
+
+
+def run(module: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], prog: str, *words: str) -> None:
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"{prog}: error: "), lines[0]
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+def write(tmp_path: Path, name: str, text: str) -> str:
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_an_id_not_in_the_graph(tmp_path: Path) -> None:
+    proc = run("flightapp.app.cli", "--id", "7", "--graph", GRAPH, "--log-dir", str(tmp_path))
+    one_line_error(proc, "flightapp", "--id", "drone 7", "ids 1, 2, 3, 4")
+
+
+@pytest.mark.parametrize(
+    ("flag", "content", "words"),
+    [
+        ("--graph", "name: x\ndrone_ids: [1, 2]\nadjacency: [[0, 1]]\n", ["leader_links"]),
+        ("--graph", "not: [valid", ["YAML"]),
+        ("--geofence", "name: g\nceiling_m: 3.0\n", ["box or polygon_m"]),
+        ("--geofence", "name: g\nbox: {x_m: [1, 0], y_m: [0, 1]}\nceiling_m: 3\n", ["box"]),
+        ("--scenario", "name: s\n", ["graph"]),
+    ],
+)
+def test_bad_config_files(tmp_path: Path, flag: str, content: str, words: list[str]) -> None:
+    path = write(tmp_path, "bad.yaml", content)
+    args = ["--id", "2", "--graph", GRAPH, flag, path, "--log-dir", str(tmp_path)]
+    if flag == "--graph":
+        args = ["--id", "2", "--graph", path, "--log-dir", str(tmp_path)]
+    one_line_error(run("flightapp.app.cli", *args), "flightapp", "bad.yaml", *words)
+
+
+def test_a_start_point_outside_the_fence(tmp_path: Path) -> None:
+    fence = write(
+        tmp_path, "small.yaml", "name: s\nbox: {x_m: [-1, 1], y_m: [-1, 1]}\nceiling_m: 3\n"
+    )
+    proc = run("flightapp.app.cli", "--id", "1", "--graph", GRAPH, "--geofence", fence,
+               "--log-dir", str(tmp_path))  # fmt: skip
+    one_line_error(proc, "flightapp", "drone 1 would start at", "small.yaml")
+
+
+def test_a_bad_policy_file(tmp_path: Path) -> None:
+    (tmp_path / "position.json").write_text("{not json")
+    (tmp_path / "position.npz").write_bytes(b"\0")
+    proc = run("flightapp.app.cli", "--id", "2", "--graph", GRAPH, "--policies", str(tmp_path),
+               "--log-dir", str(tmp_path))  # fmt: skip
+    one_line_error(proc, "flightapp", "position.json")
+
+
+def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
+    proc = run("flightapp.app.cli", "--id", "2", "--graph", GRAPH, "--policies", str(tmp_path))
+    one_line_error(proc, "flightapp", "position")
+    for args in (
+        ["--id", "x", "--graph", GRAPH],
+        ["--id", "2", "--graph", GRAPH, "--swarm", "Bad/Name"],
+        ["--id", "2", "--graph", GRAPH, "--duration", "-1"],
+        ["--id", "2", "--graph", GRAPH, "--zenoh-listen", "80"],
+        ["--id", "2"],
+    ):
+        one_line_error(run("flightapp.app.cli", *args), "flightapp")
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        ("name: r\ngraph: nope.yaml\nscenario: nope.yaml\n", ["graph", "no such file"]),
+        ("name: r\ngraph: ../graphs/p1.yaml\nscenario: ../scenarios/p1.yaml\nsurprise: 1\n",
+         ["surprise"]),
+        ("name: r\ngraph: ../graphs/p1.yaml\nscenario: ../scenarios/p1.yaml\n"
+         "faults: [{kind: kill_app, drone: 9, at_s: 1}]\n", ["faults[0].drone"]),
+        ("name: r\ngraph: ../graphs/p1.yaml\nscenario: ../scenarios/p1.yaml\n"
+         "mocap: {dropout: 1.5}\n", ["mocap.dropout"]),
+    ],
+)  # fmt: skip
+def test_bad_rehearsal_files(content: str, words: list[str]) -> None:
+    path = ROOT / "deploy" / "rehearsals" / "_bad_test.yaml"
+    path.write_text(content)
+    try:
+        proc = run("flightapp.rehearse.cli", str(path))
+    finally:
+        path.unlink()
+    one_line_error(proc, "flightapp-rehearse", "_bad_test.yaml", *words)

@@ -1,0 +1,112 @@
+"""Issue 6 faults, each in its own rehearsal of p1 (four mocks, four apps, real processes),
+each with the behaviour the app documents (``deploy/README.md``, safety file):
+
+* mocap blacked out for 1 s on drone 4: its filter coasts, and since the blackout outlasts
+  ``mocap_timeout_s`` (0.5 s) it lands; drone 1, which listens to it, holds and lands
+  after ``land_after_s`` (it does not come back), and the followers of drone 1 do the same.
+* drone 3's flight app killed: drone 1 notices within 0.5 s (liveliness) and holds; drone
+  3's PX4, without offboard setpoints or mocap, lands by its own failsafe.
+* a ceiling the formation would cross: the drones that climb brake and hold below it, and
+  their followers, seeing them stopped, hold too (then land when they do not resume).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from flightapp.config import load_geofence
+from flightapp.flightlog import read_flight
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+
+
+def fly(tmp_path: Path, duration_s: float, extra: str = "", geofence: str | None = None):
+    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
+    text = text.replace("duration_s: 40.0", f"duration_s: {duration_s}")
+    text = text.replace("faults: []", extra or "faults: []")
+    if geofence is not None:
+        text = text.replace(f"geofence: {DEPLOY}/geofence.yaml", f"geofence: {geofence}")
+    spec = tmp_path / "rehearsal.yaml"
+    spec.write_text(text)
+    out = tmp_path / "logs"
+    proc = subprocess.run(
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=400,
+    )  # fmt: skip
+    assert proc.stdout, proc.stderr[-3000:]
+    return json.loads(proc.stdout), out
+
+
+def safety(out: Path, drone: int) -> list[dict]:
+    return read_flight(out / f"drone{drone}.mcap").topics.get("/safety", [])
+
+
+def phases(out: Path, drone: int) -> list[str]:
+    return [r["phase"] for r in read_flight(out / f"drone{drone}.mcap").topics["/lifecycle"]]
+
+
+def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path) -> None:
+    fault = "faults: [{kind: mocap_blackout, drone: 4, at_s: 5.0, duration_s: 1.0}]"
+    result, out = fly(tmp_path, 18.0, fault)
+    t_fault = result["faults"][0]["t"]
+    lost = [e for e in safety(out, 4) if e["kind"] == "mocap_lost"]
+    assert lost and 0.45 <= lost[0]["t"] - t_fault <= 1.0, lost  # coasted, then the threshold
+    assert lost[0]["action"] == "land" and phases(out, 4)[-1] == "done"
+    kinds = [e["kind"] for e in safety(out, 1)]
+    assert kinds[:1] == ["neighbour_stale"] and "neighbour_gone" in kinds  # hold, then land
+    # While the filter coasted, the estimate stayed near the truth.
+    log = read_flight(out / "drone4.mcap")
+    truth = read_flight(out / "truth4.mcap").topics["/truth"]
+    tt = np.array([r["t"] for r in truth])
+    tp = np.array([r["pos"] for r in truth])
+    est = [r for r in log.topics["/estimate"] if t_fault < r["t"] < t_fault + 0.45]
+    err = [np.linalg.norm(np.array(r["pos"]) - tp[np.searchsorted(tt, r["t"]) - 1]) for r in est]
+    assert est and max(err) < 0.1, max(err)
+    assert set(result["exit_codes"].values()) == {0}
+
+
+def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
+    result, out = fly(tmp_path, 12.0, "faults: [{kind: kill_app, drone: 3, at_s: 5.0}]")
+    t_kill = result["faults"][0]["t"]
+    stale = [e for e in safety(out, 1) if e["kind"] == "neighbour_stale"]
+    assert stale and 0.0 <= stale[0]["t"] - t_kill < 0.5, (stale, t_kill)
+    assert "3" in stale[0]["detail"]
+    assert result["exit_codes"]["app3"] == -9
+    assert {result["exit_codes"][f"app{d}"] for d in (1, 2, 4)} == {0}
+    # With its companion dead, drone 3's PX4 lost both the offboard stream and the mocap the
+    # app forwarded: its vision-loss failsafe landed it. (Blind, it may drift: the app's
+    # fence no longer guards it, only PX4's own; see docs/hardware.md.)
+    truth = read_flight(out / "truth3.mcap").topics["/truth"]
+    after = [r for r in truth if r["t"] > t_kill]
+    assert after[-1]["pos"][2] == 0.0
+    # A blind descent (the mock's estimate coasts on the IMU), not a free fall (6 m/s).
+    assert min(r["vel"][2] for r in after) > -3.0
+
+
+def test_a_setpoint_that_would_cross_the_ceiling_brakes_and_holds(tmp_path: Path) -> None:
+    # Drones 1 and 3 start at 2.0 m and climb to 2.3 m; a 2.5 m ceiling with a 0.3 m margin
+    # lets them reach only 2.2 m.
+    text = (DEPLOY / "geofence.yaml").read_text().replace("ceiling_m: 3.5", "ceiling_m: 2.5")
+    fence_path = tmp_path / "low_ceiling.yaml"
+    fence_path.write_text(text)
+    fence = load_geofence(fence_path).fence
+    result, out = fly(tmp_path, 14.0, geofence=str(fence_path))
+    # The first climber to reach the margin brakes for the ceiling, then holds; the other
+    # (drones 1 and 3 hear each other through drone 1) either does the same or holds first
+    # because its neighbour stopped.
+    fenced = [d for d in (1, 3) if [e["action"] for e in safety(out, d) if e["kind"] == "fence"]
+              [:2] == ["brake", "hold"]]  # fmt: skip
+    assert fenced, (safety(out, 1), safety(out, 3))
+    for d in (1, 3):  # and each climber stopped: held, or landed when the swarm did not resume
+        assert {"hold", "land"} & {e["action"] for e in safety(out, d)}, safety(out, d)
+    for d in (1, 2, 3, 4):
+        truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
+        assert max(r["pos"][2] for r in truth) < 2.5  # never above the ceiling
+        assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9
+    assert set(result["exit_codes"].values()) == {0}
