@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_comms.py [--seconds 10]
 
-1. Two ``comms.peer`` processes exchanging states at 100 Hz: publish-to-table latency
+1. Two ``flightapp.peer`` processes exchanging states at 100 Hz: publish-to-table latency
    (send stamp → accepted into the receiver's table, in its event loop), p50 / p99.
 2. Eight peers in a ring, each listening to its two ring neighbours, all at 100 Hz: the age
    of the neighbour states their 100 Hz loops read (now − send stamp of the latest
@@ -38,7 +38,7 @@ def run_peers(
     for k, i in enumerate(ids):
         connect = [ports[j] for j in ids[:k]][-2:]  # join the ones already up
         cmd = [
-            sys.executable, "-m", "comms.peer", "--swarm", "bench", "--id", str(i),
+            sys.executable, "-m", "flightapp.peer", "--swarm", "bench", "--id", str(i),
             "--members", ",".join(map(str, ids)), "--listens", ",".join(map(str, links[i])),
             "--listen-port", str(ports[i]), "--connect", ",".join(map(str, connect)),
             "--duration", str(seconds), "--report", str(workdir / f"peer{i}.json"),

@@ -1,6 +1,6 @@
 """NeighbourLink over real Zenoh sessions, each peer its own OS process, on loopback.
 
-The peers are ``python -m comms.peer`` processes; the test process is one more swarm member
+The peers are ``python -m flightapp.peer`` processes; the test process is one more swarm member
 (or a raw Zenoh session acting as an injector). Multicast scouting is off; every process
 listens on its own free port and connects explicitly.
 """
@@ -8,12 +8,13 @@ listens on its own free port and connects explicitly.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -32,7 +33,7 @@ SWARM = "test"
 
 @contextmanager
 def peer(*args: str, report: Path | None = None) -> Iterator[subprocess.Popen[str]]:
-    cmd = [sys.executable, "-m", "comms.peer", "--swarm", SWARM, *args]
+    cmd = [sys.executable, "-m", "flightapp.peer", "--swarm", SWARM, *args]
     if report is not None:
         cmd += ["--report", str(report)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -42,6 +43,21 @@ def peer(*args: str, report: Path | None = None) -> Iterator[subprocess.Popen[st
         if proc.poll() is None:
             proc.kill()
         proc.communicate(timeout=10)
+
+
+@contextlib.asynccontextmanager
+async def member_one(port: int, stale_after_s: float = 0.2) -> AsyncIterator[NeighbourLink]:
+    """Drone 1 of a two-drone swarm in this process, started, with drone 2 already seen."""
+    session = open_session(loopback(port))
+    table = NeighbourTable(1, frozenset({1, 2}), frozenset({2}), LinkLimits(stale_after_s))
+    link = NeighbourLink(session, SWARM, table)
+    await link.start()
+    try:
+        assert await link.wait_for_neighbours(timeout_s=10.0) == []
+        yield link
+    finally:
+        await link.stop()
+        session.close()
 
 
 def own_state(t: float) -> NeighbourState:
@@ -91,19 +107,11 @@ def test_a_killed_neighbour_is_detected_within_half_a_second() -> None:
     with peer(*args, "--connect", str(mine), "--duration", "0") as proc:
 
         async def main() -> tuple[float, NeighbourLink]:
-            session = open_session(loopback(mine))
-            table = NeighbourTable(1, frozenset({1, 2}), frozenset({2}), LinkLimits(1.0))
-            link = NeighbourLink(session, SWARM, table)
-            await link.start()
-            try:
-                assert await link.wait_for_neighbours(timeout_s=10.0) == []
+            async with member_one(mine, stale_after_s=1.0) as link:
                 killed_at = time.monotonic()
                 proc.kill()
                 await wait_until(lambda: link.missing() == [2], 5.0, "drone 2 missing")
                 return time.monotonic() - killed_at, link
-            finally:
-                await link.stop()
-                session.close()
 
         detected_after_s, link = asyncio.run(asyncio.wait_for(main(), 20))
     # The staleness limit is 1 s here, so only the liveliness token can explain this.
@@ -164,12 +172,7 @@ def test_a_frozen_neighbour_goes_stale_by_age_and_comes_back() -> None:
     with peer(*args, "--connect", str(mine), "--duration", "0") as proc:
 
         async def main() -> tuple[float, bool]:
-            session = open_session(loopback(mine))
-            table = NeighbourTable(1, frozenset({1, 2}), frozenset({2}), LinkLimits(0.2))
-            link = NeighbourLink(session, SWARM, table)
-            await link.start()
-            try:
-                assert await link.wait_for_neighbours(timeout_s=10.0) == []
+            async with member_one(mine, stale_after_s=0.2) as link:
                 frozen_at = time.monotonic()
                 proc.send_signal(signal.SIGSTOP)
                 await wait_until(lambda: link.missing() == [2], 3.0, "drone 2 stale")
@@ -178,9 +181,6 @@ def test_a_frozen_neighbour_goes_stale_by_age_and_comes_back() -> None:
                 proc.send_signal(signal.SIGCONT)
                 assert await link.wait_for_neighbours(timeout_s=5.0) == []
                 return stale_after, still_present
-            finally:
-                await link.stop()
-                session.close()
 
         stale_after_s, still_present = asyncio.run(asyncio.wait_for(main(), 30))
     assert still_present  # liveliness could not have told

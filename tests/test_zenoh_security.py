@@ -3,7 +3,7 @@
 A throwaway PKI is made with the ``openssl`` CLI: the swarm CA with drone-1, drone-2, drone-3,
 ground-station and an ``intruder`` CN (not in the ACL), and a rogue CA that signs a forged
 ``drone-1``. Each process gets the template with its placeholders filled in, as a deployment
-would. Every exchange is two ``python -m comms.peer`` processes on loopback (multicast
+would. Every exchange is two ``python -m flightapp.peer`` processes on loopback (multicast
 scouting off, explicit tls endpoints): drone-2, which listens to drone 1, and a sender that
 publishes correctly encoded states as drone 1 on ``swarm/test/drone/1/state``, so only the
 transport authentication or the ACL can stop a forger. Each refusal has a control that
@@ -132,7 +132,7 @@ NO_CLIENT_CERT = {
 }
 
 
-# --- two comms.peer processes -----------------------------------------------------------------
+# --- two flightapp.peer processes -----------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,7 @@ class Exchange:
 
 @contextmanager
 def peer_process(tmp: Path, name: str, args: list[str]) -> Iterator[subprocess.Popen[bytes]]:
-    cmd = [sys.executable, "-m", "comms.peer", "--swarm", SWARM, *args]
+    cmd = [sys.executable, "-m", "flightapp.peer", "--swarm", SWARM, *args]
     cmd += ["--report", str(tmp / f"{name}.json")]
     with (tmp / f"{name}.log").open("wb") as log:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
@@ -174,7 +174,7 @@ def exchange(
         drone2 = stack.enter_context(peer_process(tmp, "drone2", drone2_args))
         sender = stack.enter_context(peer_process(tmp, "sender", sender_args))
         assert sender.wait(timeout=SEND_S + 15) == 0, (tmp / "sender.log").read_text()
-        drone2.send_signal(signal.SIGTERM)  # comms.peer stops cleanly and writes its report
+        drone2.send_signal(signal.SIGTERM)  # flightapp.peer stops cleanly and writes its report
         assert drone2.wait(timeout=10) == 0, (tmp / "drone2.log").read_text()
     return Exchange(
         json.loads((tmp / "drone2.json").read_text()),

@@ -1,12 +1,12 @@
-"""``python -m comms.peer``: a stand-alone swarm member for tests, benchmarks and link checks.
+"""``python -m flightapp.peer``: a stand-alone swarm member for tests, benchmarks and link checks.
 
 It joins a swarm with a real Zenoh session, publishes a synthetic state at ``--hz`` and reads
 its neighbours at the same rate, like the flight app's control loop would, then writes a JSON
 report: what it accepted and rejected, publish-to-table latencies and the ages of the
 neighbour states it read. Example, two peers on loopback::
 
-    python -m comms.peer --id 1 --members 1,2 --listens 2 --listen-port 7501 --duration 5
-    python -m comms.peer --id 2 --members 1,2 --listens 1 --listen-port 7502 \\
+    python -m flightapp.peer --id 1 --members 1,2 --listens 2 --listen-port 7501 --duration 5
+    python -m flightapp.peer --id 2 --members 1,2 --listens 1 --listen-port 7502 \\
         --connect 7501 --duration 5 --report /tmp/p2.json
 
 With ``--protocol tls --zenoh-config swarm.json5`` (a filled-in copy of
@@ -43,7 +43,9 @@ def _ids(text: str) -> list[int]:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m comms.peer", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m flightapp.peer", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--swarm", default="test")
     p.add_argument("--id", type=int, required=True)
     p.add_argument("--members", type=_ids, required=True, help="all drone ids of the graph")
@@ -127,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         report = asyncio.run(run(args))
     except ZenohConfigError as exc:
-        print(f"comms.peer: {exc}", file=sys.stderr)
+        print(f"flightapp.peer: {exc}", file=sys.stderr)
         return 2
     text = json.dumps(report, indent=2)
     if args.report is not None:
