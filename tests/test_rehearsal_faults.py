@@ -6,6 +6,8 @@ each with the behaviour the app documents (``deploy/README.md``, safety file):
   after ``land_after_s`` (it does not come back), and the followers of drone 1 do the same.
 * drone 3's flight app killed: drone 1 notices within 0.5 s (liveliness) and holds; drone
   3's PX4, without offboard setpoints or mocap, lands by its own failsafe.
+* drone 2's PX4 link cut for 1.5 s: logged; PX4's own failsafe leaves OFFBOARD and the app
+  lands the drone rather than fight it.
 * a ceiling the formation would cross: the drones that climb brake and hold below it, and
   their followers, seeing them stopped, hold too (then land when they do not resume).
 """
@@ -53,7 +55,7 @@ def phases(out: Path, drone: int) -> list[str]:
 
 def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path) -> None:
     fault = "faults: [{kind: mocap_blackout, drone: 4, at_s: 5.0, duration_s: 1.0}]"
-    result, out = fly(tmp_path, 18.0, fault)
+    result, out = fly(tmp_path, 14.0, fault)
     t_fault = result["faults"][0]["t"]
     lost = [e for e in safety(out, 4) if e["kind"] == "mocap_lost"]
     assert lost and 0.45 <= lost[0]["t"] - t_fault <= 1.0, lost  # coasted, then the threshold
@@ -109,4 +111,27 @@ def test_a_setpoint_that_would_cross_the_ceiling_brakes_and_holds(tmp_path: Path
         truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
         assert max(r["pos"][2] for r in truth) < 2.5  # never above the ceiling
         assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9
+    assert set(result["exit_codes"].values()) == {0}
+
+
+def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
+    tmp_path: Path,
+) -> None:
+    """Drone 2's MAVLink link is cut for 1.5 s, longer than COM_OF_LOSS_T (1 s): the app
+    logs the silent link, PX4 leaves OFFBOARD by its own failsafe, and the app then stops
+    flying the formation and lands the drone instead of fighting PX4."""
+    fault = "faults: [{kind: link_outage, drone: 2, at_s: 5.0, duration_s: 1.5}]"
+    result, out = fly(tmp_path, 14.0, fault)
+    t_cut = result["faults"][0]["t"]
+    events = safety(out, 2)
+    kinds = [e["kind"] for e in events]
+    lost = [e for e in events if e["kind"] == "px4_link_lost"]
+    assert lost and 0.2 <= lost[0]["t"] - t_cut <= 0.8, events
+    assert "px4_link_back" in kinds and "px4_left_offboard" in kinds, kinds
+    assert phases(out, 2)[-2:] == ["land", "done"]
+    fence = load_geofence(DEPLOY / "geofence.yaml").fence
+    truth = read_flight(out / "truth2.mcap").topics["/truth"]
+    assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9
+    assert truth[-1]["pos"][2] == 0.0
+    assert "neighbour_stale" in [e["kind"] for e in safety(out, 1)]  # drone 1 held for it
     assert set(result["exit_codes"].values()) == {0}

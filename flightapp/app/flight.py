@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mavsdk.asyncio.plugins.telemetry import LandedState
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from comms import keys, payloads
 from comms.bridge import ThreadBridge
@@ -46,6 +46,9 @@ ARRIVED_M = 0.3  # at the start point: PX4's position hold wanders under the lab
 SETTLED_M_S = 0.5
 WATCHDOG_S = 0.25  # control loop silent this long in formation: PX4 hold
 OFFBOARD_PRIME = 6  # setpoints at 20 Hz before asking for OFFBOARD
+PX4_SILENT_S = 0.3  # no IMU from PX4 for this long: the link is down
+ESTIMATE_LOST_S = 0.2  # formation periods without a filter state before landing
+LEFT_OFFBOARD_S = 0.5  # PX4 out of OFFBOARD this long in formation: its failsafe has it
 
 
 class MissionAbortError(RuntimeError):
@@ -92,6 +95,8 @@ class Mission:
     status: Status = Status.LANDED
     in_formation: bool = False
     loop_beat_s: float = 0.0
+    last_imu_s: float = 0.0  # wall time of the newest IMU sample: the PX4 link's pulse
+    link_lost: bool = False
     counters: Counter[str] = field(default_factory=Counter)
 
 
@@ -110,6 +115,8 @@ class FlightApp:
         self.flight_log = FlightLog(cfg.log_path, {"drone_id": str(cfg.drone_id)})
         self.timing: list[tuple[float, float, float]] = []  # (period, compute, late) in s
         self.stop = asyncio.Event()
+        self._not_offboard_since: float | None = None
+        self._no_state_since: float | None = None
 
     # --- top level ------------------------------------------------------------------------
 
@@ -281,7 +288,16 @@ class FlightApp:
                 started, cpu_started = loop.time(), time.thread_time()
                 late = started - next_tick
                 result = self._cycle(now, now - t0, link)
-                if result is None or result.action is Action.LAND:
+                if result is None:  # no estimate this period (the filter is restarting)
+                    if self._estimate_lost(now):
+                        return
+                    await asyncio.sleep(period)
+                    continue
+                self._no_state_since = None
+                if result.action is Action.LAND:
+                    return
+                if self._px4_took_over(px4, now):
+                    self.mission.status = Status.FAILSAFE
                     return
                 link.publish(result.publish)
                 # The cycle's own work before the I/O wait: wall time (what the deadline
@@ -300,6 +316,31 @@ class FlightApp:
             self.mission.in_formation = False
         if self.stop.is_set():
             raise StopRequestedError
+
+    def _estimate_lost(self, now: float) -> bool:
+        """No filter state (it restarts after an IMU gap and needs the next pose): skip the
+        period, MAVSDK keeps the last setpoint; after ESTIMATE_LOST_S, land."""
+        if self._no_state_since is None:
+            self._no_state_since = now
+        if now - self._no_state_since < ESTIMATE_LOST_S:
+            return False
+        detail = f"no state estimate for {now - self._no_state_since:.2f} s"
+        self._log("/safety", {"kind": "estimate_lost", "detail": detail, "action": "land"})
+        return True
+
+    def _px4_took_over(self, px4: Px4, now: float) -> bool:
+        """PX4 left OFFBOARD (its failsafe after a link outage, or a pilot): the app stops
+        flying the formation rather than fight it, logs it, and lands."""
+        if px4.state.mode == FlightMode.OFFBOARD:
+            self._not_offboard_since = None
+            return False
+        if self._not_offboard_since is None:
+            self._not_offboard_since = now
+        if now - self._not_offboard_since < LEFT_OFFBOARD_S:
+            return False
+        detail = f"PX4 in {px4.state.mode.name} for {now - self._not_offboard_since:.1f} s"
+        self._log("/safety", {"kind": "px4_left_offboard", "detail": detail, "action": "land"})
+        return True
 
     def _cycle(self, now: float, t_mission: float, link: NeighbourLink) -> CycleResult | None:
         own = self.sensing.state(now)
@@ -400,6 +441,7 @@ class FlightApp:
             now = self.clock()
             stamp = s.timestamp_us * 1e-6
             self.sensing.on_imu(stamp, accel, gyro, now)
+            self.mission.last_imu_s = now
             self._log("/imu", {"accel_frd": accel, "gyro_frd": gyro, "stamp": stamp}, now)
 
     async def _run_vision(self, px4: Px4) -> None:
@@ -431,12 +473,15 @@ class FlightApp:
             await asyncio.sleep(0.05)
 
     async def _run_watchdog(self, px4: Px4) -> None:
-        """MAVSDK re-sends the last setpoint forever, so a stalled loop would keep flying
-        it: if the formation loop misses its beat for WATCHDOG_S, put PX4 in hold."""
+        """Two things nobody else notices. MAVSDK re-sends the last setpoint forever, so a
+        stalled loop would keep flying it: if the formation loop misses its beat for
+        WATCHDOG_S, put PX4 in hold. And a silent PX4 link (no IMU for PX4_SILENT_S) is
+        logged when it goes and when it comes back; PX4's own failsafe acts meanwhile."""
         loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(0.05)
             m = self.mission
+            self._watch_link()
             if m.in_formation and m.loop_beat_s and loop.time() - m.loop_beat_s > WATCHDOG_S:
                 m.counters["watchdog_hold"] += 1
                 self._log(
@@ -445,6 +490,19 @@ class FlightApp:
                 )
                 await px4.command("hold", px4.action.hold)
                 m.land_requested = True
+
+    def _watch_link(self) -> None:
+        m = self.mission
+        if not m.last_imu_s:
+            return
+        silent = self.clock() - m.last_imu_s > PX4_SILENT_S
+        if silent != m.link_lost:
+            m.link_lost = silent
+            kind = "px4_link_lost" if silent else "px4_link_back"
+            m.counters[kind] += 1
+            log.warning("drone %d: %s", self.cfg.drone_id, kind)
+            self._log("/safety", {"kind": kind, "detail": f"no IMU for > {PX4_SILENT_S} s"
+                                  if silent else "IMU flowing again", "action": "log"})  # fmt: skip
 
     # --- inputs from Zenoh ----------------------------------------------------------------
 
