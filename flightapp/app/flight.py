@@ -205,6 +205,7 @@ class FlightApp:
         except StopRequestedError:
             self._phase("stopping", "stop requested")
             await self._make_safe(px4)
+            self._phase("done", "stopped on request")
             return 0
         await self._land(px4)
         self._phase("done", "landed and disarmed")
