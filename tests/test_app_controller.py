@@ -117,3 +117,15 @@ def test_the_formation_clock_starts_from_rest_and_joins_real_time() -> None:
     c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
     app = FormationController(f, 1, c, v, policy=None)
     np.testing.assert_allclose(app.target(0.0), app.target(1e-3), atol=1e-6)  # at rest
+
+
+def test_a_condition_must_hold_without_a_break() -> None:
+    from flightapp.app.flight import Sustained
+
+    s = Sustained(0.5)
+    assert s.lasted(True, 10.0) is None
+    assert s.lasted(True, 10.4) is None
+    assert s.lasted(True, 10.5) == pytest.approx(0.5)
+    assert s.lasted(False, 10.6) is None  # a break restarts the count
+    assert s.lasted(True, 10.7) is None
+    assert s.lasted(True, 11.3) == pytest.approx(0.6)

@@ -130,8 +130,10 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
     assert "px4_link_back" in kinds and "px4_left_offboard" in kinds, kinds
     assert phases(out, 2)[-2:] == ["land", "done"]
     fence = load_geofence(DEPLOY / "geofence.yaml").fence
-    truth = read_flight(out / "truth2.mcap").topics["/truth"]
-    assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9
-    assert truth[-1]["pos"][2] == 0.0
-    assert "neighbour_stale" in [e["kind"] for e in safety(out, 1)]  # drone 1 held for it
+    for d in (1, 2, 3, 4):
+        truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
+        assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9, d
+    assert read_flight(out / "truth2.mcap").topics["/truth"][-1]["pos"][2] == 0.0
+    # Drone 2 published FAILSAFE while its link was down: drone 1 held for it.
+    assert "neighbour_stale" in [e["kind"] for e in safety(out, 1)], safety(out, 1)
     assert set(result["exit_codes"].values()) == {0}

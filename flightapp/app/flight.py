@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import time
 from collections import Counter
@@ -49,6 +50,24 @@ OFFBOARD_PRIME = 6  # setpoints at 20 Hz before asking for OFFBOARD
 PX4_SILENT_S = 0.3  # no IMU from PX4 for this long: the link is down
 ESTIMATE_LOST_S = 0.2  # formation periods without a filter state before landing
 LEFT_OFFBOARD_S = 0.5  # PX4 out of OFFBOARD this long in formation: its failsafe has it
+
+
+class Sustained:
+    """Whether a condition has held for at least ``limit_s`` without a break."""
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_s = limit_s
+        self._since: float | None = None
+
+    def lasted(self, active: bool, now_s: float) -> float | None:
+        """Feed the condition now; how long it has held once that reaches ``limit_s``."""
+        if not active:
+            self._since = None
+            return None
+        if self._since is None:
+            self._since = now_s
+        held = now_s - self._since
+        return held if held >= self.limit_s else None
 
 
 class MissionAbortError(RuntimeError):
@@ -115,8 +134,8 @@ class FlightApp:
         self.flight_log = FlightLog(cfg.log_path, {"drone_id": str(cfg.drone_id)})
         self.timing: list[tuple[float, float, float]] = []  # (period, compute, late) in s
         self.stop = asyncio.Event()
-        self._not_offboard_since: float | None = None
-        self._no_state_since: float | None = None
+        self._not_offboard = Sustained(LEFT_OFFBOARD_S)
+        self._no_state = Sustained(ESTIMATE_LOST_S)
 
     # --- top level ------------------------------------------------------------------------
 
@@ -294,13 +313,16 @@ class FlightApp:
                         return
                     await asyncio.sleep(period)
                     continue
-                self._no_state_since = None
+                self._no_state.lasted(False, now)
                 if result.action is Action.LAND:
                     return
                 if self._px4_took_over(px4, now):
                     self.mission.status = Status.FAILSAFE
                     return
-                link.publish(result.publish)
+                published = result.publish
+                if self.mission.link_lost:  # our commands reach nobody: neighbours must not follow
+                    published = dataclasses.replace(published, status=Status.FAILSAFE)
+                link.publish(published)
                 # The cycle's own work before the I/O wait: wall time (what the deadline
                 # sees, preemption included) and this thread's CPU time (the work itself).
                 compute = loop.time() - started
@@ -321,25 +343,20 @@ class FlightApp:
     def _estimate_lost(self, now: float) -> bool:
         """No filter state (it restarts after an IMU gap and needs the next pose): skip the
         period, MAVSDK keeps the last setpoint; after ESTIMATE_LOST_S, land."""
-        if self._no_state_since is None:
-            self._no_state_since = now
-        if now - self._no_state_since < ESTIMATE_LOST_S:
+        lasted = self._no_state.lasted(True, now)
+        if lasted is None:
             return False
-        detail = f"no state estimate for {now - self._no_state_since:.2f} s"
+        detail = f"no state estimate for {lasted:.2f} s"
         self._log("/safety", {"kind": "estimate_lost", "detail": detail, "action": "land"})
         return True
 
     def _px4_took_over(self, px4: Px4, now: float) -> bool:
         """PX4 left OFFBOARD (its failsafe after a link outage, or a pilot): the app stops
         flying the formation rather than fight it, logs it, and lands."""
-        if px4.state.mode == FlightMode.OFFBOARD:
-            self._not_offboard_since = None
+        lasted = self._not_offboard.lasted(px4.state.mode != FlightMode.OFFBOARD, now)
+        if lasted is None:
             return False
-        if self._not_offboard_since is None:
-            self._not_offboard_since = now
-        if now - self._not_offboard_since < LEFT_OFFBOARD_S:
-            return False
-        detail = f"PX4 in {px4.state.mode.name} for {now - self._not_offboard_since:.1f} s"
+        detail = f"PX4 in {px4.state.mode.name} for {lasted:.1f} s"
         self._log("/safety", {"kind": "px4_left_offboard", "detail": detail, "action": "land"})
         return True
 
