@@ -129,3 +129,14 @@ def test_a_condition_must_hold_without_a_break() -> None:
     assert s.lasted(False, 10.6) is None  # a break restarts the count
     assert s.lasted(True, 10.7) is None
     assert s.lasted(True, 11.3) == pytest.approx(0.6)
+
+
+def test_the_safety_files_tilt_limit_clips_the_attitude_setpoint() -> None:
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    strict = FormationController(f, 1, c, v, policy=None, tilt_max_rad=np.radians(20.0))
+    loose = FormationController(f, 1, c, v, policy=None)
+    hard_sideways = np.array([9.0, 0.0, 0.0])
+    assert np.abs(strict.attitude_thrust(hard_sideways)[0][:2]).max() == pytest.approx(
+        np.radians(20.0)
+    )
+    assert np.abs(loose.attitude_thrust(hard_sideways)[0][:2]).max() > np.radians(40.0)

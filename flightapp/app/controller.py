@@ -80,6 +80,7 @@ class FormationController:
         policy: PolicyGainSource | None,
         budget_s: float = DEFAULT_BUDGET_S,
         start_ramp_s: float = START_RAMP_S,
+        tilt_max_rad: float = math.pi / 2,
     ) -> None:
         self.formation = formation
         self.start_ramp_s = start_ramp_s
@@ -98,7 +99,9 @@ class FormationController:
             accel_limit_m_s2=control.accel_limit_m_s2,
         )
         self.limits = MappingLimits(
-            tilt_max_rad=math.radians(control.tilt_max_deg), thrust_max_n=vehicle.thrust_max_n
+            # The stricter of the scenario's and the safety file's tilt limits.
+            tilt_max_rad=min(math.radians(control.tilt_max_deg), tilt_max_rad),
+            thrust_max_n=vehicle.thrust_max_n,
         )
         n = graph.size
         self._pos, self._vel = np.zeros((n, 3)), np.zeros((n, 3))

@@ -127,7 +127,12 @@ class FlightApp:
         self.mission = Mission()
         s = cfg.scenario
         self.controller = FormationController(
-            cfg.formation, cfg.drone_id, s.spec.control, s.vehicle, cfg.policy
+            cfg.formation,
+            cfg.drone_id,
+            s.spec.control,
+            s.vehicle,
+            cfg.policy,
+            tilt_max_rad=cfg.safety.tilt_max_rad,
         )
         self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
         self.cycle = ControlCycle(self.controller, self.safety, 1.0 / cfg.rate_hz)
