@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 PATH_SAMPLES = 8  # points checked along the braking path (for non-convex polygons)
-REACTION_S = 0.3  # measured: at 3 m/s a 4-drone rehearsal overshot a bare v²/2a by 0.9 m
+REACTION_S = 0.5  # at 3 m/s a bare v²/2a overshot by 0.9 m; 0.3 s still let one drone 5 mm out
 _PATH_FRACTIONS = np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None]
 
 
