@@ -3,7 +3,8 @@
 Each message is an 18-byte header followed by a body of fixed size for its kind::
 
     header   magic u16 = 0x5346 ("FS"), version u8, kind u8, sender u16, seq u32, t_send_s f64
-    STATE    η, η̇, u, z3 (4 × 3 f32), status u8, t_state_s f64            → 75 bytes in all
+    STATE    η, η̇, u, z3 (4 × 3 f32), status u8, t_state_s f64,
+             hold_origin u16, hold_beat u32                                → 81 bytes in all
     MOCAP    body u16, t_capture_s f64, position (3 f32), quaternion wxyz (4 f32) → 56 bytes
     COMMAND  code u8, target u16 (0 = all), time_s f64 (START: mission t = 0)  → 29 bytes
 
@@ -31,7 +32,7 @@ Array = NDArray[np.float64]
 
 MOCAP_SENDER = 0  # the sender id of a motion-capture system (drones are 1..65535)
 MAGIC = 0x5346
-VERSION = 1
+VERSION = 2  # 2: STATE carries the swarm hold (hold_origin, hold_beat)
 # magic, version, kind, sender, seq, t_send_s
 HEADER = struct.Struct("<HBBHId")
 
@@ -49,7 +50,7 @@ class Status(enum.IntEnum):
     FLYING = 1
     HOLDING = 2  # stopped by its own cause (fence, operator): neighbours stop too
     FAILSAFE = 3
-    WAITING = 4  # stopped because one of its own neighbours stopped: does not propagate
+    WAITING = 4  # stopped for a neighbour: not a cause itself, see ``hold_origin``
 
 
 class CommandCode(enum.IntEnum):
@@ -81,6 +82,9 @@ class NeighbourState:
 
     ``eta_m`` η_j, ``eta_dot_m_s`` η̇_j, ``u_m_s2`` its translational control u_j,
     ``z3`` its disturbance estimate, ``t_state_s`` when the state was estimated.
+    ``hold_origin`` / ``hold_beat``: the swarm hold this drone takes part in, as the id of
+    the drone that called it (0: none) and that drone's beat counter, which only the origin
+    advances, once a period while its cause lasts (:mod:`flightapp.app.holds`).
     """
 
     eta_m: Array
@@ -89,6 +93,8 @@ class NeighbourState:
     z3: Array
     status: Status
     t_state_s: float
+    hold_origin: int = 0
+    hold_beat: int = 0
 
 
 @dataclass(frozen=True)
@@ -110,7 +116,7 @@ class Command:
 
 Body = NeighbourState | MocapPose | Command
 
-_STATE = struct.Struct("<12fBd")
+_STATE = struct.Struct("<12fBdHI")
 _MOCAP = struct.Struct("<Hd7f")
 _COMMAND = struct.Struct("<BHd")
 _BODY = {Kind.STATE: _STATE, Kind.MOCAP: _MOCAP, Kind.COMMAND: _COMMAND}
@@ -131,7 +137,9 @@ def _encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
     head = HEADER.pack(MAGIC, VERSION, kind, sender, seq & 0xFFFFFFFF, t_send_s)
     if isinstance(body, NeighbourState):
         vec = np.concatenate([body.eta_m, body.eta_dot_m_s, body.u_m_s2, body.z3])
-        return head + _STATE.pack(*vec.tolist(), int(body.status), body.t_state_s)
+        return head + _STATE.pack(
+            *vec.tolist(), int(body.status), body.t_state_s, body.hold_origin, body.hold_beat
+        )
     if isinstance(body, MocapPose):
         vec = np.concatenate([body.position_m, body.quat_wxyz])
         return head + _MOCAP.pack(body.body, body.t_capture_s, *vec.tolist())
@@ -181,7 +189,8 @@ def _state(fields: tuple[float | int, ...]) -> NeighbourState:
         status = Status(int(fields[12]))
     except ValueError:
         raise PayloadError("status", f"unknown status {fields[12]}") from None
-    return NeighbourState(vec[0:3], vec[3:6], vec[6:9], vec[9:12], status, t_state)
+    origin, beat = int(fields[14]), int(fields[15])
+    return NeighbourState(vec[0:3], vec[3:6], vec[6:9], vec[9:12], status, t_state, origin, beat)
 
 
 def _mocap(fields: tuple[float | int, ...]) -> MocapPose:

@@ -30,6 +30,8 @@ def state(x: float = 1.0, status: Status = Status.FLYING) -> NeighbourState:
         np.array([0.01, -0.02, 0.03]),
         status,
         12.5,
+        hold_origin=3,
+        hold_beat=2**32 - 1,
     )
 
 
@@ -64,7 +66,7 @@ def test_bad_drone_ids(drone: object) -> None:
 
 def test_state_round_trip_is_float32_exact() -> None:
     data = payloads.encode(state(), sender=2, seq=7, t_send_s=1234.5)
-    assert len(data) == 75
+    assert len(data) == 81
     header, body = payloads.decode(data)
     assert (header.kind, header.sender, header.seq, header.t_send_s) == (
         payloads.Kind.STATE,
@@ -76,6 +78,7 @@ def test_state_round_trip_is_float32_exact() -> None:
     np.testing.assert_allclose(body.eta_m, [1.0, 2.0, 3.0], rtol=1e-7)
     np.testing.assert_allclose(body.z3, [0.01, -0.02, 0.03], rtol=1e-6)
     assert body.status is Status.FLYING and body.t_state_s == 12.5
+    assert (body.hold_origin, body.hold_beat) == (3, 2**32 - 1)
 
 
 def test_mocap_and_command_round_trip() -> None:
@@ -103,7 +106,7 @@ GOOD = payloads.encode(state(), 2, 1, 10.0)
         (b"", "short"),
         (GOOD[:10], "short"),
         (_corrupt(GOOD, 0, "<H", 0x1234), "magic"),
-        (_corrupt(GOOD, 2, "<B", 2), "version"),
+        (_corrupt(GOOD, 2, "<B", 1), "version"),
         (_corrupt(GOOD, 3, "<B", 77), "kind"),
         (GOOD + b"\0", "length"),
         (GOOD[:-1], "length"),

@@ -4,10 +4,11 @@ each with the behaviour the app documents (``deploy/README.md``, safety file):
 * mocap blacked out for 1 s on drone 4: its filter coasts, and since the blackout outlasts
   ``mocap_timeout_s`` (0.5 s) it lands; drone 1, which listens to it, holds and lands
   after ``land_after_s`` (it does not come back), and the followers of drone 1 do the same.
-* drone 3's flight app killed: drone 1 notices within 0.5 s (liveliness) and holds; drone
-  3's PX4, without offboard setpoints or mocap, lands by its own failsafe.
+* drone 3's flight app killed: drone 1 notices within 0.5 s (liveliness) and holds, and
+  with it drones 2 and 4, which hear only drone 1 (a swarm hold); drone 3's PX4, without
+  offboard setpoints or mocap, lands by its own failsafe.
 * drone 2's PX4 link cut for 1.5 s: logged; PX4's own failsafe leaves OFFBOARD and the app
-  lands the drone rather than fight it.
+  lands the drone rather than fight it; the rest of the formation holds, then lands.
 * a ceiling the formation would cross: the drones that climb brake and hold below it, and
   their followers, seeing them stopped, hold too (then land when they do not resume).
 """
@@ -80,6 +81,10 @@ def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
     assert stale and 0.0 <= stale[0]["t"] - t_kill < 0.5, (stale, t_kill)
     assert "3" in stale[0]["detail"]
     assert result["exit_codes"]["app3"] == -9
+    for d in (2, 4):  # they do not hear drone 3: they stop for drone 1's hold
+        held = [e for e in safety(out, d) if e["kind"] == "neighbour_stale"]
+        assert held and held[0]["detail"] == "waiting for hold of 1", safety(out, d)
+        assert held[0]["t"] - stale[0]["t"] < 0.1  # one hop
     assert {result["exit_codes"][f"app{d}"] for d in (1, 2, 4)} == {0}
     # With its companion dead, drone 3's PX4 lost both the offboard stream and the mocap the
     # app forwarded: its vision-loss failsafe landed it. (Blind, it may drift: the app's
@@ -134,6 +139,11 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
         truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
         assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9, d
     assert read_flight(out / "truth2.mcap").topics["/truth"][-1]["pos"][2] == 0.0
-    # Drone 2 published FAILSAFE while its link was down: drone 1 held for it.
+    # Drone 2 published FAILSAFE while its link was down: drone 1 held for it, and drones 3
+    # and 4 held with drone 1 (a swarm hold) instead of circling it; all landed in the end.
     assert "neighbour_stale" in [e["kind"] for e in safety(out, 1)], safety(out, 1)
+    for d in (3, 4):
+        events = safety(out, d)
+        assert any(e["detail"] == "waiting for hold of 1" for e in events), events
+        assert events[-1]["kind"] == "neighbour_gone" and phases(out, d)[-1] == "done"
     assert set(result["exit_codes"].values()) == {0}

@@ -85,13 +85,13 @@ def test_setpoint_check_looks_at_the_stopping_point() -> None:
     np.testing.assert_allclose(np.linalg.norm(braking_accel(np.array([5.0, 0, 0]), brake)), brake)
 
 
-def fly_point_mass(monitor: SafetyMonitor, u_cmd, seconds: float, missing=lambda t: []):
+def fly_point_mass(monitor: SafetyMonitor, u_cmd, seconds: float, causes=lambda t: []):
     """A point mass flying whatever the monitor lets through (hold = PD on the hold point)."""
     pos, vel, dt = np.array([0.0, 0.0, 1.5]), np.zeros(3), monitor.dt_s
     worst, actions = np.inf, []
     for k in range(int(seconds / dt)):
         t = k * dt
-        d = monitor.step(t, pos, vel, u_cmd(pos, vel), 0.01, missing(t))
+        d = monitor.step(t, pos, vel, u_cmd(pos, vel), 0.01, causes(t))
         u = d.u_m_s2
         if d.action is Action.HOLD:
             u = 4.0 * (d.hold_point_m - pos) - 3.0 * vel
@@ -143,7 +143,7 @@ def test_mocap_loss_lands_and_stays_landed() -> None:
 
 def test_stale_neighbour_holds_then_resumes_or_lands() -> None:
     monitor = SafetyMonitor(SAFETY)
-    gone = lambda t: [2] if 1.0 <= t < 2.0 else []  # noqa: E731
+    gone = lambda t: ["2"] if 1.0 <= t < 2.0 else []  # noqa: E731
     _, _, _, actions = fly_point_mass(monitor, lambda p, v: np.array([0.5, 0, 0]), 3.0, gone)
     assert actions[int(0.5 / 0.01)] is Action.FLY
     assert actions[int(1.9 / 0.01)] is Action.HOLD
@@ -152,7 +152,7 @@ def test_stale_neighbour_holds_then_resumes_or_lands() -> None:
     assert kinds == ["neighbour_stale", "neighbour_stale", "neighbour_back"]
 
     monitor = SafetyMonitor(SAFETY)
-    never = lambda t: [2] if t >= 1.0 else []  # noqa: E731
+    never = lambda t: ["2"] if t >= 1.0 else []  # noqa: E731
     _, _, _, actions = fly_point_mass(monitor, lambda p, v: np.zeros(3), 8.0, never)
     assert actions[int(5.5 / 0.01)] is Action.HOLD and actions[-1] is Action.LAND
     assert monitor.events[-1].kind == "neighbour_gone"

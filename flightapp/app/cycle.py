@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from comms.payloads import NeighbourState, Status
 from flightapp.app.controller import FormationController, gains_vector
+from flightapp.app.holds import SwarmHolds
 from flightapp.app.sensing import OwnState
 from flightapp.control.consensus import ConsensusRows, Reference
 from flightapp.control.fntsmc import SmcExponents
@@ -25,12 +26,8 @@ from flightapp.control.loops import ConsensusSmcLoop, ConstantGains, NeighbourSt
 from flightapp.safety.monitor import Action, SafetyMonitor
 
 Array = NDArray[np.float64]
-STATUS_OF = {
-    Action.FLY: Status.FLYING,
-    Action.BRAKE: Status.HOLDING,
-    Action.HOLD: Status.HOLDING,
-    Action.LAND: Status.FAILSAFE,
-}
+# A neighbour in one of these no longer flies the formation: it is a cause to stop.
+STOPPED = (Status.HOLDING, Status.FAILSAFE, Status.LANDED)
 
 
 @dataclass(frozen=True)
@@ -73,13 +70,18 @@ class PositionHold:
 
 class ControlCycle:
     def __init__(
-        self, controller: FormationController, safety: SafetyMonitor, dt_s: float = 0.01
+        self,
+        controller: FormationController,
+        safety: SafetyMonitor,
+        own_id: int,
+        dt_s: float = 0.01,
     ) -> None:
         self.controller = controller
         self.safety = safety
         self.dt_s = dt_s
         self.thrust_max_n = controller.vehicle.thrust_max_n
         self.hold = PositionHold(controller)
+        self.holds = SwarmHolds(own_id, ttl_s=safety.config.neighbour_stale_after_s)
 
     def step(
         self,
@@ -89,10 +91,20 @@ class ControlCycle:
         neighbours: Mapping[int, NeighbourState],
         missing: list[int],
         mocap_age_s: float,
+        operator_hold: bool = False,
     ) -> CycleResult:
+        """``missing``: the neighbours the link has not heard from lately."""
         c = self.controller
         out = c.step(t_mission_s, own.pos_m, own.vel_m_s, neighbours, now_s, self.dt_s)
-        d = self.safety.step(t_mission_s, own.pos_m, own.vel_m_s, out.u_m_s2, mocap_age_s, missing)
+        # Causes to stop: this drone's own (missing or stopped neighbours, an operator hold)
+        # and the swarm holds its neighbours forward (flightapp.app.holds).
+        stopped = [j for j, s in neighbours.items() if s.status in STOPPED]
+        own_causes = [str(j) for j in sorted({*missing, *stopped})]
+        own_causes += ["operator"] if operator_hold else []
+        self.holds.observe(neighbours.values(), now_s)
+        learned = self.holds.in_force(now_s)
+        causes = own_causes + [f"hold of {o}" for o in learned]
+        d = self.safety.step(t_mission_s, own.pos_m, own.vel_m_s, out.u_m_s2, mocap_age_s, causes)
         if d.action is Action.HOLD and d.hold_point_m is not None:
             u_flown = self.hold.step(d.hold_point_m, own.pos_m, own.vel_m_s, self.dt_s)
         elif d.action in (Action.FLY, Action.BRAKE):
@@ -100,10 +112,9 @@ class ControlCycle:
         else:
             u_flown = np.zeros(3)
         rho, thrust = c.attitude_thrust(u_flown)
-        status = STATUS_OF[d.action]
-        if status is Status.HOLDING and self.safety.reason == "neighbour_stale":
-            status = Status.WAITING  # its hold is a neighbour's doing: do not pass it on
-        publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, out.z3, status, now_s)
+        status, origin = self._status(d.action, bool(own_causes), operator_hold)
+        claim = self.holds.claim(origin, now_s) if d.action is not Action.LAND else (0, 0)
+        publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, out.z3, status, now_s, *claim)
         records: list[tuple[str, dict[str, Any]]] = [
             ("/setpoint", {
                 "t_mission": t_mission_s,
@@ -125,6 +136,7 @@ class ControlCycle:
             ("/neighbours", {
                 "ages": {str(k): v for k, v in out.neighbour_age_s.items()},
                 "missing": missing,
+                "holds": learned,
             }),
         ]  # fmt: skip
         records += [
@@ -134,3 +146,18 @@ class ControlCycle:
         return CycleResult(
             d.action, rho, thrust / self.thrust_max_n, d.hold_point_m, publish, records
         )
+
+    def _status(self, action: Action, own_causes: bool, operator_hold: bool) -> tuple[Status, bool]:
+        """What to tell the neighbours, and whether this drone is the origin of a hold.
+
+        HOLDING: stopped by a cause inside this drone (fence, envelope, operator), which its
+        neighbours take as a cause of their own. WAITING: stopped for its neighbours; an
+        origin if one of its own neighbours is the cause, else a forwarder of others' holds.
+        """
+        if action is Action.FLY:
+            return Status.FLYING, False
+        if action is Action.LAND:
+            return Status.FAILSAFE, False
+        if self.safety.reason != "neighbour_stale" or operator_hold:
+            return Status.HOLDING, True
+        return Status.WAITING, own_causes

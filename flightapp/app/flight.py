@@ -135,7 +135,7 @@ class FlightApp:
             tilt_max_rad=cfg.safety.tilt_max_rad,
         )
         self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
-        self.cycle = ControlCycle(self.controller, self.safety, 1.0 / cfg.rate_hz)
+        self.cycle = ControlCycle(self.controller, self.safety, cfg.drone_id, 1.0 / cfg.rate_hz)
         self.flight_log = FlightLog(cfg.log_path, {"drone_id": str(cfg.drone_id)})
         self.timing: list[tuple[float, float, float]] = []  # (period, compute, late) in s
         self.stop = asyncio.Event()
@@ -371,17 +371,14 @@ class FlightApp:
             return None
         health = self.sensing.filter.health(now)
         neighbours = {j: e.state for j, e in link.neighbours().items()}
-        # A neighbour that stopped for its own reason (fence, operator hold, failsafe, landed)
-        # no longer flies the formation: it counts as missing, so this drone holds too (and
-        # lands if it does not come back). A neighbour only WAITING for another one does not
-        # count, or two waiting drones would hold each other forever.
-        stopped = (Status.HOLDING, Status.FAILSAFE, Status.LANDED)
-        gone = [j for j, s in neighbours.items() if s.status in stopped]
-        missing = sorted({*link.missing(), *gone})
-        if self.mission.hold_requested:
-            missing = [*missing, -1]  # an operator HOLD is handled like a missing neighbour
         result = self.cycle.step(
-            now, t_mission, own, neighbours, missing, self.sensing.mocap_age_s(now)
+            now,
+            t_mission,
+            own,
+            neighbours,
+            link.missing(),
+            self.sensing.mocap_age_s(now),
+            operator_hold=self.mission.hold_requested,
         )
         self._log(
             "/estimate",

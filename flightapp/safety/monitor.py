@@ -1,13 +1,14 @@
 """The flight app's safety decisions, one call per control period.
 
 Inputs are what the app knows at that instant (filter state, the commanded acceleration,
-mocap age, which neighbours are missing); the output is what to do:
+mocap age, the causes to stop for the formation's sake); the output is what to do:
 
 * ``FLY``: send the (envelope-limited) command.
-* ``BRAKE``: the command would not let the drone stop inside the fence, or a neighbour went
-  stale: fly :func:`~flightapp.safety.geofence.braking_accel` until slow, then
+* ``BRAKE``: the command would not let the drone stop inside the fence, or there is a cause
+  to stop (a neighbour stale or stopped, a swarm hold, an operator hold): fly
+  :func:`~flightapp.safety.geofence.braking_accel` until slow, then
 * ``HOLD``: hold position where it stopped (the app's own position hold, still fenced).
-  A hold for stale neighbours resumes the formation when they return, and becomes
+  A hold for such causes resumes the formation when they all end, and becomes
   ``LAND`` after ``neighbour_land_after_s``. A hold at the fence stays (or lands, per
   ``action``).
 * ``LAND``: latched; the app hands over to PX4's land mode.
@@ -18,6 +19,7 @@ Every transition is a :class:`SafetyEvent` for the flight log.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,16 +73,18 @@ class SafetyMonitor:
         vel: Array,
         u_cmd: Array,
         mocap_age_s: float,
-        missing: list[int],
+        causes: Sequence[str],
     ) -> Decision:
-        """Decide for this period. ``u_cmd`` is the controller's acceleration (net of g)."""
+        """Decide for this period. ``u_cmd`` is the controller's acceleration (net of g);
+        ``causes`` name why the formation must stop (``"3"``: neighbour 3 is stale or
+        stopped; ``"hold of 1"``: drone 1's swarm hold; ``"operator"``), empty to fly."""
         events: list[SafetyEvent] = []
         c = self.config
         if self.action is not Action.LAND and mocap_age_s > c.mocap_timeout_s:
             self._to(Action.LAND, "mocap_lost", f"no mocap for {mocap_age_s:.2f} s", t_s, events)
         if self.action is Action.LAND:
             return Decision(Action.LAND, np.zeros(3), events=tuple(events))
-        if self._neighbours(t_s, missing, events):
+        if self._neighbours(t_s, causes, events):
             return Decision(Action.LAND, np.zeros(3), events=tuple(events))
         if self.action is Action.FLY:
             u = self._envelope(vel, u_cmd)
@@ -101,16 +105,17 @@ class SafetyMonitor:
             self._to(Action.HOLD, self.reason, "stopped: holding", t_s, events)
         return Decision(Action.HOLD, np.zeros(3), self.hold_point, tuple(events))
 
-    def _neighbours(self, t_s: float, missing: list[int], events: list[SafetyEvent]) -> bool:
+    def _neighbours(self, t_s: float, causes: Sequence[str], events: list[SafetyEvent]) -> bool:
         """Apply the neighbour policy; True if it decided to land."""
         c = self.config
-        if missing and self.action is Action.FLY:
-            self._to(Action.BRAKE, "neighbour_stale", f"missing {missing}", t_s, events)
+        why = f"waiting for {', '.join(causes)}"
+        if causes and self.action is Action.FLY:
+            self._to(Action.BRAKE, "neighbour_stale", why, t_s, events)
         elif self.reason == "neighbour_stale" and self.action in (Action.BRAKE, Action.HOLD):
-            if not missing:
+            if not causes:
                 self._to(Action.FLY, "neighbour_back", "all neighbours fresh", t_s, events)
             elif t_s - self._hold_since_s > c.neighbour_land_after_s:
-                self._to(Action.LAND, "neighbour_gone", f"missing {missing}", t_s, events)
+                self._to(Action.LAND, "neighbour_gone", why, t_s, events)
                 return True
         return False
 
