@@ -87,6 +87,8 @@ def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
         ["--id", "2", "--graph", GRAPH, "--swarm", "Bad/Name"],
         ["--id", "2", "--graph", GRAPH, "--duration", "-1"],
         ["--id", "2", "--graph", GRAPH, "--zenoh-listen", "80"],
+        ["--id", "2", "--graph", GRAPH, "--connect-timeout", "0"],
+        ["--id", "2", "--graph", GRAPH, "--connect-attempts", "0"],
         ["--id", "2"],
     ):
         one_line_error(run("flightapp.app.cli", *args), "flightapp")

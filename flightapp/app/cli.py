@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", type=Path, default=ROOT / "deploy" / "policies")
     p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
     p.add_argument("--px4", help="MAVSDK URL (default udpin://127.0.0.1:14540+id)")
+    p.add_argument("--connect-timeout", type=float, default=5.0, help="s per try for PX4")
+    p.add_argument("--connect-attempts", type=int, default=3, help="tries before giving up")
     p.add_argument("--swarm", default="lab")
     p.add_argument("--zenoh-listen", type=int, help="TCP port (default 7400+id)")
     p.add_argument("--zenoh-connect", default="", help="host:port,... of peers (or ports)")
@@ -109,6 +111,8 @@ def build_config(args: argparse.Namespace) -> AppConfig:
     connect = tuple(_endpoint(t) for t in args.zenoh_connect.split(",") if t.strip())
     zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
     make_config(zenoh, args.zenoh_config)  # ZenohConfigError if the file is bad
+    if not (args.connect_timeout > 0 and args.connect_attempts >= 1):
+        raise UsageError("arguments --connect-timeout/--connect-attempts: must be > 0 and ≥ 1")
     duration = args.duration if args.duration is not None else scenario.spec.duration_s
     if not duration > 0:
         raise UsageError("argument --duration: must be > 0")
@@ -135,6 +139,8 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         duration_s=duration,
         barrier_timeout_s=args.barrier_timeout,
         start_timeout_s=args.start_timeout,
+        connect_timeout_s=args.connect_timeout,
+        connect_attempts=args.connect_attempts,
     )
 
 

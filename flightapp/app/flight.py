@@ -35,7 +35,7 @@ from comms.session import Endpoints, open_session
 from comms.table import LinkLimits, NeighbourTable
 from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
-from flightapp.app.px4 import Px4, Px4Error
+from flightapp.app.px4 import ConnectStoppedError, Px4, Px4Error
 from flightapp.app.sensing import Sensing
 from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
 from flightapp.control.policy import PolicyGainSource
@@ -149,11 +149,13 @@ class FlightApp:
         self._log("/config", {"drone_id": self.cfg.drone_id, **self.cfg.config_texts})
         try:
             async with Px4.connect(
-                self.cfg.px4_url, self.cfg.connect_timeout_s, self.cfg.connect_attempts
+                self.cfg.px4_url, self.cfg.connect_timeout_s, self.cfg.connect_attempts, self.stop
             ) as px4:
                 return await self._with_px4(px4)
+        except ConnectStoppedError as exc:
+            self._phase("done", str(exc))
+            return 0
         except Px4Error as exc:
-            log.error("%s", exc)
             self._phase("abort", str(exc))
             return 1
         finally:
@@ -212,7 +214,6 @@ class FlightApp:
         except* Exception as group:
             reason = "; ".join(f"{type(e).__name__}: {e}" for e in group.exceptions)
             log.exception("task failed", exc_info=group)
-        log.error("aborting: %s", reason)
         self._phase("abort", reason)
         await self._make_safe(px4)
         return 1
@@ -416,6 +417,7 @@ class FlightApp:
         try:
             await asyncio.sleep(0.3)  # fresh armed / landed state
             if px4.state.armed and px4.state.landed == LandedState.ON_GROUND:
+                self._phase("disarm", "armed on the ground")
                 await px4.command("disarm", px4.action.disarm)
             elif px4.state.armed:
                 await self._land(px4)
@@ -571,7 +573,8 @@ class FlightApp:
 
     def _phase(self, phase: str, detail: str) -> None:
         self.mission.phase = phase
-        log.info("drone %d: %s %s", self.cfg.drone_id, phase, detail)
+        level = logging.ERROR if phase == "abort" else logging.INFO
+        log.log(level, "drone %d: %s %s", self.cfg.drone_id, phase, detail)
         self._log("/lifecycle", {"phase": phase, "detail": detail})
 
     def _timing(

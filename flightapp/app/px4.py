@@ -13,9 +13,9 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -35,10 +35,31 @@ from mock_px4 import frames
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 class Px4Error(RuntimeError):
     """A PX4 connection or command failure, with a one-line message."""
+
+
+class ConnectStoppedError(Px4Error):
+    """SIGINT/SIGTERM while still looking for PX4: nothing to make safe."""
+
+
+async def _unless(stop: asyncio.Event, aw: Awaitable[T]) -> T:
+    """``await aw``, or :class:`ConnectStoppedError` as soon as ``stop`` is set."""
+    task = asyncio.ensure_future(aw)
+    stopper = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopper.cancel()
+    if not task.done():
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await task
+        raise ConnectStoppedError("stopped while connecting to PX4")
+    return task.result()
 
 
 @dataclass
@@ -66,8 +87,12 @@ class Px4:
 
     @staticmethod
     @contextlib.asynccontextmanager
-    async def connect(url: str, timeout_s: float, attempts: int) -> AsyncIterator[Px4]:
-        """Discover the autopilot at ``url``; :class:`Px4Error` after ``attempts`` tries."""
+    async def connect(
+        url: str, timeout_s: float, attempts: int, stop: asyncio.Event | None = None
+    ) -> AsyncIterator[Px4]:
+        """Discover the autopilot at ``url``; :class:`Px4Error` after ``attempts`` tries,
+        :class:`ConnectStoppedError` as soon as ``stop`` is set."""
+        stop = stop or asyncio.Event()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         async with Mavsdk(cfg) as sdk:
             try:
@@ -76,7 +101,7 @@ class Px4:
                 raise Px4Error(f"cannot open {url}: {exc}") from None
             system = None
             for attempt in range(1, attempts + 1):
-                system = await sdk.first_autopilot(timeout_s=timeout_s)
+                system = await _unless(stop, sdk.first_autopilot(timeout_s=timeout_s))
                 if system is not None:
                     break
                 log.warning("no autopilot on %s after %.0f s (try %d/%d)", url, timeout_s,
