@@ -120,7 +120,7 @@ TOPICS: dict[str, dict[str, Any]] = {
         {
             "pos": _vec(3, "position, m"),
             "vel": _vec(3, "velocity, m/s"),
-            "accel_bias": _vec(3, "accelerometer bias, m/s²"),
+            "accel_bias": _vec(3, "accelerometer bias (body FRD), m/s²"),
             "yaw": _num("yaw, rad"),
             "pos_sigma": _num("position standard deviation, m"),
             "ok": {"type": "boolean", "description": "the estimate is healthy"},

@@ -140,3 +140,24 @@ def test_the_safety_files_tilt_limit_clips_the_attitude_setpoint() -> None:
         np.radians(20.0)
     )
     assert np.abs(loose.attitude_thrust(hard_sideways)[0][:2]).max() > np.radians(40.0)
+
+
+def test_the_observer_learns_from_what_was_flown_not_from_what_was_asked() -> None:
+    """A drone held still (the safety monitor flies u = 0, and nothing pushes it) while the
+    formation asks for a large u: fed the flown u, the observer sees no disturbance; fed
+    the asked u, it would invent one of −u and carry it into the resumed formation."""
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    asked, flown = (FormationController(f, 1, c, v, policy=None) for _ in range(2))
+    pos = asked.target(0.0) + np.array([1.0, 0.0, 0.0])  # a metre off its place
+    hub = {2: NeighbourState(pos, np.zeros(3), np.zeros(3), np.zeros(3), Status.FLYING, 0.0)}
+    for app in (asked, flown):
+        app.reset(pos, np.zeros(3))
+    for k in range(300):
+        t = 0.01 * k
+        out = asked.step(t, pos, np.zeros(3), hub, now_s=t, dt_s=0.01)  # observes u
+        flown.step(t, pos, np.zeros(3), hub, now_s=t, dt_s=0.01, observe=False)
+        z3 = flown.observe(pos, np.zeros(3), np.zeros(3), dt_s=0.01)
+    assert np.linalg.norm(out.u_m_s2) > 0.5
+    assert np.linalg.norm(z3) < 1e-6
+    invented = asked.loop.z3[0]  # ≈ −u, lagging the moving reference a little
+    assert np.linalg.norm(invented + out.u_m_s2) < 0.1 * np.linalg.norm(out.u_m_s2)

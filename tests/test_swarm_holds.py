@@ -99,7 +99,7 @@ def cycle_for(drone: int) -> tuple[ControlCycle, OwnState]:
     target = controller.target(0.0)
     controller.reset(target, Z)
     return ControlCycle(controller, SafetyMonitor(safety, DT), drone, DT), OwnState(
-        target, Z.copy(), 0.0, 0.0
+        target, Z.copy(), 0.0, 0.0, Z.copy()
     )
 
 

@@ -93,8 +93,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
     scenario_path = args.scenario or ROOT / "deploy" / "scenarios" / f"{formation.name}.yaml"
     scenario = load_scenario(scenario_path)
     safety = load_geofence(args.geofence)
-    index = formation.drone_ids.index(args.id)
-    start = formation.leader.position(0.0)[0] + formation.offsets.position(0.0)[index]
+    start = formation.place(args.id, 0.0)
     if not safety.fence.inside(start):
         raise UsageError(
             f"drone {args.id} would start at {[round(float(v), 2) for v in start]}, "

@@ -110,8 +110,7 @@ class FormationController:
     def target(self, t_mission_s: float) -> Array:
         """Where the formation wants this drone at mission time ``t``: ``η_d + v_i``."""
         s = mission_clock(t_mission_s, self.start_ramp_s)[0]
-        leader = self.formation.leader.position(s)[0]
-        return np.asarray(leader + self.formation.offsets.position(s)[self.index])
+        return self.formation.place(self.drone_id, s)
 
     def reset(self, pos: Array, vel: Array) -> None:
         """Start the observer at the drone's state (call when the formation begins)."""
@@ -125,7 +124,11 @@ class FormationController:
         neighbours: Mapping[int, NeighbourState],
         now_s: float,
         dt_s: float,
+        observe: bool = True,
     ) -> StepOutput:
+        """This drone's row of the law. ``observe=False``: the caller flies something else
+        than ``u`` (a brake, a hold) and feeds that to :meth:`observe` instead; ``z3`` is
+        then the estimate before this period's update."""
         ages = self._take_neighbours(neighbours, now_s)
         f = self.formation
         lp, lv, la = _warped(f.leader, t_mission_s, self.start_ramp_s)
@@ -133,7 +136,7 @@ class FormationController:
         i = [self.index]
         ref = Reference(lp[0], lv[0], la[0], op[i], ov[i], oa[i])
         nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)
-        out = self.loop.step(pos[None], vel[None], nb, ref, dt_s)
+        out = self.loop.step(pos[None], vel[None], nb, ref, dt_s, observe)
         return StepOutput(
             u_m_s2=out.u[0],
             e=out.e[0],
@@ -144,6 +147,12 @@ class FormationController:
             target_m=lp[0] + op[self.index],
             neighbour_age_s=ages,
         )
+
+    def observe(self, pos: Array, vel: Array, u_flown: Array, dt_s: float) -> Array:
+        """Advance the observer with the acceleration actually flown; the new ``z3``."""
+        self.loop.observe(pos[None], vel[None], u_flown[None], dt_s)
+        z3: Array = self.loop.z3[0].copy()
+        return z3
 
     def _take_neighbours(
         self, neighbours: Mapping[int, NeighbourState], now_s: float

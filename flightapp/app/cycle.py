@@ -95,7 +95,7 @@ class ControlCycle:
     ) -> CycleResult:
         """``missing``: the neighbours the link has not heard from lately."""
         c = self.controller
-        out = c.step(t_mission_s, own.pos_m, own.vel_m_s, neighbours, now_s, self.dt_s)
+        out = c.step(t_mission_s, own.pos_m, own.vel_m_s, neighbours, now_s, self.dt_s, False)
         # Causes to stop: this drone's own (missing or stopped neighbours, an operator hold)
         # and the swarm holds its neighbours forward (flightapp.app.holds).
         stopped = [j for j, s in neighbours.items() if s.status in STOPPED]
@@ -111,10 +111,13 @@ class ControlCycle:
             u_flown = d.u_m_s2
         else:
             u_flown = np.zeros(3)
+        # The formation's observer sees what was flown (a brake, a hold), so the formation
+        # resumes with a disturbance estimate that matches the drone, not a stale guess.
+        z3 = c.observe(own.pos_m, own.vel_m_s, u_flown, self.dt_s)
         rho, thrust = c.attitude_thrust(u_flown)
         status, origin = self._status(d.action, bool(own_causes), operator_hold)
         claim = self.holds.claim(origin, now_s) if d.action is not Action.LAND else (0, 0)
-        publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, out.z3, status, now_s, *claim)
+        publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, z3, status, now_s, *claim)
         records: list[tuple[str, dict[str, Any]]] = [
             ("/setpoint", {
                 "t_mission": t_mission_s,
@@ -129,7 +132,7 @@ class ControlCycle:
                 "t_mission": t_mission_s,
                 "e": out.e,
                 "e_dot": out.e_dot,
-                "z3": out.z3,
+                "z3": z3,
                 "gains": gains_vector(out.gains),
                 "gain_fallback": out.gain_fallback,
             }),

@@ -386,7 +386,7 @@ class FlightApp:
             {
                 "pos": own.pos_m,
                 "vel": own.vel_m_s,
-                "accel_bias": np.zeros(3),
+                "accel_bias": own.accel_bias_m_s2,
                 "yaw": own.yaw_rad,
                 "pos_sigma": health.position_sigma_m,
                 "ok": health.ok,

@@ -100,6 +100,7 @@ class OwnState:
     vel_m_s: Array
     yaw_rad: float
     t_s: float
+    accel_bias_m_s2: Array  # the filter's accelerometer bias (body FRD)
 
 
 class Sensing:
@@ -175,4 +176,6 @@ class Sensing:
         est = self.filter.estimate()
         ahead = min(max(now_s - est.t_s, 0.0), MAX_EXTRAPOLATION_S)
         pos = est.position_m + est.velocity_m_s * ahead
-        return OwnState(pos, est.velocity_m_s.copy(), est.yaw_rad, now_s)
+        return OwnState(
+            pos, est.velocity_m_s.copy(), est.yaw_rad, now_s, est.accel_bias_body_m_s2
+        )

@@ -33,6 +33,12 @@ class FormationConfig:
     def index_of(self, drone_id: int) -> int:
         return self.drone_ids.index(drone_id)
 
+    def place(self, drone_id: int, t_s: float) -> np.ndarray:
+        """Where the formation puts ``drone_id`` at path time ``t_s``: ``η_d + v_i``;
+        ``place(i, 0)`` is its start point."""
+        offset = self.offsets.position(t_s)[self.index_of(drone_id)]
+        return np.asarray(self.leader.position(t_s)[0] + offset)
+
 
 @dataclass(frozen=True)
 class Scenario:

@@ -132,8 +132,16 @@ class ConsensusSmcLoop:
             self.observer.reset(pos, vel)
 
     def step(
-        self, pos: Array, vel: Array, nb: NeighbourStates, ref: Reference, dt_s: float
+        self,
+        pos: Array,
+        vel: Array,
+        nb: NeighbourStates,
+        ref: Reference,
+        dt_s: float,
+        observe: bool = True,
     ) -> TranslationalOutput:
+        """One period. ``observe=False`` leaves the observer to :meth:`observe`, for a
+        caller that may fly something else than ``u`` (the flight app's safety monitor)."""
         rows = self.rows
         e = consensus_error(rows, pos, ref.offset_pos, nb.pos, nb.offset_pos, ref.leader_pos)
         e_dot = consensus_error(rows, vel, ref.offset_vel, nb.vel, nb.offset_vel, ref.leader_vel)
@@ -147,10 +155,15 @@ class ConsensusSmcLoop:
             e, e_dot, terms, z3, rows.adjacency @ nb.z3, gains, self.exponents
         )
         u = clip_norm(u, self.accel_limit_m_s2)
-        if self.observer is not None:
-            # Model (5): η̈ = −(k_t/m) η̇ + u + Δ, fed the command actually sent.
-            self.observer.update(pos, -self.drag_over_mass * vel + u, dt_s)
+        if observe:
+            self.observe(pos, vel, u, dt_s)
         return TranslationalOutput(u=u, e=e, e_dot=e_dot, s=s, z3=z3, gains=gains)
+
+    def observe(self, pos: Array, vel: Array, u_sent: Array, dt_s: float) -> None:
+        """Advance the observer on model (5), η̈ = −(k_t/m) η̇ + u + Δ, fed the command
+        actually sent."""
+        if self.observer is not None:
+            self.observer.update(pos, -self.drag_over_mass * vel + u_sent, dt_s)
 
 
 class AttitudeSmcLoop:

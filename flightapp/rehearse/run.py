@@ -78,10 +78,7 @@ def _bin(name: str) -> str:
 
 
 def mock_argv(r: Rehearsal, drone: int, p: DronePorts, swarm: str, logdir: Path) -> list[str]:
-    start = (
-        r.formation.leader.position(0.0)[0]
-        + r.formation.offsets.position(0.0)[r.formation.index_of(drone)]
-    )
+    start = r.formation.place(drone, 0.0)
     m = r.spec.mocap
     return [
         _bin("mock-px4"), "--id", str(drone), "--scenario", str(r.scenario_path),
