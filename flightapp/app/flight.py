@@ -319,21 +319,25 @@ class FlightApp:
                         return
                     await asyncio.sleep(period)
                     continue
+                # The cycle's own work, state to setpoint: wall time (what the deadline
+                # sees, preemption included) and this thread's CPU time (the work itself).
+                compute = loop.time() - started
+                cpu = time.thread_time() - cpu_started
                 self._no_state.lasted(False, now)
                 if result.action is Action.LAND:
+                    self._write(result, now)
                     return
                 if self._px4_took_over(px4, now):
+                    self._write(result, now)
                     self.mission.status = Status.FAILSAFE
                     return
+                # Then the I/O, the setpoint first: PX4, the neighbours, the flight log.
+                await self._send(px4, result)
                 published = result.publish
                 if self.mission.link_lost:  # our commands reach nobody: neighbours must not follow
                     published = dataclasses.replace(published, status=Status.FAILSAFE)
                 link.publish(published)
-                # The cycle's own work before the I/O wait: wall time (what the deadline
-                # sees, preemption included) and this thread's CPU time (the work itself).
-                compute = loop.time() - started
-                cpu = time.thread_time() - cpu_started
-                await self._send(px4, result)
+                self._write(result, now)
                 self._timing(now, started - last_start, compute, cpu, late, period)
                 last_start = started
                 self.mission.loop_beat_s = loop.time()
@@ -381,21 +385,22 @@ class FlightApp:
             self.sensing.mocap_age_s(now),
             operator_hold=self.mission.hold_requested,
         )
-        self._log(
-            "/estimate",
-            {
-                "pos": own.pos_m,
-                "vel": own.vel_m_s,
-                "accel_bias": own.accel_bias_m_s2,
-                "yaw": own.yaw_rad,
-                "pos_sigma": health.position_sigma_m,
-                "ok": health.ok,
-            },
-        )
-        for topic, record in result.records:
-            self._log(topic, record)
+        estimate = {
+            "pos": own.pos_m,
+            "vel": own.vel_m_s,
+            "accel_bias": own.accel_bias_m_s2,
+            "yaw": own.yaw_rad,
+            "pos_sigma": health.position_sigma_m,
+            "ok": health.ok,
+        }
+        result.records.insert(0, ("/estimate", estimate))
         self.mission.status = result.publish.status
         return result
+
+    def _write(self, result: CycleResult, now: float) -> None:
+        """The cycle's records, stamped with the instant the cycle ran for."""
+        for topic, record in result.records:
+            self._log(topic, record, now)
 
     async def _send(self, px4: Px4, result: CycleResult) -> None:
         await px4.attitude(result.rho_d, result.thrust_frac)

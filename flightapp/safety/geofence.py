@@ -8,7 +8,8 @@ least ``margin_m`` inside the fence. World frame ENU (z up), metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,12 +24,24 @@ class FenceError(ValueError):
     """A fence that cannot be flown (degenerate polygon, floor above ceiling, ...)."""
 
 
+class _Edges(NamedTuple):
+    """The polygon's edges, precomputed once (the check runs every control period)."""
+
+    a: Array  # (1, K, 2) starts
+    ab: Array  # (1, K, 2) start → end
+    inv_len2: Array  # (1, K) 1 / |ab|²
+    a_y: Array  # (1, K)
+    b_y: Array  # (1, K)
+    x_slope: Array  # (1, K) Δx/Δy (inf/nan for horizontal edges, which never cross)
+
+
 @dataclass(frozen=True)
 class Fence:
     polygon_xy: Array  # (K, 2), counter-clockwise, K >= 3
     floor_m: float
     ceiling_m: float
     margin_m: float
+    _edges: _Edges = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygon_xy, dtype=np.float64)
@@ -40,6 +53,7 @@ class Fence:
         if area < 0:
             poly = poly[::-1].copy()  # store counter-clockwise
         object.__setattr__(self, "polygon_xy", poly)
+        object.__setattr__(self, "_edges", _edges_of(poly))
         if not self.ceiling_m > self.floor_m:
             raise FenceError(f"ceiling_m {self.ceiling_m} must be above floor_m {self.floor_m}")
         if self.margin_m < 0:
@@ -58,7 +72,7 @@ class Fence:
 
     def clearances(self, points: Array) -> Array:
         """:meth:`clearance` of each of ``points`` (P, 3), in one vectorised pass."""
-        horizontal = _polygon_clearance(self.polygon_xy, points[:, :2])
+        horizontal = _polygon_clearance(self._edges, points[:, :2])
         vertical = np.minimum(points[:, 2] - self.floor_m, self.ceiling_m - points[:, 2])
         out: Array = np.minimum(horizontal, vertical)
         return out
@@ -113,20 +127,30 @@ def _signed_area(poly: Array) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
-def _polygon_clearance(poly: Array, q: Array) -> Array:
+def _edges_of(poly: Array) -> _Edges:
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_slope = ab[:, 0] / ab[:, 1]
+    return _Edges(
+        a[None], ab[None], 1.0 / (ab * ab).sum(axis=1)[None], a[None, :, 1], b[None, :, 1],
+        x_slope[None],
+    )  # fmt: skip
+
+
+def _polygon_clearance(edges: _Edges, q: Array) -> Array:
     """Distance from each point of ``q`` (P, 2) to the polygon's edges, positive inside
     (even-odd rule); shape (P,)."""
-    a, b = poly, np.roll(poly, -1, axis=0)  # (K, 2) edge starts and ends
-    ab = b - a
-    rel = q[:, None, :] - a[None, :, :]  # (P, K, 2)
-    t = np.clip(np.einsum("pkj,kj->pk", rel, ab) / np.einsum("kj,kj->k", ab, ab), 0.0, 1.0)
-    nearest = a[None, :, :] + t[:, :, None] * ab[None, :, :]
-    dist = np.sqrt(np.min(np.sum((q[:, None, :] - nearest) ** 2, axis=2), axis=1))
+    a, ab = edges.a, edges.ab
+    rel = q[:, None, :] - a  # (P, K, 2)
+    t = np.clip((rel * ab).sum(axis=2) * edges.inv_len2, 0.0, 1.0)
+    off = rel - t[:, :, None] * ab  # from the nearest point of each edge
+    dist = np.sqrt((off * off).sum(axis=2).min(axis=1))
     # Even-odd ray casting along +x.
     qy = q[:, 1:2]
-    crosses = (a[None, :, 1] > qy) != (b[None, :, 1] > qy)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_at = a[None, :, 0] + (qy - a[None, :, 1]) * ab[None, :, 0] / ab[None, :, 1]
+    crosses = (edges.a_y > qy) != (edges.b_y > qy)
+    with np.errstate(invalid="ignore"):
+        x_at = a[:, :, 0] + (qy - edges.a_y) * edges.x_slope
     inside = np.count_nonzero(crosses & (q[:, 0:1] < x_at), axis=1) % 2 == 1
     out: Array = np.where(inside, dist, -dist)
     return out
