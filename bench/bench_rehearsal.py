@@ -7,7 +7,8 @@
    (|period − 10 ms|), compute per cycle p99 (wall time of the cycle's own work, what the
    deadline sees, and this thread's CPU time), neighbour-state age p99, formation RMS.
 2. The same for star swarms of each size in ``--sweep`` (drones 1..N of p1's formation,
-   20 s of formation): the largest with no deadline miss.
+   beyond four p1's circle shared evenly; 20 s of formation): the largest with no deadline
+   miss, p1 included as the four-drone star.
 
 Prints JSON; the figures go to docs/performance.md with the command that made them.
 """
@@ -32,9 +33,22 @@ from flightapp.flightlog import read_flight  # noqa: E402
 DEPLOY = ROOT / "deploy"
 
 
+def ring_offsets(n: int) -> list[dict[str, Any]]:
+    """p1's pattern for n drones: evenly spaced on its 1.3 m circle turning at 0.2 Hz,
+    alternately 0.5 m above and below the leader."""
+    return [
+        {"x": {"sines": [{"amp": 1.3, "freq_hz": 0.2, "phase_deg": 90 + 360 * k / n}]},
+         "y": {"sines": [{"amp": 1.3, "freq_hz": 0.2, "phase_deg": 360 * k / n}]},
+         "z": 0.5 if k % 2 == 0 else -0.5}
+        for k in range(n)
+    ]  # fmt: skip
+
+
 def star_graph(n: int, path: Path) -> Path:
-    """Drones 1..n of p1: drone 1 pinned to the leader, the others listen to it."""
+    """Drones 1..n of p1 (n ≤ 4; beyond, :func:`ring_offsets`): drone 1 pinned to the
+    leader, the others listen to it."""
     p1 = yaml.safe_load((DEPLOY / "graphs" / "p1.yaml").read_text())
+    offsets = p1["formation"]["offsets"][:n] if n <= 4 else ring_offsets(n)
     adj = [[0] * n for _ in range(n)]
     for j in range(1, n):
         adj[0][j] = adj[j][0] = 1
@@ -43,8 +57,7 @@ def star_graph(n: int, path: Path) -> Path:
         "drone_ids": list(range(1, n + 1)),
         "adjacency": adj,
         "leader_links": [1] + [0] * (n - 1),
-        "formation": {"leader": p1["formation"]["leader"],
-                      "offsets": p1["formation"]["offsets"][:n]},
+        "formation": {"leader": p1["formation"]["leader"], "offsets": offsets},
     }  # fmt: skip
     path.write_text(yaml.safe_dump(graph))
     return path
@@ -92,22 +105,25 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--sweep", default="1,2,3")
+    p.add_argument("--no-p1", action="store_true", help="only the sweep")
     args = p.parse_args()
     goals = {"deadline_misses": 0, "period_jitter_ms_p99": 2.0, "compute_ms_p99": 0.5}
     out: dict[str, Any] = {"goals": {**goals, "neighbour_age_ms_p99": 20.0}}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        result, logs = rehearse(tmp, args.seconds, None)
-        out["p1"] = {
-            "exit_codes": result["exit_codes"],
-            "formation_rms_last10s_m": result["report"]["total"]["tracking"]["rms_last10s_m"],
-            **timing(logs, [1, 2, 3, 4]),
-        }
         sweep = {}
+        if not args.no_p1:
+            result, logs = rehearse(tmp, args.seconds, None)
+            out["p1"] = {
+                "exit_codes": result["exit_codes"],
+                "formation_rms_last10s_m": result["report"]["total"]["tracking"]["rms_last10s_m"],
+                **timing(logs, [1, 2, 3, 4]),
+            }
+            sweep[4] = out["p1"]  # p1 is the four-drone star
         for n in (int(v) for v in args.sweep.split(",") if v.strip()):
             result, logs = rehearse(tmp, 20.0, star_graph(n, tmp / f"star{n}.yaml"))
             sweep[n] = {"exit_codes": result["exit_codes"], **timing(logs, list(range(1, n + 1)))}
-        out["sweep"] = sweep
+        out["sweep"] = {n: v for n, v in sweep.items() if v is not out.get("p1")}
         clean = [n for n, s in sweep.items() if s["deadline_misses"] == 0]
         out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
     print(json.dumps(out, indent=2))
