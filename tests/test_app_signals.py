@@ -7,7 +7,8 @@ point for START. Faults are planted with ``tests/inject.py`` (the real CLI, one 
 replaced).
 
 * SIGINT at the start point, SIGTERM in formation: land, disarm, exit 0.
-* SIGTERM armed on the ground: disarm, exit 0.
+* SIGTERM armed on the ground: disarm, exit 0; at the start barrier: exit 0, never armed.
+* a neighbour that never comes: the start barrier times out, exit 1, never armed.
 * an exception in the control cycle or in a background task: the drone lands, exit 1.
 * no PX4: one line per try, then one error line, exit 1; SIGTERM while connecting: exit 0.
 """
@@ -31,12 +32,15 @@ DEPLOY = ROOT / "deploy"
 BIN = Path(sys.executable).parent
 
 
-def solo_graph(tmp_path: Path) -> Path:
+def solo_graph(tmp_path: Path, n: int = 1) -> Path:
+    """Drone 1 of p1 alone (n = 1), or with drone 2 as its neighbour (n = 2)."""
     p1 = yaml.safe_load((DEPLOY / "graphs" / "p1.yaml").read_text())
-    graph = {"name": "solo", "drone_ids": [1], "adjacency": [[0]], "leader_links": [1],
+    adjacency = [[0]] if n == 1 else [[0, 1], [1, 0]]
+    graph = {"name": "solo", "drone_ids": list(range(1, n + 1)), "adjacency": adjacency,
+             "leader_links": [1] + [0] * (n - 1),
              "formation": {"leader": p1["formation"]["leader"],
-                           "offsets": p1["formation"]["offsets"][:1]}}  # fmt: skip
-    path = tmp_path / "solo.yaml"
+                           "offsets": p1["formation"]["offsets"][:n]}}  # fmt: skip
+    path = tmp_path / f"solo{n}.yaml"
     path.write_text(yaml.safe_dump(graph))
     return path
 
@@ -51,7 +55,7 @@ class Solo:
     """One mock and one app (``fault``: planted by tests/inject.py); the flight log is
     ``self.log``, the mock's true states ``self.truth``."""
 
-    def __init__(self, tmp_path: Path, fault: str | None = None) -> None:
+    def __init__(self, tmp_path: Path, fault: str | None = None, *flags: str, n: int = 1) -> None:
         mav_mock, mav_app = free_udp_port(), free_udp_port()
         self.z_app, z_mock = free_tcp_port(), free_tcp_port()
         self.log, self.truth = tmp_path / "drone1.mcap", tmp_path / "truth1.mcap"
@@ -66,10 +70,11 @@ class Solo:
         if fault is not None:
             app = [sys.executable, "-m", "tests.inject", fault, "--"]
         self.app = subprocess.Popen(
-            [*app, "--id", "1", "--graph", str(solo_graph(tmp_path)),
+            [*app, "--id", "1", "--graph", str(solo_graph(tmp_path, n)),
              "--scenario", str(DEPLOY / "scenarios" / "p1.yaml"), "--px4",
              f"udpin://127.0.0.1:{mav_app}", "--swarm", "solo", "--zenoh-listen",
-             str(self.z_app), "--log-dir", str(tmp_path), "--no-policy", "--duration", "30"],
+             str(self.z_app), "--log-dir", str(tmp_path), "--no-policy", "--duration", "30",
+             *flags],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
         )  # fmt: skip
 
@@ -131,6 +136,27 @@ def test_sigterm_in_formation_lands_disarms_and_exits_cleanly(tmp_path: Path) ->
     assert len(read_flight(solo.log).topics["/setpoint"]) > 150  # it did fly the formation
     assert solo.heights()[-1] == 0.0
     assert "Traceback" not in out
+
+
+def test_a_neighbour_that_never_comes_stops_the_app_at_the_barrier(tmp_path: Path) -> None:
+    """Drone 2 of a pair never starts: drone 1 gives up at the start barrier, unarmed."""
+    solo = Solo(tmp_path, None, "--barrier-timeout", "2", n=2)
+    code, out = solo.finish()
+    assert code == 1, out
+    lifecycle = read_flight(solo.log).topics["/lifecycle"]
+    assert [r["phase"] for r in lifecycle][-2:] == ["barrier", "abort"], lifecycle
+    assert lifecycle[-1]["detail"] == "neighbours [2] not seen within 2 s"
+    assert max(solo.heights()) < 0.05
+
+
+def test_sigterm_at_the_barrier_exits_unarmed(tmp_path: Path) -> None:
+    solo = Solo(tmp_path, None, n=2)
+    solo.wait_phase("barrier")
+    solo.app.send_signal(signal.SIGTERM)
+    code, out = solo.finish()
+    assert code == 0, out
+    assert phases(solo.log)[-3:] == ["barrier", "stopping", "done"], phases(solo.log)
+    assert max(solo.heights()) < 0.05
 
 
 def test_sigterm_armed_on_the_ground_disarms(tmp_path: Path) -> None:
