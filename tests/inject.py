@@ -7,6 +7,8 @@ FAULT is one of:
 
 * ``cycle_raises``: the control cycle raises 1 s into the formation (the mission task);
 * ``vision_raises``: the mocap-to-PX4 task raises 1 s into the formation (a background task);
+* ``mocap_raises``: the Zenoh mocap handler (a loop callback, in no task) raises 1 s into
+  the formation;
 * ``term_armed``: SIGTERM to itself right after arming, before take-off (armed on the ground).
 """
 
@@ -53,6 +55,20 @@ def vision_raises() -> None:
     FlightApp._run_vision = run_vision  # type: ignore[method-assign]
 
 
+def mocap_raises() -> None:
+    original = FlightApp._on_mocap
+    since: list[float] = []  # when the formation began
+
+    def on_mocap(self: FlightApp, data: bytes, key: str, t_recv: float) -> None:
+        if self.mission.phase == "formation" and not since:
+            since.append(t_recv)
+        if since and t_recv - since[0] > 1.0:
+            raise KeyError("injected: mocap handler")
+        original(self, data, key, t_recv)
+
+    FlightApp._on_mocap = on_mocap  # type: ignore[method-assign]
+
+
 def term_armed() -> None:
     async def takeoff(self: FlightApp, px4: Any) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
@@ -61,7 +77,7 @@ def term_armed() -> None:
     FlightApp._takeoff = takeoff  # type: ignore[method-assign]
 
 
-FAULTS = {f.__name__: f for f in (cycle_raises, vision_raises, term_armed)}
+FAULTS = {f.__name__: f for f in (cycle_raises, vision_raises, mocap_raises, term_armed)}
 
 if __name__ == "__main__":
     fault, sep, *argv = sys.argv[1:]

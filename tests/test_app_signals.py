@@ -9,7 +9,8 @@ replaced).
 * SIGINT at the start point, SIGTERM in formation: land, disarm, exit 0.
 * SIGTERM armed on the ground: disarm, exit 0; at the start barrier: exit 0, never armed.
 * a neighbour that never comes: the start barrier times out, exit 1, never armed.
-* an exception in the control cycle or in a background task: the drone lands, exit 1.
+* an exception in the control cycle, in a background task or in a Zenoh input callback:
+  the drone lands, exit 1.
 * no PX4: one line per try, then one error line, exit 1; SIGTERM while connecting: exit 0.
 """
 
@@ -173,6 +174,7 @@ def test_sigterm_armed_on_the_ground_disarms(tmp_path: Path) -> None:
     [
         ("cycle_raises", "FloatingPointError: injected: control cycle"),
         ("vision_raises", "ConnectionError: injected: vision task"),
+        ("mocap_raises", "callback failed: KeyError: 'injected: mocap handler'"),
     ],
 )
 def test_an_exception_in_any_task_lands_the_drone(tmp_path: Path, fault: str, error: str) -> None:

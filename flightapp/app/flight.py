@@ -141,12 +141,14 @@ class FlightApp:
         self.stop = asyncio.Event()
         self._not_offboard = Sustained(LEFT_OFFBOARD_S)
         self._no_state = Sustained(ESTIMATE_LOST_S)
+        self._callback_error: str | None = None  # an exception outside any task
 
     # --- top level ------------------------------------------------------------------------
 
     async def run(self) -> int:
         """0 after a completed (or cleanly stopped) flight; 1 if it had to abort."""
         self._log("/config", {"drone_id": self.cfg.drone_id, **self.cfg.config_texts})
+        asyncio.get_running_loop().set_exception_handler(self._on_loop_error)
         try:
             async with Px4.connect(
                 self.cfg.px4_url, self.cfg.connect_timeout_s, self.cfg.connect_attempts, self.stop
@@ -500,13 +502,17 @@ class FlightApp:
             await asyncio.sleep(0.05)
 
     async def _run_watchdog(self, px4: Px4) -> None:
-        """Two things nobody else notices. MAVSDK re-sends the last setpoint forever, so a
+        """Three things nobody else notices. MAVSDK re-sends the last setpoint forever, so a
         stalled loop would keep flying it: if the formation loop misses its beat for
-        WATCHDOG_S, put PX4 in hold. And a silent PX4 link (no IMU for PX4_SILENT_S) is
-        logged when it goes and when it comes back; PX4's own failsafe acts meanwhile."""
+        WATCHDOG_S, put PX4 in hold. A silent PX4 link (no IMU for PX4_SILENT_S) is
+        logged when it goes and when it comes back; PX4's own failsafe acts meanwhile.
+        And an exception in a loop callback (a Zenoh input), which asyncio would only
+        log, aborts the mission like one in a task: the drone lands."""
         loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(0.05)
+            if self._callback_error is not None:
+                raise MissionAbortError(f"callback failed: {self._callback_error}")
             m = self.mission
             self._watch_link()
             if m.in_formation and m.loop_beat_s and loop.time() - m.loop_beat_s > WATCHDOG_S:
@@ -530,6 +536,19 @@ class FlightApp:
             log.warning("drone %d: %s", self.cfg.drone_id, kind)
             self._log("/safety", {"kind": kind, "detail": f"no IMU for > {PX4_SILENT_S} s"
                                   if silent else "IMU flowing again", "action": "log"})  # fmt: skip
+
+    def _on_loop_error(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """asyncio's handler for exceptions nobody awaits: have the watchdog abort the
+        mission, log the first with its traceback, count the rest (a broken input handler
+        fails on every message)."""
+        self.mission.counters["callback_errors"] += 1
+        if self._callback_error is not None:
+            return
+        exc = context.get("exception")
+        self._callback_error = (
+            f"{type(exc).__name__}: {exc}" if exc is not None else str(context["message"])
+        )
+        log.error("unhandled: %s", context["message"], exc_info=exc)
 
     # --- inputs from Zenoh ----------------------------------------------------------------
 
