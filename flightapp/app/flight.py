@@ -33,6 +33,7 @@ from comms.link import NeighbourLink
 from comms.payloads import Command, CommandCode, MocapPose, NeighbourState, Status
 from comms.session import Endpoints, open_session
 from comms.table import LinkLimits, NeighbourTable
+from flightapp.app.aio import unless_stopped
 from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
 from flightapp.app.px4 import ConnectStoppedError, Px4, Px4Error
@@ -247,7 +248,9 @@ class FlightApp:
 
         await self._wait(healthy, self.cfg.health_timeout_s, "a healthy filter and PX4")
         self._phase("barrier", f"waiting for neighbours {sorted(self.controller.listens_to)}")
-        missing = await self._interruptible(link.wait_for_neighbours(self.cfg.barrier_timeout_s))
+        missing = await unless_stopped(
+            self.stop, link.wait_for_neighbours(self.cfg.barrier_timeout_s), StopRequestedError()
+        )
         if missing:
             raise MissionAbortError(
                 f"neighbours {missing} not seen within {self.cfg.barrier_timeout_s:.0f} s"
@@ -447,18 +450,6 @@ class FlightApp:
             if time.monotonic() > deadline:
                 raise MissionAbortError(f"timed out after {timeout_s:.0f} s waiting for {what}")
             await asyncio.sleep(0.05)
-
-    async def _interruptible(self, aw: Any) -> Any:
-        task = asyncio.ensure_future(aw)
-        stopper = asyncio.ensure_future(self.stop.wait())
-        try:
-            done, _ = await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            stopper.cancel()
-        if task not in done:
-            task.cancel()
-            raise StopRequestedError
-        return task.result()
 
     # --- background tasks ----------------------------------------------------------------
 

@@ -13,9 +13,9 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -31,11 +31,11 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNed
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from numpy.typing import NDArray
 
+from flightapp.app.aio import unless_stopped
 from mock_px4 import frames
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
-T = TypeVar("T")
 
 
 class Px4Error(RuntimeError):
@@ -44,22 +44,6 @@ class Px4Error(RuntimeError):
 
 class ConnectStoppedError(Px4Error):
     """SIGINT/SIGTERM while still looking for PX4: nothing to make safe."""
-
-
-async def _unless(stop: asyncio.Event, aw: Awaitable[T]) -> T:
-    """``await aw``, or :class:`ConnectStoppedError` as soon as ``stop`` is set."""
-    task = asyncio.ensure_future(aw)
-    stopper = asyncio.ensure_future(stop.wait())
-    try:
-        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        stopper.cancel()
-    if not task.done():
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await task
-        raise ConnectStoppedError("stopped while connecting to PX4")
-    return task.result()
 
 
 @dataclass
@@ -101,7 +85,11 @@ class Px4:
                 raise Px4Error(f"cannot open {url}: {exc}") from None
             system = None
             for attempt in range(1, attempts + 1):
-                system = await _unless(stop, sdk.first_autopilot(timeout_s=timeout_s))
+                system = await unless_stopped(
+                    stop,
+                    sdk.first_autopilot(timeout_s=timeout_s),
+                    ConnectStoppedError("stopped while connecting to PX4"),
+                )
                 if system is not None:
                     break
                 log.warning("no autopilot on %s after %.0f s (try %d/%d)", url, timeout_s,
