@@ -16,6 +16,9 @@ async def unless_stopped(stop: asyncio.Event, aw: Awaitable[T], error: Exception
     stopper = asyncio.ensure_future(stop.wait())
     try:
         await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    except asyncio.CancelledError:  # the caller was cancelled: leave no orphan behind
+        task.cancel()
+        raise
     finally:
         stopper.cancel()
     if not task.done():

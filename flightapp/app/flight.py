@@ -138,7 +138,6 @@ class FlightApp:
         self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
         self.cycle = ControlCycle(self.controller, self.safety, cfg.drone_id, 1.0 / cfg.rate_hz)
         self.flight_log = FlightLog(cfg.log_path, {"drone_id": str(cfg.drone_id)})
-        self.timing: list[tuple[float, float, float]] = []  # (period, compute, late) in s
         self.stop = asyncio.Event()
         self._not_offboard = Sustained(LEFT_OFFBOARD_S)
         self._no_state = Sustained(ESTIMATE_LOST_S)
@@ -197,6 +196,7 @@ class FlightApp:
         ]
 
     async def _fly(self, px4: Px4, link: NeighbourLink) -> int:
+        reasons: list[str] = []
         try:
             async with asyncio.TaskGroup() as tg:
                 background = [
@@ -213,11 +213,11 @@ class FlightApp:
                         task.cancel()
             return code
         except* (MissionAbortError, Px4Error) as group:
-            reason = "; ".join(str(e) for e in group.exceptions)
-        except* Exception as group:
-            reason = "; ".join(f"{type(e).__name__}: {e}" for e in group.exceptions)
+            reasons += [str(e) for e in group.exceptions]
+        except* Exception as group:  # may run after the clause above: both reasons kept
+            reasons += [f"{type(e).__name__}: {e}" for e in group.exceptions]
             log.exception("task failed", exc_info=group)
-        self._phase("abort", reason)
+        self._phase("abort", "; ".join(reasons))
         await self._make_safe(px4)
         return 1
 
@@ -303,8 +303,14 @@ class FlightApp:
         assert self.mission.t0_s is not None
         t0 = self.mission.t0_s
         self._phase("formation", f"t0 = {t0:.3f}, {self.cfg.duration_s:.0f} s")
+        # The filter may be restarting after an IMU gap: give it what the loop would.
+        await self._wait(
+            lambda: self.sensing.state(self.clock()) is not None,
+            ESTIMATE_LOST_S,
+            "a state estimate",
+        )
         own = self.sensing.state(self.clock())
-        assert own is not None
+        assert own is not None  # checked just above, in the same event-loop step
         self.controller.reset(own.pos_m, own.vel_m_s)
         period = 1.0 / self.cfg.rate_hz
         loop = asyncio.get_running_loop()
@@ -322,6 +328,7 @@ class FlightApp:
                 if result is None:  # no estimate this period (the filter is restarting)
                     if self._estimate_lost(now):
                         return
+                    next_tick = loop.time() + period  # a skipped period, not a late one
                     await asyncio.sleep(period)
                     continue
                 # The cycle's own work, state to setpoint: wall time (what the deadline
@@ -599,7 +606,6 @@ class FlightApp:
         miss = late > dt or compute > dt
         if miss:
             self.mission.counters["deadline_miss"] += 1
-        self.timing.append((period, compute, late))
         record = {"period_s": period, "compute_s": compute, "cpu_s": cpu, "late_s": late,
                   "deadline_miss": miss}  # fmt: skip
         self._log("/timing", record, now)
