@@ -31,6 +31,17 @@ class Endpoints:
     connect: tuple[str, ...] = field(default_factory=tuple)
 
 
+def endpoint(text: str) -> str:
+    """A Zenoh endpoint from the command line: ``7401`` → ``tcp/127.0.0.1:7401``,
+    ``host:port`` → ``tcp/host:port``, anything with a ``/`` (``tls/…``) unchanged."""
+    text = text.strip()
+    if text.isdigit():
+        return f"tcp/127.0.0.1:{text}"
+    if "/" in text:
+        return text
+    return f"tcp/{text}"
+
+
 def loopback(
     listen_port: int, connect_ports: list[int] | tuple[int, ...] = (), protocol: str = "tcp"
 ) -> Endpoints:

@@ -46,8 +46,8 @@ class Entry:
         return now_s - self.header.t_send_s
 
 
-def _seq_newer(seq: int, last: int) -> bool:
-    """``seq`` is after ``last`` in 32-bit wrapping order."""
+def seq_newer(seq: int, last: int) -> bool:
+    """``seq`` is after ``last`` in 32-bit wrapping order (RFC 1982 serial numbers)."""
     return 0 < (seq - last) % (1 << 32) < SEQ_HALF
 
 
@@ -95,7 +95,7 @@ class NeighbourTable:
         if header.t_send_s > t_recv_s + self.limits.future_tolerance_s:
             return "future"
         last = self.entries.get(sender)
-        if last is not None and not _seq_newer(header.seq, last.header.seq):
+        if last is not None and not seq_newer(header.seq, last.header.seq):
             # A restarted process counts from 0 again but stamps a newer time; a replay
             # carries an old one.
             if header.t_send_s <= last.header.t_send_s:

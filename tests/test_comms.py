@@ -266,3 +266,11 @@ def test_bridge_counts_samples_after_the_loop_closed() -> None:
     loop.close()
     bridge.push((b"x", "k", 0.0))
     assert bridge.counters["loop_closed"] == 1
+
+
+def test_endpoints_from_the_command_line() -> None:
+    from comms.session import endpoint
+
+    assert endpoint(" 7401") == "tcp/127.0.0.1:7401"
+    assert endpoint("10.0.0.2:7447") == "tcp/10.0.0.2:7447"
+    assert endpoint("tls/10.0.0.2:7447") == "tls/10.0.0.2:7447"  # flightapp-command too

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from comms.keys import KeyExprError, check_swarm
-from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, make_config
+from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, make_config
 from flightapp.app.flight import AppConfig, FlightApp
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
 from flightapp.control.policy import GainPolicy, PolicyFormatError, PolicyGainSource
@@ -64,15 +64,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _endpoint(text: str) -> str:
-    text = text.strip()
-    if text.isdigit():
-        return f"tcp/127.0.0.1:{text}"
-    if "/" in text:
-        return text
-    return f"tcp/{text}"
-
-
 def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
     if args.no_policy:
         return None, {"path": None}
@@ -107,7 +98,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
     listen = args.zenoh_listen or 7400 + args.id
     if not 1024 <= listen <= 65535:
         raise UsageError("argument --zenoh-listen: must be 1024..65535")
-    connect = tuple(_endpoint(t) for t in args.zenoh_connect.split(",") if t.strip())
+    connect = tuple(endpoint(t) for t in args.zenoh_connect.split(",") if t.strip())
     zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
     make_config(zenoh, args.zenoh_config)  # ZenohConfigError if the file is bad
     if not (args.connect_timeout > 0 and args.connect_attempts >= 1):

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 from comms import keys, payloads
 from comms.payloads import Command, CommandCode
-from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, open_session
+from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, open_session
 
 
 def send(session: object, swarm: str, command: Command, repeat: int, gap_s: float) -> None:
@@ -45,11 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         keys.check_swarm(args.swarm)
-        connect = tuple(
-            f"tcp/127.0.0.1:{t}" if t.strip().isdigit() else f"tcp/{t.strip()}"
-            for t in args.connect.split(",")
-            if t.strip()
-        )
+        connect = tuple(endpoint(t) for t in args.connect.split(",") if t.strip())
         listen = (f"tcp/127.0.0.1:{args.listen}",) if args.listen else ()
         session = open_session(Endpoints(listen=listen, connect=connect), LOOPBACK_CONFIG)
     except (keys.KeyExprError, ZenohConfigError) as exc:

@@ -22,14 +22,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from comms.payloads import NeighbourState
+from comms.table import seq_newer as _newer  # u32 serial order: wrap-around is harmless
 
 BEAT_MOD = 2**32  # hold_beat is a u32 on the wire: ms wrap after 49 days
 FORGET_S = 60.0  # an origin silent this long is forgotten (serial order spans 24 days)
-
-
-def _newer(beat: int, than: int) -> bool:
-    """Serial-number order (RFC 1982) on the u32 beat, so wrap-around is harmless."""
-    return 0 < (beat - than) % BEAT_MOD < BEAT_MOD // 2
 
 
 @dataclass

@@ -21,7 +21,7 @@ from estimation import ImuSample, KalmanConfig, MocapImuFilter, MocapPose, Verdi
 from mock_px4 import frames
 
 Array = NDArray[np.float64]
-FRD_TO_FLU = np.array([1.0, -1.0, -1.0])
+FRD_TO_FLU = np.diag(frames.FLU_TO_FRD)  # element-wise: a NaN stays on its axis
 MAX_EXTRAPOLATION_S = 0.05
 MAX_PENDING = 8
 # In flight the filter's accelerometer noise is PX4's EKF2 default (EKF2_ACC_NOISE, 0.35), not

@@ -25,7 +25,7 @@ from typing import Any
 
 from comms import keys, payloads
 from comms.payloads import Command, CommandCode, NeighbourState, Status
-from comms.session import Endpoints, open_session
+from comms.session import loopback, open_session
 from flightapp.app.command import send
 from flightapp.rehearse.config import FaultSpec, Rehearsal
 
@@ -136,8 +136,7 @@ class Watcher:
 @contextmanager
 def _session(ports: dict[int, DronePorts]) -> Iterator[Any]:
     own = free_port(socket.SOCK_STREAM)
-    connect = tuple(f"tcp/127.0.0.1:{p.app_zenoh}" for p in ports.values())
-    session = open_session(Endpoints(listen=(f"tcp/127.0.0.1:{own}",), connect=connect))
+    session = open_session(loopback(own, [p.app_zenoh for p in ports.values()]))
     try:
         yield session
     finally:

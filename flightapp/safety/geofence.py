@@ -14,6 +14,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from flightapp.control.sig import clip_norm
+
 Array = NDArray[np.float64]
 PATH_SAMPLES = 8  # points checked along the braking path (for non-convex polygons)
 REACTION_S = 0.5  # at 3 m/s a bare v²/2a overshot by 0.9 m; 0.3 s still let one drone 5 mm out
@@ -117,9 +119,7 @@ def check_setpoint(
 
 def braking_accel(vel: Array, brake_m_s2: float, gain_per_s: float = 3.0) -> Array:
     """A velocity-damping acceleration no larger than ``brake_m_s2``."""
-    u = -gain_per_s * vel
-    norm = float(np.linalg.norm(u))
-    return u if norm <= brake_m_s2 else u * (brake_m_s2 / norm)
+    return clip_norm(-gain_per_s * vel, brake_m_s2)
 
 
 def _signed_area(poly: Array) -> float:

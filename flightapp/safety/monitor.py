@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.config.build import SafetyConfig
+from flightapp.control.sig import clip_norm
 from flightapp.safety.geofence import braking_accel, check_setpoint
 
 Array = NDArray[np.float64]
@@ -122,9 +123,7 @@ class SafetyMonitor:
     def _envelope(self, vel: Array, u: Array) -> Array:
         """The paper's limits: |u| ≤ accel_max; above speed_max no acceleration along v."""
         c = self.config
-        norm = float(np.linalg.norm(u))
-        if norm > c.accel_max_m_s2:
-            u = u * (c.accel_max_m_s2 / norm)
+        u = clip_norm(u, c.accel_max_m_s2)
         speed = float(np.linalg.norm(vel))
         if speed > c.speed_max_m_s:
             along = float(np.dot(u, vel)) / speed
