@@ -87,7 +87,6 @@ class MocapImuFilter:
         self._kf = KalmanFilter(dim_x=STATE_SIZE, dim_z=model.MEAS_SIZE)
         self._kf.H = np.eye(STATE_SIZE)[model.MEAS_ROWS]
         self._h: Array = self._kf.H
-        self._kf.R = np.diag([cfg.mocap_position_sigma_m**2] * 3 + [cfg.mocap_yaw_sigma_rad**2])
         self._r_var = (cfg.mocap_position_sigma_m**2,) * 3 + (cfg.mocap_yaw_sigma_rad**2,)
         self._q_basis = model.process_noise_basis(
             cfg.accel_noise_m_s2_per_rthz,

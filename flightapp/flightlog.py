@@ -120,7 +120,7 @@ TOPICS: dict[str, dict[str, Any]] = {
         {
             "pos": _vec(3, "position, m"),
             "vel": _vec(3, "velocity, m/s"),
-            "accel_bias": _vec(3, "accelerometer bias (body FRD), m/s²"),
+            "accel_bias": _vec(3, "accelerometer bias (body FLU, as the filter keeps it), m/s²"),
             "yaw": _num("yaw, rad"),
             "pos_sigma": _num("position standard deviation, m"),
             "ok": {"type": "boolean", "description": "the estimate is healthy"},
@@ -227,6 +227,11 @@ def _default(obj: object) -> object:
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def json_ready(obj: object) -> object:
+    """``obj`` as strict JSON can carry it: NaN / inf as None, numpy values as Python ones."""
+    return _sanitize(obj, [0])
 
 
 def _sanitize(obj: object, seen: list[int]) -> object:

@@ -194,13 +194,17 @@ class MockPx4(asyncio.DatagramProtocol):
     def now(self) -> float:
         return self.clock() - self._t0
 
-    def fault_active(self, kind: str) -> Fault | None:
-        """The scheduled fault of ``kind`` in force now, if any."""
+    def faults_active(self, kind: str) -> list[Fault]:
+        """The scheduled faults of ``kind`` in force now."""
         now = self.now
-        for fault in self.faults:
-            if fault.kind == kind and fault.start_s <= now < fault.start_s + fault.duration_s:
-                return fault
-        return None
+        return [
+            f for f in self.faults if f.kind == kind and f.start_s <= now < f.start_s + f.duration_s
+        ]
+
+    def fault_active(self, kind: str) -> Fault | None:
+        """The first scheduled fault of ``kind`` in force now, if any."""
+        active = self.faults_active(kind)
+        return active[0] if active else None
 
     def link_up(self) -> bool:
         return self.now >= self.link_down_until and self.fault_active("link_outage") is None
@@ -451,9 +455,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self._apply_disturbances(t)
         self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
         efficiency = np.ones(4)
-        loss = self.fault_active("thrust_loss")
-        if loss is not None:
-            efficiency[loss.motor - 1] = 1.0 - loss.magnitude
+        for loss in self.faults_active("thrust_loss"):  # several motors may be weak at once
+            efficiency[loss.motor - 1] *= 1.0 - loss.magnitude
         self.vehicle.motor_efficiency = efficiency
         vel_before = self.vehicle.vel
         self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
@@ -467,8 +470,10 @@ class MockPx4(asyncio.DatagramProtocol):
         if imu_hz > 0 and t >= self._imu_next_s:
             period = 1.0 / imu_hz
             self._imu_next_s = max(self._imu_next_s + period, t - period)
-            self._imu_queue.append(self._imu_sample(t))
-            del self._imu_queue[:-64]  # bounded while the link is down
+            sample = self._imu_sample(t)  # sampled regardless: Δv/Δt stay per period
+            if self.link_up():  # a cut link loses its messages; no burst when it returns
+                self._imu_queue.append(sample)
+                del self._imu_queue[:-64]
         mocap = self.mocap
         if mocap is not None and mocap.capture_due(t):
             x = self.vehicle.x[0]

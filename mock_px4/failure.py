@@ -1,9 +1,10 @@
 """Run-time fault injection through PX4's own command, ``MAV_CMD_INJECT_FAILURE`` (420).
 
 As on PX4 it needs ``SYS_FAILURE_EN = 1`` and takes ``param1`` = FAILURE_UNIT, ``param2`` =
-FAILURE_TYPE, ``param3`` = instance (motor number; 0 = all). The mock adds two parameters
-PX4 leaves unused: ``param4`` = duration in s (0 or NaN: until a ``FAILURE_TYPE_OK`` for the
-same unit) and ``param5`` = magnitude. What each pair means here:
+FAILURE_TYPE, ``param3`` = instance (motor number; PX4's 0 = all is taken as motor 1
+here). The mock adds two parameters PX4 leaves unused: ``param4`` = duration in s (0 or
+NaN: until a ``FAILURE_TYPE_OK`` for the same unit) and ``param5`` = magnitude. What each
+pair means here:
 
 ================================  =========================  ==================================
 unit                              type                       fault (``flightapp`` Fault kind)

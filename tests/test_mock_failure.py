@@ -105,12 +105,17 @@ def test_injection_over_mavlink_needs_sys_failure_en_and_acts() -> None:
             assert await gcs.command(sid, inject, *weak) == M.MAV_RESULT_ACCEPTED
             await asyncio.sleep(0.1)
             np.testing.assert_allclose(mock.vehicle.motor_efficiency, [1, 0.6, 1, 1])
+            weaker = cmd(M.FAILURE_UNIT_SYSTEM_MOTOR, M.FAILURE_TYPE_WRONG, 2, 0.5, 0.5)
+            assert await gcs.command(sid, inject, *weaker) == M.MAV_RESULT_ACCEPTED
+            await asyncio.sleep(0.1)  # two faults on motor 2 at once: both act
+            np.testing.assert_allclose(mock.vehicle.motor_efficiency, [1, 0.3, 1, 1])
             cut = cmd(M.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, M.FAILURE_TYPE_OFF, 0, 1.0)
             assert await gcs.command(sid, inject, *cut) == M.MAV_RESULT_ACCEPTED
             await asyncio.sleep(0.1)
             gcs.inbox.clear()
             await asyncio.sleep(0.6)
             assert sum(len(v) for v in gcs.inbox.values()) == 0  # silence
+            assert mock._imu_queue == []  # what the cut link lost is not sent later
             await gcs.wait_for("HEARTBEAT", timeout_s=2.0)  # and back after the outage
 
     asyncio.run(asyncio.wait_for(run(), 60.0))

@@ -100,7 +100,7 @@ class OwnState:
     vel_m_s: Array
     yaw_rad: float
     t_s: float
-    accel_bias_m_s2: Array  # the filter's accelerometer bias (body FRD)
+    accel_bias_m_s2: Array  # the filter's accelerometer bias (body FLU)
 
 
 class Sensing:

@@ -14,12 +14,12 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from flightapp.flightlog import FlightLogError
+from flightapp.flightlog import FlightLogError, json_ready
 from flightapp.report.logs import ReportError, load_logdir
 from flightapp.report.markdown import render
-from flightapp.report.metrics import json_ready, swarm_metrics
+from flightapp.report.metrics import swarm_metrics
 
 EXIT_USAGE = 2
 PROG = "flightapp-report"
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
 def report(logdir: Path, out: Path, threshold_m: float) -> dict[str, Any]:
     """Read, score, draw and write; returns the metrics object."""
     drones = load_logdir(logdir)
-    metrics: dict[str, Any] = json_ready(swarm_metrics(drones, threshold_m))
+    metrics = cast(dict[str, Any], json_ready(swarm_metrics(drones, threshold_m)))
     try:
         out.mkdir(parents=True, exist_ok=True)
         from flightapp.report.figures import write_figures

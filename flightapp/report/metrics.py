@@ -207,16 +207,3 @@ def swarm_metrics(drones: list[DroneLog], threshold_m: float) -> dict[str, Any]:
         "per_drone": per_drone,
         "warnings": warnings,
     }
-
-
-def json_ready(value: Any) -> Any:
-    """``value`` with NaN / inf floats as None, for strict JSON."""
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_ready(v) for v in value]
-    if isinstance(value, float | np.floating) and not math.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
