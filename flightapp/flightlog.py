@@ -186,6 +186,11 @@ TOPICS: dict[str, dict[str, Any]] = {
                 "items": {"type": "integer"},
                 "description": "ids of neighbours whose state is too old",
             },
+            "holds": {
+                "type": "array",
+                "items": {"type": "integer"},
+                "description": "origins of the swarm holds in force (flightapp.app.holds)",
+            },
         },
     ),
     "/safety": _schema(
@@ -205,6 +210,21 @@ TOPICS: dict[str, dict[str, Any]] = {
             "compute_s": _num("time spent computing, s"),
             "late_s": _num("start delay against the schedule, s"),
             "deadline_miss": {"type": "boolean", "description": "late or compute > period"},
+        },
+    ),
+    "/counters": _schema(
+        "flightapp.Counters",
+        "Written once at the end: every counted event of the flight, by part.",
+        {
+            part: {"type": "object", "additionalProperties": {"type": "integer"},
+                   "description": what}
+            for part, what in (
+                ("app", "rejected inputs, commands, watchdog, deadline misses, callback errors"),
+                ("sensing", "filter verdicts for mocap and IMU, IMU gaps, pending poses"),
+                ("gains", "policy steps and constant-gain fallbacks by reason"),
+                ("link", "published states, departures"),
+                ("table", "neighbour states accepted and rejected by reason"),
+            )
         },
     ),
     "/truth": _schema(

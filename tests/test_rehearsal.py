@@ -91,3 +91,7 @@ def test_logs_parse_and_the_report_renders(flown: tuple[dict, Path]) -> None:
         log = read_flight(out / f"drone{d}.mcap")
         assert log.complete and len(log.topics["/control"]) > 2900  # 100 Hz for > 29 s
         assert log.topics["/config"][0]["drone_id"] == d
+        counters = log.topics["/counters"][-1]  # what was counted, written at the end
+        assert counters["table"]["accepted"] > 2900 and counters["link"]["published"] > 2900
+        assert counters["sensing"]["mocap_applied"] > 5000, counters["sensing"]
+        assert sum(counters["gains"].values()) >= len(log.topics["/control"])  # one a period

@@ -142,6 +142,7 @@ class FlightApp:
         self._not_offboard = Sustained(LEFT_OFFBOARD_S)
         self._no_state = Sustained(ESTIMATE_LOST_S)
         self._callback_error: str | None = None  # an exception outside any task
+        self._link: NeighbourLink | None = None
 
     # --- top level ------------------------------------------------------------------------
 
@@ -161,7 +162,18 @@ class FlightApp:
             self._phase("abort", str(exc))
             return 1
         finally:
+            self._log("/counters", self._counters())
             self.flight_log.close()
+
+    def _counters(self) -> dict[str, dict[str, int]]:
+        parts = {
+            "app": self.mission.counters,
+            "sensing": self.sensing.counters,
+            "gains": self.controller.gains.counters,
+        }
+        if self._link is not None:
+            parts |= {"link": self._link.counters, "table": self._link.table.counters}
+        return {name: dict(c) for name, c in parts.items()}
 
     async def _with_px4(self, px4: Px4) -> int:
         session = open_session(self.cfg.zenoh, self.cfg.zenoh_config)
@@ -173,6 +185,7 @@ class FlightApp:
             LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
         )
         link = NeighbourLink(session, self.cfg.swarm, table, self.clock)
+        self._link = link
         subscribers: list[Any] = []
         try:
             await link.start()
