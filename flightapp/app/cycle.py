@@ -116,7 +116,7 @@ class ControlCycle:
         z3 = c.observe(own.pos_m, own.vel_m_s, u_flown, self.dt_s)
         rho, thrust = c.attitude_thrust(u_flown)
         status, origin = self._status(d.action, bool(own_causes), operator_hold)
-        claim = self.holds.claim(origin, now_s) if d.action is not Action.LAND else (0, 0)
+        claim = self.holds.claim(origin, now_s, learned) if d.action is not Action.LAND else (0, 0)
         publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, z3, status, now_s, *claim)
         records: list[tuple[str, dict[str, Any]]] = [
             ("/setpoint", {

@@ -50,16 +50,19 @@ class SwarmHolds:
         """The origins of the holds in force, other than this drone's own."""
         return sorted(o for o, (_, heard_s) in self._heard.items() if now_s - heard_s <= self.ttl_s)
 
-    def claim(self, own_cause: bool, now_s: float) -> tuple[int, int]:
+    def claim(
+        self, own_cause: bool, now_s: float, in_force: list[int] | None = None
+    ) -> tuple[int, int]:
         """What to publish this period as (hold_origin, hold_beat): this drone's own hold
-        while ``own_cause``, else one of the holds in force, else (0, 0)."""
+        while ``own_cause``, else one of the holds in force (``in_force``, if the caller has
+        just asked), else (0, 0)."""
         if own_cause:
             beat = round(now_s * 1000.0) % BEAT_MOD
             if not _newer(beat, self._own_beat):  # two periods in one ms, or a clock step back
                 beat = (self._own_beat + 1) % BEAT_MOD
             self._own_beat = beat
             return self.own_id, beat
-        origins = self.in_force(now_s)
+        origins = self.in_force(now_s) if in_force is None else in_force
         if not origins:
             return 0, 0
         self._turn = (self._turn + 1) % len(origins)

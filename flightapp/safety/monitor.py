@@ -109,14 +109,13 @@ class SafetyMonitor:
     def _neighbours(self, t_s: float, causes: Sequence[str], events: list[SafetyEvent]) -> bool:
         """Apply the neighbour policy; True if it decided to land."""
         c = self.config
-        why = f"waiting for {', '.join(causes)}"
         if causes and self.action is Action.FLY:
-            self._to(Action.BRAKE, "neighbour_stale", why, t_s, events)
+            self._to(Action.BRAKE, "neighbour_stale", _waiting(causes), t_s, events)
         elif self.reason == "neighbour_stale" and self.action in (Action.BRAKE, Action.HOLD):
             if not causes:
                 self._to(Action.FLY, "neighbour_back", "all neighbours fresh", t_s, events)
             elif t_s - self._hold_since_s > c.neighbour_land_after_s:
-                self._to(Action.LAND, "neighbour_gone", why, t_s, events)
+                self._to(Action.LAND, "neighbour_gone", _waiting(causes), t_s, events)
                 return True
         return False
 
@@ -148,3 +147,7 @@ class SafetyMonitor:
     @property
     def events(self) -> list[SafetyEvent]:
         return list(self._log)
+
+
+def _waiting(causes: Sequence[str]) -> str:
+    return f"waiting for {', '.join(causes)}"
