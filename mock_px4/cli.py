@@ -186,8 +186,10 @@ def open_truth_log(mock: MockPx4, path: Path | None) -> FlightLog | None:
         return None
     truth = FlightLog(path, {"source": "mock-px4", "drone_id": str(mock.system_id)})
 
-    def write(x: np.ndarray) -> None:
-        truth.write("/truth", time.time(), {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
+    def write(x: np.ndarray, t_state: float) -> None:
+        # Stamped when the state held (the last physics tick), as the mocap frames are.
+        t_wall = time.time() - (mock.now - t_state)
+        truth.write("/truth", t_wall, {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
 
     mock.truth_sink = write
     return truth

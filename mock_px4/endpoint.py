@@ -165,7 +165,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self._accel = np.zeros(3)  # true world acceleration over the last tick
         self.mocap: MocapEmulator | None = None  # the lab's motion capture, fed from truth
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
-        self.truth_sink: Callable[[np.ndarray], None] | None = None  # the state, at truth_hz
+        # The true state and its mock time, at truth_hz.
+        self.truth_sink: Callable[[np.ndarray, float], None] | None = None
         self.truth_hz = 50.0
 
     # --- life cycle -----------------------------------------------------------------------
@@ -445,7 +446,7 @@ class MockPx4(asyncio.DatagramProtocol):
             self._release_mocap()
             if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
                 self._next_due[-2] = self.now + 1.0 / self.truth_hz
-                self.truth_sink(self.vehicle.x[0].copy())
+                self.truth_sink(self.vehicle.x[0].copy(), ticks * h)  # the state's mock time
             if self.link_up():
                 self._stream()
             await asyncio.sleep(WAKE_PERIOD_S)
