@@ -156,3 +156,16 @@ def test_stale_neighbour_holds_then_resumes_or_lands() -> None:
     _, _, _, actions = fly_point_mass(monitor, lambda p, v: np.zeros(3), 8.0, never)
     assert actions[int(5.5 / 0.01)] is Action.HOLD and actions[-1] is Action.LAND
     assert monitor.events[-1].kind == "neighbour_gone"
+
+
+def test_a_slow_drone_at_the_fence_brakes_and_holds_in_one_period_and_says_both() -> None:
+    """Creeping up to the ceiling margin (3.2 m) at 0.1 m/s: the setpoint fails the stop
+    check, and the drone is already slow enough to hold. Each event names its own action."""
+    monitor = SafetyMonitor(SAFETY)
+    d = monitor.step(0.0, np.array([0.0, 0.0, 3.19]), np.array([0, 0, 0.1]),
+                     np.array([0.0, 0.0, 1.0]), 0.0, [])  # fmt: skip
+    assert d.action is Action.HOLD
+    assert [(e.kind, e.action) for e in d.events] == [
+        ("fence", Action.BRAKE),
+        ("fence", Action.HOLD),
+    ]

@@ -143,7 +143,7 @@ class ControlCycle:
             }),
         ]  # fmt: skip
         records += [
-            ("/safety", {"kind": e.kind, "detail": e.detail, "action": d.action.value})
+            ("/safety", {"kind": e.kind, "detail": e.detail, "action": e.action.value})
             for e in d.events
         ]
         return CycleResult(

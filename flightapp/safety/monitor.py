@@ -46,6 +46,7 @@ class SafetyEvent:
     t_s: float
     kind: str  # fence | speed | neighbour_stale | neighbour_back | neighbour_gone | mocap_lost
     detail: str
+    action: Action  # what the monitor went to (a brake and a hold in one period are two)
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,7 @@ class SafetyMonitor:
         if action is Action.FLY:
             self.hold_point = None
         self.action, self.reason = action, kind if action is not Action.FLY else ""
-        event = SafetyEvent(t_s, kind, detail)
+        event = SafetyEvent(t_s, kind, detail, action)
         events.append(event)
         self._log.append(event)
 
