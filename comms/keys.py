@@ -7,6 +7,9 @@ Layout (``S`` = swarm name, ``N`` = drone id)::
     swarm/S/drone/N/command   operator command to drone N (comms.payloads.Command)
     swarm/S/command           operator command to every drone
     swarm/S/drone/N/alive     liveliness token of drone N's flight app
+    swarm/S/clock/step        the swarm clock's grant of the next step (lockstep only)
+    swarm/S/clock/done/M      member M (``app-N``, ``world-N``) has finished a step
+    swarm/S/clock/member/M    liveliness token of clock member M
 
 A real motion-capture bridge (Vicon, OptiTrack) publishes on ``.../mocap`` exactly what the
 emulator in ``mock_px4`` publishes; it maps its rigid-body names to drone ids.
@@ -68,6 +71,26 @@ def alive_key(swarm: str, drone_id: int) -> str:
 def all_alive_keys(swarm: str) -> str:
     """Wildcard matching every drone's liveliness token."""
     return f"swarm/{check_swarm(swarm)}/drone/*/alive"
+
+
+def clock_step_key(swarm: str) -> str:
+    return f"swarm/{check_swarm(swarm)}/clock/step"
+
+
+def clock_done_key(swarm: str, member: str) -> str:
+    return f"swarm/{check_swarm(swarm)}/clock/done/{member}"
+
+
+def clock_member_key(swarm: str, member: str) -> str:
+    return f"swarm/{check_swarm(swarm)}/clock/member/{member}"
+
+
+def all_clock_done_keys(swarm: str) -> str:
+    return f"swarm/{check_swarm(swarm)}/clock/done/*"
+
+
+def all_clock_member_keys(swarm: str) -> str:
+    return f"swarm/{check_swarm(swarm)}/clock/member/*"
 
 
 def drone_of(key: str) -> int | None:

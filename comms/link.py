@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -45,6 +46,9 @@ class NeighbourLink:
         self.departed_at: dict[int, float] = {}
         self.counters: Counter[str] = Counter()
         self._seq = 0
+        self.last_published_s = -1.0  # send time of the last state published
+        self.heard: dict[int, float] = {}  # newest send time seen on each neighbour's key
+        self._held: list[tuple[bytes, str, float]] | None = None  # lockstep: not yet offered
         self.latencies_s: list[float] | None = None  # set to a list to record publish→table
         self._changed = asyncio.Event()
         self._declared: list[Any] = []
@@ -85,14 +89,46 @@ class NeighbourLink:
         """Send this drone's state to whoever listens (never blocks: congestion drops)."""
         if self._publisher is None:
             raise RuntimeError("NeighbourLink.publish before start()")
-        data = payloads.encode(state, self.own_id, self._seq, self.clock())
+        t_send = self.clock()
+        data = payloads.encode(state, self.own_id, self._seq, t_send)
         self._seq = (self._seq + 1) & 0xFFFFFFFF
+        self.last_published_s = t_send
         self._publisher.put(data)
         self.counters["published"] += 1
 
     # --- receiving (event-loop thread) -------------------------------------------------
 
+    def hold_states(self) -> None:
+        """Lockstep: keep arriving states back until :meth:`release`, so that each step sees
+        exactly its neighbours' states of the step before, however fast they ran."""
+        self._held = []
+
+    def release(self, before_s: float, now_s: float) -> None:
+        """Offer the held states sent before ``before_s`` (received at ``now_s``)."""
+        if self._held is None:
+            return
+        held, self._held = self._held, []
+        for data, key, t_recv in held:
+            t_send = _send_time(data)
+            if t_send is not None and t_send >= before_s - 1e-9:
+                self._held.append((data, key, t_recv))  # this step's: for the next one
+            else:
+                self._offer(data, key, now_s)
+
+    def heard_s(self, drone_id: int) -> float:
+        """The newest send time of anything on ``drone_id``'s key (-1 if nothing yet)."""
+        return self.heard.get(drone_id, -1.0)
+
     def _on_state(self, data: bytes, key: str, t_recv_s: float) -> None:
+        drone, t_send = keys.drone_of(key), _send_time(data)
+        if drone is not None and t_send is not None:
+            self.heard[drone] = max(self.heard.get(drone, -1.0), t_send)
+        if self._held is not None:
+            self._held.append((data, key, t_recv_s))
+            return
+        self._offer(data, key, t_recv_s)
+
+    def _offer(self, data: bytes, key: str, t_recv_s: float) -> None:
         if self.table.offer(data, keys.drone_of(key), t_recv_s):
             if self.latencies_s is not None:
                 entry = self.table.entries[self.table.last_sender]
@@ -134,10 +170,12 @@ class NeighbourLink:
         return sorted(stale | gone)
 
     async def wait_for_neighbours(self, timeout_s: float) -> list[int]:
-        """Wait until every neighbour is present and fresh; the ones still missing."""
-        deadline = time.monotonic() + timeout_s
+        """Wait until every neighbour is present and fresh; the ones still missing. The
+        timeout is on the event loop's clock (simulated seconds on a simulated loop)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
         while missing := self.missing():
-            left = deadline - time.monotonic()
+            left = deadline - loop.time()
             if left <= 0:
                 return missing
             self._changed.clear()
@@ -151,3 +189,11 @@ class NeighbourLink:
         if self._states is not None:
             counts.update({f"bridge_{k}": v for k, v in self._states.counters.items()})
         return counts
+
+
+def _send_time(data: bytes) -> float | None:
+    """The header's send time, if the header is whole (the table checks the rest)."""
+    if len(data) < payloads.HEADER.size:
+        return None
+    t_send = float(payloads.HEADER.unpack_from(data)[5])
+    return t_send if math.isfinite(t_send) else None

@@ -7,6 +7,15 @@ Each message is an 18-byte header followed by a body of fixed size for its kind:
              hold_origin u16, hold_beat u32                                → 81 bytes in all
     MOCAP    body u16, t_capture_s f64, position (3 f32), quaternion wxyz (4 f32) → 56 bytes
     COMMAND  code u8, target u16 (0 = all), time_s f64 (START: mission t = 0)  → 29 bytes
+    STEP     t_us u64, index u32, n u8, n × (drone u16, flags u8, setpoint mark,
+             vision_count u32, state_t_s f64)                                → 31 + 36 n bytes
+    DONE     role u8, drone u16, t_us u64, imu_us u64, mocap_t_s f64, setpoint mark,
+             vision_count u32, state_t_s f64, status u8                      → 79 bytes
+             (setpoint mark: count u32, kind u8, 4 f32)
+
+STEP and DONE are the swarm clock's (:mod:`comms.lockstep`, ``docs/lockstep.md``): in a
+lockstep rehearsal the simulation grants each step with STEP, and every participant
+answers DONE once it has finished it.
 
 ``seq`` counts per sender and kind from 0 and wraps at 2³²; receivers use it to drop replays.
 Floats on the wire are float32 for vectors (0.1 µm at 10 m) and float64 for times.
@@ -41,6 +50,8 @@ class Kind(enum.IntEnum):
     STATE = 1
     MOCAP = 2
     COMMAND = 3
+    STEP = 4
+    DONE = 5
 
 
 class Status(enum.IntEnum):
@@ -114,14 +125,98 @@ class Command:
     time_s: float = 0.0  # START: the wall-clock instant of mission time 0
 
 
-Body = NeighbourState | MocapPose | Command
+class SetpointKind(enum.IntEnum):
+    NONE = 0
+    ATTITUDE = 1  # values: roll, pitch, yaw (deg, NED/FRD), thrust (0..1)
+    POSITION = 2  # values: north, east, down (m), yaw (deg)
+
+
+@dataclass(frozen=True)
+class SetpointMark:
+    """What a flight app has sent PX4 as offboard setpoints: how many so far, and the last.
+
+    The mock compares it with what reached it over MAVLink, so that MAVSDK's own 20 Hz
+    re-sends of the last setpoint are never counted as new ones."""
+
+    count: int = 0
+    kind: SetpointKind = SetpointKind.NONE
+    values: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+class Role(enum.IntEnum):
+    WORLD = 1  # a vehicle's physics, sensors and autopilot (mock-px4)
+    APP = 2  # a flight app
+
+
+@dataclass(frozen=True)
+class StepDrone:
+    """One drone's part of a STEP: who is gone, and what the members of the last step sent
+    that the others must have received before they run this one."""
+
+    drone: int
+    app_gone: bool = False
+    world_gone: bool = False
+    setpoint: SetpointMark = SetpointMark()
+    vision_count: int = 0  # VISION_POSITION_ESTIMATEs the app has sent to its PX4
+    state_t_s: float = -1.0  # send time of the app's last neighbour state (-1: none)
+
+
+@dataclass(frozen=True)
+class Step:
+    """The swarm clock's grant: every participant may advance to ``t_us`` (simulated µs)."""
+
+    t_us: int
+    index: int
+    drones: tuple[StepDrone, ...] = ()
+
+    def drone(self, drone_id: int) -> StepDrone | None:
+        return next((d for d in self.drones if d.drone == drone_id), None)
+
+
+@dataclass(frozen=True)
+class StepDone:
+    """A participant has finished the step that ends at ``t_us``.
+
+    A world reports what it sent its app in that step (``imu_us``: the stamp of the last
+    HIGHRES_IMU, 0 if none yet; ``mocap_t_s``: the capture time of the last pose, -1 if none);
+    an app what it sent (setpoints, vision, its own state)."""
+
+    role: Role
+    drone: int
+    t_us: int
+    imu_us: int = 0
+    mocap_t_s: float = -1.0
+    setpoint: SetpointMark = SetpointMark()
+    vision_count: int = 0
+    state_t_s: float = -1.0
+    status: Status = Status.LANDED  # an app's own status at the end of the step
+
+
+Body = NeighbourState | MocapPose | Command | Step | StepDone
 
 _STATE = struct.Struct("<12fBdHI")
 _MOCAP = struct.Struct("<Hd7f")
 _COMMAND = struct.Struct("<BHd")
-_BODY = {Kind.STATE: _STATE, Kind.MOCAP: _MOCAP, Kind.COMMAND: _COMMAND}
-_KIND_OF = {NeighbourState: Kind.STATE, MocapPose: Kind.MOCAP, Command: Kind.COMMAND}
+_MARK = "IB4f"
+_STEP = struct.Struct("<QIB")
+_STEP_DRONE = struct.Struct(f"<HB{_MARK}Id")
+_DONE = struct.Struct(f"<BHQQd{_MARK}IdB")
+_BODY = {
+    Kind.STATE: _STATE,
+    Kind.MOCAP: _MOCAP,
+    Kind.COMMAND: _COMMAND,
+    Kind.STEP: _STEP,
+    Kind.DONE: _DONE,
+}
+_KIND_OF = {
+    NeighbourState: Kind.STATE,
+    MocapPose: Kind.MOCAP,
+    Command: Kind.COMMAND,
+    Step: Kind.STEP,
+    StepDone: Kind.DONE,
+}
 QUAT_NORM_TOL = 1e-3
+MAX_STEP_DRONES = 255
 
 
 def encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
@@ -143,7 +238,26 @@ def _encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
     if isinstance(body, MocapPose):
         vec = np.concatenate([body.position_m, body.quat_wxyz])
         return head + _MOCAP.pack(body.body, body.t_capture_s, *vec.tolist())
+    if isinstance(body, Step):
+        if len(body.drones) > MAX_STEP_DRONES:
+            raise struct.error(f"{len(body.drones)} drones in a step, at most {MAX_STEP_DRONES}")
+        parts = [_STEP.pack(body.t_us, body.index, len(body.drones))]
+        for d in body.drones:
+            flags = int(d.app_gone) | int(d.world_gone) << 1
+            parts.append(
+                _STEP_DRONE.pack(d.drone, flags, *_mark(d.setpoint), d.vision_count, d.state_t_s)
+            )
+        return head + b"".join(parts)
+    if isinstance(body, StepDone):
+        return head + _DONE.pack(
+            int(body.role), body.drone, body.t_us, body.imu_us, body.mocap_t_s,
+            *_mark(body.setpoint), body.vision_count, body.state_t_s, int(body.status),
+        )  # fmt: skip
     return head + _COMMAND.pack(int(body.code), body.target, body.time_s)
+
+
+def _mark(m: SetpointMark) -> tuple[int | float, ...]:
+    return (m.count, int(m.kind), *m.values)
 
 
 def decode(data: bytes) -> tuple[Header, Body]:
@@ -160,7 +274,10 @@ def decode(data: bytes) -> tuple[Header, Body]:
     except ValueError:
         raise PayloadError("kind", f"unknown kind {kind_raw}") from None
     body_struct = _BODY[kind]
-    if len(data) != HEADER.size + body_struct.size:
+    size = HEADER.size + body_struct.size
+    if kind is Kind.STEP and len(data) >= size:
+        size += _STEP_DRONE.size * data[size - 1]  # n u8 ends the fixed part
+    if len(data) != size:
         raise PayloadError("length", f"{len(data)} bytes for {kind.name}")
     if not math.isfinite(t_send):
         raise PayloadError("nonfinite", "send time")
@@ -170,6 +287,10 @@ def decode(data: bytes) -> tuple[Header, Body]:
         return header, _state(fields)
     if kind is Kind.MOCAP:
         return header, _mocap(fields)
+    if kind is Kind.STEP:
+        return header, _step(fields, data[HEADER.size + _STEP.size :])
+    if kind is Kind.DONE:
+        return header, _done(fields)
     return header, _command(fields)
 
 
@@ -210,3 +331,55 @@ def _command(fields: tuple[float | int, ...]) -> Command:
     if not math.isfinite(float(fields[2])):
         raise PayloadError("nonfinite", "command time")
     return Command(code, int(fields[1]), float(fields[2]))
+
+
+def _setpoint_mark(fields: tuple[float | int, ...]) -> SetpointMark:
+    try:
+        kind = SetpointKind(int(fields[1]))
+    except ValueError:
+        raise PayloadError("setpoint", f"unknown setpoint kind {fields[1]}") from None
+    values = _finite(tuple(float(v) for v in fields[2:6]), "setpoint")
+    v = values.tolist()
+    return SetpointMark(int(fields[0]), kind, (v[0], v[1], v[2], v[3]))
+
+
+def _time(value: float | int, what: str) -> float:
+    t = float(value)
+    if not math.isfinite(t):
+        raise PayloadError("nonfinite", what)
+    return t
+
+
+def _step(fields: tuple[float | int, ...], rest: bytes) -> Step:
+    drones = []
+    for drone, flags, *entry in _STEP_DRONE.iter_unpack(rest):
+        drones.append(
+            StepDrone(
+                int(drone),
+                bool(flags & 1),
+                bool(flags & 2),
+                _setpoint_mark(tuple(entry[0:6])),
+                int(entry[6]),
+                _time(entry[7], "state time"),
+            )
+        )
+    return Step(int(fields[0]), int(fields[1]), tuple(drones))
+
+
+def _done(fields: tuple[float | int, ...]) -> StepDone:
+    try:
+        role = Role(int(fields[0]))
+        status = Status(int(fields[13]))
+    except ValueError:
+        raise PayloadError("role", f"unknown role {fields[0]} or status {fields[13]}") from None
+    return StepDone(
+        role,
+        int(fields[1]),
+        int(fields[2]),
+        int(fields[3]),
+        _time(fields[4], "mocap time"),
+        _setpoint_mark(fields[5:11]),
+        int(fields[11]),
+        _time(fields[12], "state time"),
+        status,
+    )
