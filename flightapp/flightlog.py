@@ -207,7 +207,10 @@ TOPICS: dict[str, dict[str, Any]] = {
         "One control period.",
         {
             "period_s": _num("time since the previous period, s"),
-            "compute_s": _num("time spent computing, s"),
+            "compute_s": _num("time spent computing on the app's clock, s"),
+            "cpu_s": _num("this thread's CPU time for the cycle, s"),
+            "compute_wall_s": _num("wall time spent computing, s"),
+            "wall_s": _num("wall clock at the record, s (lockstep: beside simulated time)"),
             "late_s": _num("start delay against the schedule, s"),
             "deadline_miss": {"type": "boolean", "description": "late or compute > period"},
         },

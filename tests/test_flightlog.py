@@ -72,8 +72,10 @@ def samples() -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
         "/safety": ({"kind": "geofence", "detail": "z 3.1 m", "action": "brake"},
                     {"kind": "geofence", "detail": "z 3.1 m", "action": "brake"}),
         "/timing": (
-            {"period_s": 0.01, "compute_s": 0.0012, "late_s": 0.0, "deadline_miss": False},
-            {"period_s": 0.01, "compute_s": 0.0012, "late_s": 0.0, "deadline_miss": False},
+            {"period_s": 0.01, "compute_s": 0.0012, "cpu_s": 0.0004, "compute_wall_s": 0.0013,
+             "wall_s": 1.7e9, "late_s": 0.0, "deadline_miss": False},
+            {"period_s": 0.01, "compute_s": 0.0012, "cpu_s": 0.0004, "compute_wall_s": 0.0013,
+             "wall_s": 1.7e9, "late_s": 0.0, "deadline_miss": False},
         ),
         "/counters": ({"app": {"deadline_miss": 2}, "sensing": {"mocap_applied": 900},
                        "gains": {"policy": 400}, "link": {"published": 400},

@@ -23,7 +23,9 @@ from typing import Any
 
 from comms.keys import KeyExprError, check_swarm
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, make_config
+from flightapp.app import simloop
 from flightapp.app.flight import AppConfig, FlightApp
+from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
 from flightapp.control.policy import GainPolicy, PolicyFormatError, PolicyGainSource
 
@@ -59,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="formation seconds (default: scenario's)")
     p.add_argument("--barrier-timeout", type=float, default=60.0)
     p.add_argument("--start-timeout", type=float, default=120.0)
+    p.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="rehearsal only: run on the swarm clock's simulated time (lockstep, over Zenoh "
+        "swarm/<swarm>/clock/step); in flight the app keeps the wall clock",
+    )
     p.add_argument("--profile", type=Path, help="write cProfile statistics here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -131,6 +139,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         start_timeout_s=args.start_timeout,
         connect_timeout_s=args.connect_timeout,
         connect_attempts=args.connect_attempts,
+        sim_time=args.sim_time,
     )
 
 
@@ -154,12 +163,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"flightapp: error: {exc}", file=sys.stderr)
         return 2
     if args.profile is None:
-        return asyncio.run(serve(FlightApp(cfg)))
+        return _run(cfg)
     import cProfile
 
     with cProfile.Profile() as profiler:
-        code = asyncio.run(serve(FlightApp(cfg)))
+        code = _run(cfg)
     profiler.dump_stats(args.profile)
+    return code
+
+
+def _run(cfg: AppConfig) -> int:
+    """The app on the wall clock, or (``sim_time``) on the swarm clock's simulated time."""
+    if not cfg.sim_time:
+        return asyncio.run(serve(FlightApp(cfg)))
+    loop = SimTimeLoop()
+    code: int = simloop.run(serve(FlightApp(cfg, clock=loop.time)), loop)
     return code
 
 

@@ -20,7 +20,16 @@ from comms.payloads import Command, CommandCode
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, open_session
 
 
-def send(session: object, swarm: str, command: Command, repeat: int, gap_s: float) -> None:
+def send(
+    session: object,
+    swarm: str,
+    command: Command,
+    repeat: int,
+    gap_s: float,
+    t_send_s: float | None = None,
+) -> None:
+    """Publish ``command`` ``repeat`` times, ``gap_s`` apart, stamped with the wall clock (or
+    ``t_send_s``: a lockstep rehearsal's simulated time)."""
     key = (
         keys.broadcast_command_key(swarm)
         if command.target == 0
@@ -28,8 +37,10 @@ def send(session: object, swarm: str, command: Command, repeat: int, gap_s: floa
     )
     publisher = session.declare_publisher(key)  # type: ignore[attr-defined]
     for seq in range(repeat):
-        publisher.put(payloads.encode(command, 0, seq, time.time()))
-        time.sleep(gap_s)
+        t_send = time.time() if t_send_s is None else t_send_s
+        publisher.put(payloads.encode(command, 0, seq, t_send))
+        if gap_s > 0:
+            time.sleep(gap_s)
     publisher.undeclare()
 
 

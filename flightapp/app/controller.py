@@ -11,7 +11,8 @@ up to a period and a network hop ago.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,6 +82,7 @@ class FormationController:
         budget_s: float = DEFAULT_BUDGET_S,
         start_ramp_s: float = START_RAMP_S,
         tilt_max_rad: float = math.pi / 2,
+        budget_clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.formation = formation
         self.start_ramp_s = start_ramp_s
@@ -89,7 +91,9 @@ class FormationController:
         graph = formation.graph
         self.listens_to = {formation.drone_ids[j]: j for j in graph.neighbours(self.index)}
         self.vehicle = vehicle
-        self.gains = BudgetedGains(policy, smc_gains(control.translational), budget_s)
+        self.gains = BudgetedGains(
+            policy, smc_gains(control.translational), budget_s, clock=budget_clock
+        )
         self.loop = ConsensusSmcLoop(
             rows=ConsensusRows.of(graph, [self.index]),
             gains=self.gains,

@@ -9,6 +9,12 @@ One ``asyncio.TaskGroup`` owns every long-lived task (telemetry, IMU, vision for
 idle publishing, the loop watchdog, the mission); a task that fails takes the group down,
 and the app then lands the drone before it exits. A stop request (SIGINT/SIGTERM) lands
 an airborne drone, disarms one on the ground, and exits cleanly.
+
+Time: the app's clock and its event loop's are the same. In flight that is the wall
+clock; in a lockstep rehearsal (``AppConfig.sim_time``) it is the swarm clock's simulated
+time (:mod:`flightapp.app.lockstep` on a :class:`~flightapp.app.simloop.SimTimeLoop`), so
+every period, wait and timeout here counts simulated seconds. PX4 comes in through
+``connect`` (:class:`~flightapp.app.px4.Autopilot`; MAVSDK by default).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -36,8 +43,10 @@ from comms.table import LinkLimits, NeighbourTable
 from flightapp.app.aio import unless_stopped
 from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
-from flightapp.app.px4 import ConnectStoppedError, Px4, Px4Error
+from flightapp.app.lockstep import AppLockstep, AppReport, StepInputs
+from flightapp.app.px4 import Autopilot, Connect, ConnectStoppedError, ImuReading, Px4, Px4Error
 from flightapp.app.sensing import Sensing
+from flightapp.app.simloop import SimTimeLoop
 from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
 from flightapp.control.policy import PolicyGainSource
 from flightapp.flightlog import FlightLog
@@ -102,6 +111,7 @@ class AppConfig:
     takeoff_timeout_s: float = 30.0
     start_timeout_s: float = 120.0
     land_timeout_s: float = 40.0
+    sim_time: bool = False  # lockstep: the swarm clock's time (run on a SimTimeLoop)
 
 
 @dataclass
@@ -121,10 +131,20 @@ class Mission:
 
 
 class FlightApp:
-    def __init__(self, cfg: AppConfig, clock: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        cfg: AppConfig,
+        clock: Callable[[], float] = time.time,
+        connect: Connect | None = None,
+    ) -> None:
         self.cfg = cfg
         self.clock = clock
-        self.sensing = Sensing()
+        self._connect: Connect = connect or (
+            lambda stop: Px4.connect(
+                cfg.px4_url, cfg.connect_timeout_s, cfg.connect_attempts, stop
+            )
+        )
+        self.sensing = Sensing(stamps_on_clock=cfg.sim_time)
         self.mission = Mission()
         s = cfg.scenario
         self.controller = FormationController(
@@ -134,6 +154,9 @@ class FlightApp:
             s.vehicle,
             cfg.policy,
             tilt_max_rad=cfg.safety.tilt_max_rad,
+            # In lockstep the policy's own CPU time, not the wall time a loaded machine's
+            # preemption adds to it: the same flight on any machine that can afford it.
+            budget_clock=time.thread_time if cfg.sim_time else time.perf_counter,
         )
         self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
         self.cycle = ControlCycle(self.controller, self.safety, cfg.drone_id, 1.0 / cfg.rate_hz)
@@ -143,6 +166,8 @@ class FlightApp:
         self._no_state = Sustained(ESTIMATE_LOST_S)
         self._callback_error: str | None = None  # an exception outside any task
         self._link: NeighbourLink | None = None
+        self._lockstep: AppLockstep | None = None
+        self._px4: Autopilot | None = None
 
     # --- top level ------------------------------------------------------------------------
 
@@ -151,9 +176,7 @@ class FlightApp:
         self._log("/config", {"drone_id": self.cfg.drone_id, **self.cfg.config_texts})
         asyncio.get_running_loop().set_exception_handler(self._on_loop_error)
         try:
-            async with Px4.connect(
-                self.cfg.px4_url, self.cfg.connect_timeout_s, self.cfg.connect_attempts, self.stop
-            ) as px4:
+            async with self._connect(self.stop) as px4:
                 return await self._with_px4(px4)
         except ConnectStoppedError as exc:
             self._phase("done", str(exc))
@@ -173,9 +196,11 @@ class FlightApp:
         }
         if self._link is not None:
             parts |= {"link": self._link.counters, "table": self._link.table.counters}
+        if self._lockstep is not None:
+            parts |= {"lockstep": self._lockstep.counters}
         return {name: dict(c) for name, c in parts.items()}
 
-    async def _with_px4(self, px4: Px4) -> int:
+    async def _with_px4(self, px4: Autopilot) -> int:
         session = open_session(self.cfg.zenoh, self.cfg.zenoh_config)
         members = frozenset(self.cfg.formation.drone_ids)
         table = NeighbourTable(
@@ -185,17 +210,46 @@ class FlightApp:
             LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
         )
         link = NeighbourLink(session, self.cfg.swarm, table, self.clock)
-        self._link = link
+        self._link, self._px4 = link, px4
         subscribers: list[Any] = []
         try:
             await link.start()
             subscribers = self._subscribe(session)
+            if self.cfg.sim_time:
+                self._join_clock(session, link, px4)
             return await self._fly(px4, link)
         finally:
+            if self._lockstep is not None:
+                self._lockstep.stop()
             for sub in subscribers:
                 sub.undeclare()
             await link.stop()
             session.close()  # type: ignore[no-untyped-call]
+
+    def _join_clock(self, session: Any, link: NeighbourLink, px4: Autopilot) -> None:
+        loop = asyncio.get_running_loop()
+        if not isinstance(loop, SimTimeLoop):
+            raise MissionAbortError("sim_time needs the app to run on a SimTimeLoop")
+
+        def report() -> AppReport:
+            return AppReport(px4.sent, link.last_published_s, self.mission.status)
+
+        self._lockstep = AppLockstep(
+            loop, session, self.cfg.swarm, self.cfg.drone_id,
+            frozenset(self.controller.listens_to), link.heard_s, self._take_inputs, report,
+            on_clock_lost=self._on_clock_lost,
+        )  # fmt: skip
+        link.hold_states()  # released by the step, in _take_inputs
+        self._lockstep.start()
+
+    def _on_clock_lost(self) -> None:
+        """Lockstep: the simulation (world and clock) is gone, so simulated time will never
+        move again and nothing can land: keep the log and leave at once."""
+        self._phase("abort", "the swarm clock is gone (the rehearsal ended or died)")
+        self._log("/counters", self._counters())
+        self.flight_log.close()
+        logging.shutdown()
+        os._exit(1)
 
     def _subscribe(self, session: Any) -> list[Any]:
         loop = asyncio.get_running_loop()
@@ -208,7 +262,7 @@ class FlightApp:
             session.declare_subscriber(keys.broadcast_command_key(swarm), commands),
         ]
 
-    async def _fly(self, px4: Px4, link: NeighbourLink) -> int:
+    async def _fly(self, px4: Autopilot, link: NeighbourLink) -> int:
         reasons: list[str] = []
         try:
             async with asyncio.TaskGroup() as tg:
@@ -236,7 +290,7 @@ class FlightApp:
 
     # --- the mission ---------------------------------------------------------------------
 
-    async def _mission(self, px4: Px4, link: NeighbourLink) -> int:
+    async def _mission(self, px4: Autopilot, link: NeighbourLink) -> int:
         try:
             await self._before_takeoff(px4, link)
             await self._takeoff(px4)
@@ -252,7 +306,7 @@ class FlightApp:
         self._phase("done", "landed and disarmed")
         return 0
 
-    async def _before_takeoff(self, px4: Px4, link: NeighbourLink) -> None:
+    async def _before_takeoff(self, px4: Autopilot, link: NeighbourLink) -> None:
         self._phase("health", "waiting for mocap, the filter and PX4's local position")
 
         def healthy() -> bool:
@@ -269,15 +323,12 @@ class FlightApp:
                 f"neighbours {missing} not seen within {self.cfg.barrier_timeout_s:.0f} s"
             )
         self._phase("arm", "")
-        await px4.command("arm", px4.action.arm)
+        await px4.arm()
 
-    async def _takeoff(self, px4: Px4) -> None:
+    async def _takeoff(self, px4: Autopilot) -> None:
         start = self.controller.target(0.0)
         self._phase("takeoff", f"to {start[2]:.2f} m")
-        await px4.command(
-            "takeoff altitude", lambda: px4.action.set_takeoff_altitude(float(start[2]))
-        )
-        await px4.command("takeoff", px4.action.takeoff)
+        await px4.takeoff(float(start[2]))
         self.mission.status = Status.FLYING
 
         def up() -> bool:
@@ -286,13 +337,13 @@ class FlightApp:
 
         await self._wait(up, self.cfg.takeoff_timeout_s, f"takeoff to {start[2]:.2f} m")
 
-    async def _goto_start(self, px4: Px4) -> None:
+    async def _goto_start(self, px4: Autopilot) -> None:
         start = self.controller.target(0.0)
         self._phase("goto_start", f"to {np.round(start, 2).tolist()}")
         for _ in range(OFFBOARD_PRIME):  # PX4 refuses OFFBOARD before a setpoint stream
             await px4.position(start)
             await asyncio.sleep(0.05)
-        await px4.command("offboard start", px4.offboard.start)
+        await px4.start_offboard()
 
         def there() -> bool:
             own = self.sensing.state(self.clock())
@@ -312,7 +363,7 @@ class FlightApp:
         assert t0 is not None
         await self._wait(lambda: self.clock() >= t0, max(t0 - self.clock(), 0.0) + 5.0, "t0")
 
-    async def _formation(self, px4: Px4, link: NeighbourLink) -> None:
+    async def _formation(self, px4: Autopilot, link: NeighbourLink) -> None:
         assert self.mission.t0_s is not None
         t0 = self.mission.t0_s
         self._phase("formation", f"t0 = {t0:.3f}, {self.cfg.duration_s:.0f} s")
@@ -336,6 +387,7 @@ class FlightApp:
                 if now - t0 >= self.cfg.duration_s:
                     return
                 started, cpu_started = loop.time(), time.thread_time()
+                wall_started = time.perf_counter()
                 late = started - next_tick
                 result = self._cycle(now, now - t0, link)
                 if result is None:  # no estimate this period (the filter is restarting)
@@ -348,6 +400,7 @@ class FlightApp:
                 # sees, preemption included) and this thread's CPU time (the work itself).
                 compute = loop.time() - started
                 cpu = time.thread_time() - cpu_started
+                wall = time.perf_counter() - wall_started
                 self._no_state.lasted(False, now)
                 if result.action is Action.LAND:
                     self._write(result, now)
@@ -363,7 +416,7 @@ class FlightApp:
                     published = dataclasses.replace(published, status=Status.FAILSAFE)
                 link.publish(published)
                 self._write(result, now)
-                self._timing(now, started - last_start, compute, cpu, late, period)
+                self._timing(now, started - last_start, compute, cpu, wall, late, period)
                 last_start = started
                 self.mission.loop_beat_s = loop.time()
                 next_tick += period
@@ -385,7 +438,7 @@ class FlightApp:
         self._log("/safety", {"kind": "estimate_lost", "detail": detail, "action": "land"})
         return True
 
-    def _px4_took_over(self, px4: Px4, now: float) -> bool:
+    def _px4_took_over(self, px4: Autopilot, now: float) -> bool:
         """PX4 left OFFBOARD (its failsafe after a link outage, or a pilot): the app stops
         flying the formation rather than fight it, logs it, and lands."""
         lasted = self._not_offboard.lasted(px4.state.mode != FlightMode.OFFBOARD, now)
@@ -427,20 +480,20 @@ class FlightApp:
         for topic, record in result.records:
             self._log(topic, record, now)
 
-    async def _send(self, px4: Px4, result: CycleResult) -> None:
+    async def _send(self, px4: Autopilot, result: CycleResult) -> None:
         await px4.attitude(result.rho_d, result.thrust_frac)
 
-    async def _land(self, px4: Px4) -> None:
+    async def _land(self, px4: Autopilot) -> None:
         self._phase("land", "")
         self.mission.status = Status.LANDED
-        await px4.command("land", px4.action.land)
+        await px4.land()
 
         def down() -> bool:
             return not px4.state.armed and px4.state.landed == LandedState.ON_GROUND
 
         await self._wait(down, self.cfg.land_timeout_s, "touchdown and disarm", stoppable=False)
 
-    async def _make_safe(self, px4: Px4) -> None:
+    async def _make_safe(self, px4: Autopilot) -> None:
         """Land if airborne, disarm if armed on the ground; never raises. Runs its own
         telemetry, because the task group that had it may be gone."""
         telemetry = asyncio.create_task(px4.run_telemetry(), name="telemetry-safe")
@@ -448,7 +501,7 @@ class FlightApp:
             await asyncio.sleep(0.3)  # fresh armed / landed state
             if px4.state.armed and px4.state.landed == LandedState.ON_GROUND:
                 self._phase("disarm", "armed on the ground")
-                await px4.command("disarm", px4.action.disarm)
+                await px4.disarm()
             elif px4.state.armed:
                 await self._land(px4)
         except (Px4Error, MissionAbortError) as exc:
@@ -463,28 +516,49 @@ class FlightApp:
     async def _wait(
         self, done: Callable[[], bool], timeout_s: float, what: str, stoppable: bool = True
     ) -> None:
-        deadline = time.monotonic() + timeout_s
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
         while not done():
             if stoppable and self.stop.is_set():
                 raise StopRequestedError
-            if time.monotonic() > deadline:
+            if loop.time() > deadline:
                 raise MissionAbortError(f"timed out after {timeout_s:.0f} s waiting for {what}")
             await asyncio.sleep(0.05)
 
     # --- background tasks ----------------------------------------------------------------
 
-    async def _run_imu(self, px4: Px4) -> None:
-        async for s in px4.imu_samples(200.0):
-            a, g = s.acceleration_frd, s.angular_velocity_frd
-            accel = np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2])
-            gyro = np.array([g.forward_rad_s, g.right_rad_s, g.down_rad_s])
-            now = self.clock()
-            stamp = s.timestamp_us * 1e-6
-            self.sensing.on_imu(stamp, accel, gyro, now)
-            self.mission.last_imu_s = now
-            self._log("/imu", {"accel_frd": accel, "gyro_frd": gyro, "stamp": stamp}, now)
+    async def _run_imu(self, px4: Autopilot) -> None:
+        lockstep = self._lockstep
+        try:
+            if lockstep is not None:
+                lockstep.inputs.imu_reading = True
+            async for sample in px4.imu_samples(200.0):
+                if lockstep is not None:  # taken at the start of the step it belongs to
+                    lockstep.inputs.add_imu(sample)
+                else:
+                    self._take_imu(sample, self.clock())
+        finally:
+            if lockstep is not None:  # nobody reads the IMU now: the steps must not wait
+                lockstep.inputs.imu_reading = False
 
-    async def _run_vision(self, px4: Px4) -> None:
+    def _take_imu(self, s: ImuReading, now: float) -> None:
+        stamp = s.timestamp_us * 1e-6
+        self.sensing.on_imu(stamp, s.accel_frd_m_s2, s.gyro_frd_rad_s, now)
+        self.mission.last_imu_s = now
+        record = {"accel_frd": s.accel_frd_m_s2, "gyro_frd": s.gyro_frd_rad_s, "stamp": stamp}
+        self._log("/imu", record, now)
+
+    def _take_inputs(self, inputs: StepInputs, now: float) -> None:
+        """Lockstep: one step's inputs, at its start: the neighbours' states of the step
+        before, then the IMU, then mocap, each in arrival order."""
+        if self._link is not None:
+            self._link.release(before_s=now, now_s=now)
+        for sample in inputs.imu:
+            self._take_imu(sample, now)
+        for pose in inputs.mocap:
+            self._take_mocap(pose, now)
+
+    async def _run_vision(self, px4: Autopilot) -> None:
         """Forward fresh mocap to PX4's estimator, so PX4 has local position (and loses it
         when mocap stops, as it would on a real indoor vehicle)."""
         period = 1.0 / self.cfg.vision_hz
@@ -512,7 +586,7 @@ class FlightApp:
                     )
             await asyncio.sleep(0.05)
 
-    async def _run_watchdog(self, px4: Px4) -> None:
+    async def _run_watchdog(self, px4: Autopilot) -> None:
         """Three things nobody else notices. MAVSDK re-sends the last setpoint forever, so a
         stalled loop would keep flying it: if the formation loop misses its beat for
         WATCHDOG_S, put PX4 in hold. A silent PX4 link (no IMU for PX4_SILENT_S) is
@@ -532,7 +606,7 @@ class FlightApp:
                     "/safety",
                     {"kind": "watchdog", "detail": "control loop stalled", "action": "hold"},
                 )
-                await px4.command("hold", px4.action.hold)
+                await px4.hold()
                 m.land_requested = True
 
     def _watch_link(self) -> None:
@@ -572,6 +646,12 @@ class FlightApp:
         if not isinstance(body, MocapPose) or body.body != self.cfg.drone_id:
             self.mission.counters["mocap_rejected_body"] += 1
             return
+        if self._lockstep is not None:
+            self._lockstep.inputs.add_mocap(body)
+        else:
+            self._take_mocap(body, t_recv)
+
+    def _take_mocap(self, body: MocapPose, t_recv: float) -> None:
         verdict = self.sensing.on_mocap(body, t_recv)
         self._log(
             "/mocap",
@@ -613,13 +693,23 @@ class FlightApp:
         self._log("/lifecycle", {"phase": phase, "detail": detail})
 
     def _timing(
-        self, now: float, period: float, compute: float, cpu: float, late: float, dt: float
+        self,
+        now: float,
+        period: float,
+        compute: float,
+        cpu: float,
+        wall: float,
+        late: float,
+        dt: float,
     ) -> None:
-        """A deadline miss: the cycle started a whole period late, or ran longer than one."""
+        """A deadline miss: the cycle started a whole period late, or ran longer than one
+        (on the app's clock: simulated time in lockstep, where the cycle takes none).
+        ``wall_s`` is the wall clock at the record (lockstep logs show pauses there)."""
         miss = late > dt or compute > dt
         if miss:
             self.mission.counters["deadline_miss"] += 1
         record = {"period_s": period, "compute_s": compute, "cpu_s": cpu, "late_s": late,
+                  "compute_wall_s": wall, "wall_s": time.time(),
                   "deadline_miss": miss}  # fmt: skip
         self._log("/timing", record, now)
 

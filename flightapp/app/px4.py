@@ -1,6 +1,11 @@
 """PX4 through MAVSDK (native 4.x): connect with timeouts and retries, a latest-value cache
 of the telemetry the app needs, and the few commands it sends.
 
+:class:`Autopilot` is what the flight app needs of PX4; :class:`Px4` is its MAVSDK
+implementation, and the tests fly the app against an in-process fake of the same shape.
+Every implementation keeps :class:`Sent`, what it has sent as offboard setpoints and vision,
+which the lockstep step report carries (``comms.payloads.StepDone``).
+
 Facts this relies on are in ``docs/mavsdk.md``: ``udpin://`` URLs, discovery on the first
 HEARTBEAT, offboard setpoints re-sent by MAVSDK at 20 Hz (so the app keeps its own loop
 watchdog), and ``destroy()`` hanging while a command awaits its ack (so :meth:`close`
@@ -14,8 +19,9 @@ import contextlib
 import logging
 import math
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass
-from typing import Any
+from contextlib import AbstractAsyncContextManager
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -31,6 +37,7 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNed
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from numpy.typing import NDArray
 
+from comms.payloads import SetpointKind, SetpointMark
 from flightapp.app.aio import unless_stopped
 from mock_px4 import frames
 
@@ -58,6 +65,48 @@ class Px4State:
     connected: bool = False
 
 
+@dataclass(frozen=True)
+class ImuReading:
+    """One HIGHRES_IMU sample: PX4's boot-time stamp, body FRD specific force and rate."""
+
+    timestamp_us: int
+    accel_frd_m_s2: Array
+    gyro_frd_rad_s: Array
+
+
+@dataclass
+class Sent:
+    """What the app has sent PX4 so far (counted when the call is made)."""
+
+    setpoint: SetpointMark = field(default_factory=SetpointMark)
+    visions: int = 0
+
+    def mark(self, kind: SetpointKind, values: tuple[float, float, float, float]) -> None:
+        self.setpoint = SetpointMark(self.setpoint.count + 1, kind, values)
+
+
+class Autopilot(Protocol):
+    """What the flight app needs of PX4. Commands raise :class:`Px4Error` with one line."""
+
+    state: Px4State
+    sent: Sent
+
+    async def run_telemetry(self) -> None: ...
+    def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]: ...
+    async def send_vision(self, pos_enu: Array, time_usec: int) -> None: ...
+    async def attitude(self, rho_enu: Array, thrust_frac: float) -> None: ...
+    async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None: ...
+    async def arm(self) -> None: ...
+    async def disarm(self) -> None: ...
+    async def takeoff(self, altitude_m: float) -> None: ...
+    async def start_offboard(self) -> None: ...
+    async def hold(self) -> None: ...
+    async def land(self) -> None: ...
+
+
+Connect = Callable[[asyncio.Event], AbstractAsyncContextManager[Autopilot]]
+
+
 class Px4:
     def __init__(self, sdk: Mavsdk, system: Any) -> None:
         self.sdk = sdk
@@ -67,6 +116,7 @@ class Px4:
         self.offboard = OffboardAsync(system)
         self.mocap = MocapAsync(system)
         self.state = Px4State(connected=True)
+        self.sent = Sent()
         self._cov = Covariance([math.nan])
 
     @staticmethod
@@ -119,13 +169,18 @@ class Px4:
                 self.state.local_position_ok = bool(h.is_local_position_ok)
                 self.state.armable = bool(h.is_armable)
 
-    async def imu_samples(self, rate_hz: float) -> AsyncIterator[Any]:
+    async def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]:
         """HIGHRES_IMU samples (FRD) as MAVSDK delivers them."""
         with contextlib.suppress(Exception):  # not every autopilot accepts a rate request
             await self.telemetry.set_rate_imu(rate_hz)
         async with contextlib.aclosing(self.telemetry.subscribe_imu()) as samples:
-            async for sample in samples:
-                yield sample
+            async for s in samples:
+                a, g = s.acceleration_frd, s.angular_velocity_frd
+                yield ImuReading(
+                    int(s.timestamp_us),
+                    np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2]),
+                    np.array([g.forward_rad_s, g.right_rad_s, g.down_rad_s]),
+                )
 
     # --- commands -------------------------------------------------------------------------
 
@@ -135,6 +190,7 @@ class Px4:
         estimate = VisionPositionEstimate(
             time_usec, PositionBody(n, e, d), AngleBody(0.0, 0.0, 0.0), self._cov
         )
+        self.sent.visions += 1
         await self.mocap.set_vision_position_estimate(estimate)
 
     async def attitude(self, rho_enu: Array, thrust_frac: float) -> None:
@@ -142,13 +198,37 @@ class Px4:
         r_ned = frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(rho_enu))
         roll, pitch, yaw = np.degrees(frames.matrix_to_euler(r_ned))
         thrust = min(max(thrust_frac, 0.0), 1.0)
-        await self.offboard.set_attitude(Attitude(float(roll), float(pitch), float(yaw), thrust))
+        values = (float(roll), float(pitch), float(yaw), float(np.float32(thrust)))
+        self.sent.mark(SetpointKind.ATTITUDE, values)
+        await self.offboard.set_attitude(Attitude(*values[:3], thrust))
 
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None:
         """Offboard position setpoint (PX4's own position controller flies to it)."""
         n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
         yaw_ned_deg = math.degrees(math.pi / 2 - yaw_enu_rad)
+        self.sent.mark(SetpointKind.POSITION, (n, e, d, yaw_ned_deg))
         await self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_ned_deg))
+
+    async def arm(self) -> None:
+        await self.command("arm", self.action.arm)
+
+    async def disarm(self) -> None:
+        await self.command("disarm", self.action.disarm)
+
+    async def takeoff(self, altitude_m: float) -> None:
+        await self.command(
+            "takeoff altitude", lambda: self.action.set_takeoff_altitude(float(altitude_m))
+        )
+        await self.command("takeoff", self.action.takeoff)
+
+    async def start_offboard(self) -> None:
+        await self.command("offboard start", self.offboard.start)
+
+    async def hold(self) -> None:
+        await self.command("hold", self.action.hold)
+
+    async def land(self) -> None:
+        await self.command("land", self.action.land)
 
     async def command(self, what: str, call: Callable[[], Any], timeout_s: float = 5.0) -> None:
         """Run one MAVSDK command; :class:`Px4Error` naming ``what`` if it fails."""

@@ -108,8 +108,11 @@ class Sensing:
     IMU reaches the app through the autopilot link, often a few ms behind the mocap) waits
     in :attr:`pending` until the IMU has caught up, instead of being refused."""
 
-    def __init__(self, config: KalmanConfig = FLIGHT_KALMAN) -> None:
+    def __init__(self, config: KalmanConfig = FLIGHT_KALMAN, stamps_on_clock: bool = False) -> None:
+        """``stamps_on_clock``: the IMU's stamps already read the app's clock (lockstep, where
+        PX4's boot time is the swarm's simulated time), so they are used as they are."""
         self.config = config
+        self.stamps_on_clock = stamps_on_clock
         self.filter = MocapImuFilter(config)
         self.clock = ClockMap()
         self.attitude = AttitudeTracker()
@@ -144,7 +147,7 @@ class Sensing:
     def on_imu(
         self, stamp_s: float, accel_frd: Array, gyro_frd: Array, t_arrival_s: float
     ) -> Verdict:
-        t = self.clock.wall(stamp_s, t_arrival_s)
+        t = stamp_s if self.stamps_on_clock else self.clock.wall(stamp_s, t_arrival_s)
         gyro = gyro_frd * FRD_TO_FLU
         r_world_body = self.attitude.on_gyro(t, gyro)
         if r_world_body is None:
