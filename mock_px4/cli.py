@@ -3,6 +3,7 @@
     mock-px4 --id 2                                  # sends 14582 -> 14542 (PX4 SITL)
     mock-px4 --id 2 --scenario deploy/scenarios/p1.yaml --seed 3 --attitude-law pid
     mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
+    mock-px4 --id 2 --sim-time --zenoh-listen 7502 --zenoh-connect 7400   # on the swarm clock
 
 The scenario supplies the attitude-loop gains and the seeded disturbance; the vehicle file
 (default: the scenario's) the airframe. Several run side by side on distinct ids or ports.
@@ -15,6 +16,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import sys
 import time
@@ -24,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from comms.lockstep import Member, StepMember
+from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
 from flightapp.flightlog import FlightLog
@@ -84,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="stop after this many s (0: run until signalled)",
     )
+    p.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="lockstep: advance only on the swarm clock's steps (swarm/<swarm>/clock/step, "
+        "needs --zenoh-listen); --duration then counts simulated seconds",
+    )
     return p
 
 
@@ -121,6 +131,7 @@ def build(args: argparse.Namespace) -> MockPx4:
         local_port=args.local_port or local,
         remote_port=args.remote_port or remote,
         rng=np.random.default_rng(args.seed),
+        lockstep=args.sim_time,
     )
     mock.disturbance = Disturbance.draw(scenario.spec.disturbances, 1, args.seed)
     mock.faults = [f for f in scenario.spec.faults if f.drone == args.id]
@@ -148,6 +159,10 @@ def build(args: argparse.Namespace) -> MockPx4:
     mock.internal_mocap_hz = args.internal_mocap_hz
     if args.mocap_zenoh:
         mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([args.seed, args.id]))
+    if args.sim_time and args.zenoh_listen is None:
+        raise ValueError("argument --sim-time: needs --zenoh-listen PORT")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise ValueError("argument --duration: must be a finite number >= 0")
     return mock
 
 
@@ -170,13 +185,17 @@ def _ports(text: str) -> list[int]:
         raise ValueError(f"argument --zenoh-connect: '{text}' is not a list of ports") from None
 
 
-def open_mocap(mock: MockPx4, args: argparse.Namespace) -> Any:
-    """The Zenoh session of the mocap output, wired into ``mock`` (None if disabled)."""
-    if mock.mocap is None:
+def open_zenoh(mock: MockPx4, args: argparse.Namespace) -> Any:
+    """The Zenoh session of the mocap output and the swarm clock (None if neither)."""
+    if mock.mocap is None and not mock.lockstep:
         return None
     endpoints = loopback(args.zenoh_listen, _ports(args.zenoh_connect))
     session = open_session(endpoints, args.zenoh_config)
-    mock.mocap_sink = MocapPublisher(session, args.swarm, mock.system_id, lambda: mock.now)
+    if mock.mocap is not None:
+        wall = mock.clock if mock.lockstep else time.time
+        mock.mocap_sink = MocapPublisher(
+            session, args.swarm, mock.system_id, lambda: mock.now, wall
+        )
     return session
 
 
@@ -188,23 +207,26 @@ def open_truth_log(mock: MockPx4, path: Path | None) -> FlightLog | None:
 
     def write(x: np.ndarray, t_state: float) -> None:
         # Stamped when the state held (the last physics tick), as the mocap frames are.
-        t_wall = time.time() - (mock.now - t_state)
-        truth.write("/truth", t_wall, {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
+        record = {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]}
+        truth.write("/truth", mock.wall_of(t_state), record)
 
     mock.truth_sink = write
     return truth
 
 
-async def serve(mock: MockPx4, duration_s: float, session: Any = None) -> None:
+async def serve(mock: MockPx4, duration_s: float, session: Any = None, swarm: str = "lab") -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError):
             loop.add_signal_handler(sig, stop.set)
     await mock.start()
-    log.info("mock-px4 %d: %s -> %s", mock.system_id, mock.local, mock.remote)
+    log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
+             " (lockstep)" if mock.lockstep else "")  # fmt: skip
     try:
-        if duration_s > 0:
+        if mock.lockstep:
+            await _serve_steps(mock, session, swarm, duration_s, stop)
+        elif duration_s > 0:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), duration_s)
         else:
@@ -215,18 +237,56 @@ async def serve(mock: MockPx4, duration_s: float, session: Any = None) -> None:
             session.close()
 
 
+async def _serve_steps(
+    mock: MockPx4, session: Any, swarm: str, duration_s: float, stop: asyncio.Event
+) -> None:
+    """Lockstep: run each step the swarm clock grants, in order, and report it done."""
+    steps: asyncio.Queue[Step] = asyncio.Queue()
+
+    def clock_lost() -> None:
+        log.error("mock-px4 %d: the swarm clock is gone; stopping", mock.system_id)
+        stop.set()
+
+    member = StepMember(
+        session, swarm, Member(Role.WORLD, mock.system_id), steps.put_nowait,
+        on_clock_lost=clock_lost,
+    )  # fmt: skip
+    member.start(asyncio.get_running_loop())
+    last: StepDone | None = None
+    stopping = asyncio.ensure_future(stop.wait())
+    try:
+        while not stop.is_set():
+            getter = asyncio.ensure_future(steps.get())
+            await asyncio.wait({getter, stopping}, return_when=asyncio.FIRST_COMPLETED)
+            if not getter.done():
+                getter.cancel()
+                break
+            step = getter.result()
+            if last is not None and step.t_us <= last.t_us:
+                if step.t_us == last.t_us:  # the clock asked again: it lost our answer
+                    member.done(last)
+                continue
+            last = await mock.world_step(step)
+            member.done(last)
+            if duration_s > 0 and mock.now >= duration_s:
+                break
+    finally:
+        stopping.cancel()
+        member.stop()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         args = build_parser().parse_args(argv)
         mock = build(args)
-        session = open_mocap(mock, args)
+        session = open_zenoh(mock, args)
         truth = open_truth_log(mock, args.truth_log)
     except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(serve(mock, args.duration, session))
+        asyncio.run(serve(mock, args.duration, session, args.swarm))
     except OSError as exc:
         print(
             f"mock-px4: error: cannot open UDP {mock.local[0]}:{mock.local[1]} ({exc.strerror})",

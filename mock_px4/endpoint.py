@@ -17,12 +17,25 @@ What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
 
 Bad frames never stop it. They are parsed robustly, and what is dropped is counted in
 :attr:`MockPx4.counters`.
+
+Two clocks. In real time the physics catches up with the wall clock every few ms. In
+**lockstep** (``lockstep=True``) the swarm clock drives it: :meth:`MockPx4.world_step`
+runs one granted step — it first waits (bounded) until the setpoints and vision its flight
+app reported sending have arrived, then steps the physics to the step's end and sends that
+step's telemetry, IMU samples and mocap frames; every rate, latency and failsafe timer then
+counts simulated time. Only the HEARTBEAT keeps wall-clock rate, so that MAVSDK's link
+timeout holds whatever the simulation's speed. An offboard setpoint counts as new only when
+the app's step report says it sent one: MAVSDK re-sends the last setpoint at 20 Hz of wall
+time on its own, and those datagrams are never taken for new setpoints; their effect (the
+offboard stream stays alive while the app's process lives) is modelled at 20 Hz of
+simulated time instead, so ``COM_OF_LOSS_T`` means the same at any speed.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -37,10 +50,13 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from comms.lockstep import us_to_s
+from comms.payloads import Role, SetpointKind, SetpointMark, Step, StepDone
 from flightapp.config.schema import Fault
 from flightapp.sim.disturbance import Disturbance
 from mock_px4 import failure, frames
 from mock_px4.autopilot import (
+    SETPOINT_STREAM_MIN,
     FlightLogic,
     GuidanceKind,
     MavResult,
@@ -72,6 +88,21 @@ LANDED = {
     3: mavlink.MAV_LANDED_STATE_TAKEOFF,
     4: mavlink.MAV_LANDED_STATE_LANDING,
 }
+
+
+SETPOINT_MATCH_TOL = 1e-4  # rotation-matrix entries / metres: float32 on the wire
+STEP_INPUT_WAIT_S = 1.0  # wall seconds a step waits for its app's setpoints and vision
+MAVSDK_RESEND_S = 0.05  # MAVSDK re-sends the last offboard setpoint at 20 Hz
+
+
+class SteppedClock:
+    """A clock that reads what it was last set to (the lockstep mock's simulated time)."""
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
 
 
 def sitl_ports(system_id: int) -> tuple[int, int]:
@@ -123,6 +154,7 @@ class MockPx4(asyncio.DatagramProtocol):
         remote_port: int | None = None,
         clock: Callable[[], float] = time.monotonic,
         rng: np.random.Generator | None = None,
+        lockstep: bool = False,
     ) -> None:
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
@@ -132,7 +164,9 @@ class MockPx4(asyncio.DatagramProtocol):
         self.logic.set_param("MPC_THR_HOVER", min(max(hover, 0.1), 0.8))
         self.local = ("127.0.0.1", local_port or default_local)
         self.remote = ("127.0.0.1", remote_port or default_remote)
-        self.clock = clock
+        self.lockstep = lockstep
+        self.stepped = SteppedClock()
+        self.clock = self.stepped if lockstep else clock
         self.rng = rng or np.random.default_rng(system_id)
         self.sink = _Sink()
         self.sink.peers.add(self.remote)
@@ -168,6 +202,16 @@ class MockPx4(asyncio.DatagramProtocol):
         # The true state and its mock time, at truth_hz.
         self.truth_sink: Callable[[np.ndarray, float], None] | None = None
         self.truth_hz = 50.0
+        # Lockstep: what reached us from the app, against what it said it sent.
+        self.last_imu_us = 0  # stamp of the last HIGHRES_IMU sent
+        self.last_mocap_capture_s = -1.0  # capture time of the last pose published
+        self.vision_received = 0
+        self._setpoints_taken = 0
+        self._last_setpoint_s = -math.inf
+        self._latest_setpoint: tuple[OffboardSetpoint, SetpointMark] | None = None
+        self._inputs = asyncio.Event()
+        self._ticks = 0
+        self._late_logged = False
 
     # --- life cycle -----------------------------------------------------------------------
 
@@ -176,9 +220,8 @@ class MockPx4(asyncio.DatagramProtocol):
         transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=self.local)
         self.sink.transport = transport
         self._t0 = self.clock()
-        self._tasks = [
-            asyncio.create_task(self._run_physics(), name=f"mock{self.system_id}-physics")
-        ]
+        run = self._run_heartbeat if self.lockstep else self._run_physics
+        self._tasks = [asyncio.create_task(run(), name=f"mock{self.system_id}-{run.__name__}")]
 
     async def stop(self) -> None:
         for task in self._tasks:
@@ -194,6 +237,10 @@ class MockPx4(asyncio.DatagramProtocol):
     @property
     def now(self) -> float:
         return self.clock() - self._t0
+
+    def wall_of(self, t_mock_s: float) -> float:
+        """The swarm-clock instant of mock time ``t_mock_s`` (lockstep: the same)."""
+        return t_mock_s if self.lockstep else time.time() - (self.now - t_mock_s)
 
     def faults_active(self, kind: str) -> list[Fault]:
         """The scheduled faults of ``kind`` in force now."""
@@ -213,6 +260,7 @@ class MockPx4(asyncio.DatagramProtocol):
     # --- receiving --------------------------------------------------------------------
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.counters["rx_datagrams"] += 1
         if not self.link_up():
             self.counters["dropped_link_down"] += 1
             return
@@ -317,9 +365,15 @@ class MockPx4(asyncio.DatagramProtocol):
             self.counters["rejected_setpoint"] += 1
             return
         rho = frames.quat_ned_to_euler_enu(q)
-        self.logic.offboard_setpoint(
-            OffboardSetpoint(self.now, GuidanceKind.ATTITUDE, rho, float(msg.thrust))
-        )
+        sp = OffboardSetpoint(self.now, GuidanceKind.ATTITUDE, rho, float(msg.thrust))
+        if self.lockstep:  # taken at the next step, if the app's report says it is new
+            roll, pitch, yaw = np.degrees(frames.matrix_to_euler(frames.quat_wxyz_to_matrix(q)))
+            values = (float(roll), float(pitch), float(yaw), float(msg.thrust))
+            mark = SetpointMark(0, SetpointKind.ATTITUDE, values)
+            self._latest_setpoint = (sp, mark)
+            self._inputs.set()
+            return
+        self.logic.offboard_setpoint(sp)
 
     def _on_set_position_target_local_ned(self, msg: Any) -> None:
         if not self._for_me(msg):
@@ -330,15 +384,21 @@ class MockPx4(asyncio.DatagramProtocol):
             self.counters["rejected_setpoint"] += 1
             return
         vel = np.where(np.isfinite(vel), vel, 0.0)
-        self.logic.offboard_setpoint(
-            OffboardSetpoint(self.now, GuidanceKind.POSITION, pos=pos, vel=vel)
-        )
+        sp = OffboardSetpoint(self.now, GuidanceKind.POSITION, pos=pos, vel=vel)
+        if self.lockstep:
+            ned = (float(msg.x), float(msg.y), float(msg.z), math.degrees(msg.yaw))
+            self._latest_setpoint = (sp, SetpointMark(0, SetpointKind.POSITION, ned))
+            self._inputs.set()
+            return
+        self.logic.offboard_setpoint(sp)
 
     def _on_vision_position_estimate(self, msg: Any) -> None:
         """Vision into the estimate, gated like EKF2: a sample more than
         :data:`VISION_GATE_M` from the prediction is rejected and counted (after
         :data:`VISION_RESET_AFTER` rejections in a row the estimate resets to it); the
         velocity is a low-passed difference over at least :data:`VISION_MIN_DT_S`."""
+        self.vision_received += 1
+        self._inputs.set()
         self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
 
     def _on_odometry(self, msg: Any) -> None:
@@ -439,17 +499,111 @@ class MockPx4(asyncio.DatagramProtocol):
                 ticks += 1
                 self._sample_sensors(ticks * h)
             ticks = max(ticks, due - 50)
-            if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
-                self._next_due[-1] = self.now + 1.0 / self.internal_mocap_hz
-                noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
-                self._vision_sample(noisy)
-            self._release_mocap()
-            if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
-                self._next_due[-2] = self.now + 1.0 / self.truth_hz
-                self.truth_sink(self.vehicle.x[0].copy(), ticks * h)  # the state's mock time
-            if self.link_up():
-                self._stream()
+            self._after_physics(ticks * h)
             await asyncio.sleep(WAKE_PERIOD_S)
+
+    async def world_step(self, step: Step) -> StepDone:
+        """One granted lockstep step: the app's inputs, then physics and streams to its end."""
+        mine = step.drone(self.system_id)
+        if mine is not None and not mine.app_gone:
+            await self._take_app_inputs(mine.setpoint, mine.vision_count)
+        self._advance_to(us_to_s(step.t_us))
+        return StepDone(
+            Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.last_mocap_capture_s
+        )
+
+    async def _take_app_inputs(self, sent: SetpointMark, visions: int) -> None:
+        """Wait until what the app sent in the last step is here (bounded), then take its
+        new setpoints, stamped with this instant."""
+        if not self.link_up():  # a cut link lost them all, MAVSDK's re-sends included
+            self.vision_received = max(self.vision_received, visions)
+            self._setpoints_taken = max(self._setpoints_taken, sent.count)
+            return
+        deadline = time.monotonic() + STEP_INPUT_WAIT_S
+        while not (self._has_setpoint(sent) and self.vision_received >= visions):
+            if not self.link_up():
+                break
+            if time.monotonic() > deadline:
+                self.counters["step_inputs_late"] += 1
+                if not self._late_logged:
+                    log.warning("mock %d: the app's setpoint %d / vision %d did not arrive "
+                                "within %.1f s", self.system_id, sent.count, visions,
+                                STEP_INPUT_WAIT_S)  # fmt: skip
+                    self._late_logged = True
+                break
+            self._inputs.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._inputs.wait(), 0.05)
+        self.vision_received = max(self.vision_received, visions)
+        new = sent.count - self._setpoints_taken
+        latest = self._latest_setpoint
+        if latest is not None and (new > 0 or self._resend_due()):
+            sp = dataclasses.replace(latest[0], time_s=self.now)
+            for _ in range(min(max(new, 1), SETPOINT_STREAM_MIN)):  # enough for the stream check
+                self.logic.offboard_setpoint(sp)
+            self._last_setpoint_s = self.now
+        self._setpoints_taken = max(self._setpoints_taken, sent.count)
+
+    def _resend_due(self) -> bool:
+        """MAVSDK re-sends the last setpoint at 20 Hz for as long as its process lives; in
+        lockstep that is modelled on simulated time (while the app is a live member), since
+        the real re-sends come at 20 Hz of wall time, whatever the simulation's speed."""
+        return self._setpoints_taken > 0 and self.now - self._last_setpoint_s >= MAVSDK_RESEND_S
+
+    def _has_setpoint(self, sent: SetpointMark) -> bool:
+        if sent.count <= self._setpoints_taken:
+            return True
+        if self._latest_setpoint is None:
+            return False
+        got = self._latest_setpoint[1]
+        if got.kind is not sent.kind:
+            return False
+        if sent.kind is SetpointKind.ATTITUDE:
+            want = frames.euler_to_matrix(np.radians(np.array(sent.values[:3])))
+            have = frames.euler_to_matrix(np.radians(np.array(got.values[:3])))
+            return bool(
+                np.max(np.abs(want - have)) < SETPOINT_MATCH_TOL
+                and abs(got.values[3] - sent.values[3]) < SETPOINT_MATCH_TOL
+            )
+        return bool(
+            np.max(np.abs(np.subtract(got.values[:3], sent.values[:3]))) < SETPOINT_MATCH_TOL
+        )
+
+    def _advance_to(self, t_end: float) -> None:
+        h = self.vehicle.h
+        end = round(t_end / h)
+        while self._ticks < end:
+            self.stepped.t_s = self._ticks * h
+            self._tick(self._ticks * h, h)
+            self._ticks += 1
+            self._sample_sensors(self._ticks * h)
+        self.stepped.t_s = t_end
+        self._after_physics(self._ticks * h)
+
+    def _after_physics(self, t_state: float) -> None:
+        """What follows the physics at each wake-up: vision from truth, mocap frames due,
+        the truth record, telemetry."""
+        if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
+            self._next_due[-1] = self.now + 1.0 / self.internal_mocap_hz
+            noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
+            self._vision_sample(noisy)
+        self._release_mocap()
+        if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
+            self._next_due[-2] = self.now + 1.0 / self.truth_hz
+            self.truth_sink(self.vehicle.x[0].copy(), t_state)  # the state's mock time
+        if self.link_up():
+            self._stream()
+
+    async def _run_heartbeat(self) -> None:
+        """Lockstep: HEARTBEAT at its wall-clock rate, so MAVSDK's link timeout holds. It
+        goes on through a link-outage fault: the outage lasts simulated seconds, which may
+        be many more wall seconds than MAVSDK's 3 s link timeout; only the simulated
+        traffic (telemetry, IMU, setpoints, vision) is cut."""
+        while True:
+            hz = self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0)
+            if hz > 0:
+                self._send_once(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+            await asyncio.sleep(1.0 / hz if hz > 0 else 1.0)
 
     def _tick(self, t: float, h: float) -> None:
         """One physics period at mock time ``t``: commander, inner loops, plant."""
@@ -502,6 +656,7 @@ class MockPx4(asyncio.DatagramProtocol):
         for frame in self.mocap.released(self.now):
             if self.mocap_sink is not None:
                 self.mocap_sink(frame)
+                self.last_mocap_capture_s = frame.t_capture_s
 
     def _apply_disturbances(self, t: float) -> None:
         """Sum the force terms acting on the vehicle at mock time ``t``."""
@@ -519,8 +674,9 @@ class MockPx4(asyncio.DatagramProtocol):
 
     def _stream(self) -> None:
         now = self.now
+        wall_rate = mavlink.MAVLINK_MSG_ID_HEARTBEAT if self.lockstep else None
         for msg_id, hz in self.rates.rates.items():
-            if hz <= 0 or msg_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU:
+            if hz <= 0 or msg_id in (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, wall_rate):
                 continue
             due = self._next_due.get(msg_id, 0.0)
             if now >= due:
@@ -613,6 +769,7 @@ class MockPx4(asyncio.DatagramProtocol):
             sample = self._imu_sample(self.now)
         accel = frames.flu_to_frd(sample.accel_flu_m_s2)
         gyro = frames.flu_to_frd(sample.gyro_flu_rad_s)
+        self.last_imu_us = max(self.last_imu_us, int(sample.t_s * 1e6))
         self.tx.highres_imu_send(
             int(sample.t_s * 1e6),
             *map(float, accel),

@@ -6,16 +6,19 @@ import asyncio
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from comms import keys, payloads
+from comms.lockstep import ClockServer, SwarmClock
+from comms.payloads import Role
 from comms.session import loopback, open_session
 from tests.mavlink_gcs import Gcs
 from tests.support import assert_usage_error, free_tcp_port, free_udp_port
+
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -113,35 +116,53 @@ def test_port_in_use_is_a_clear_error() -> None:
 
 def test_mocap_poses_on_zenoh_from_the_process() -> None:
     """``--mocap-zenoh``: 200 Hz poses of this body on its mocap key, stamped with the
-    capture time, ``latency`` old on arrival, noisy around the truth (it sits at --start)."""
-    mocap_port, my_port = free_tcp_port(), free_tcp_port()
+    capture time, ``latency`` old when sent, noisy around the truth (it sits at --start).
+    The mock runs on the swarm clock (``--sim-time``), driven here one step at a time, so
+    what it sends does not depend on how fast this machine is."""
+    clock_port, mocap_port = free_tcp_port(), free_tcp_port()
     proc = _mock(
         "--id", "4", "--local-port", str(free_udp_port()), "--remote-port", str(free_udp_port()),
         "--start", "1.0,-2.0,0", "--mocap-zenoh", "--zenoh-listen", str(mocap_port),
-        "--swarm", "cli", "--mocap-latency-ms", "8", "--mocap-jitter-ms", "1", "--duration", "20",
+        "--zenoh-connect", str(clock_port), "--swarm", "cli", "--mocap-latency-ms", "8",
+        "--mocap-jitter-ms", "1", "--sim-time",
     )  # fmt: skip
-    session = open_session(loopback(my_port, [mocap_port]))
-    got: list[tuple[float, bytes]] = []
-    try:
+    got: list[bytes] = []
+
+    async def drive() -> dict[object, str]:
+        session = open_session(loopback(clock_port))
         sub = session.declare_subscriber(
-            keys.mocap_key("cli", 4), lambda s: got.append((time.time(), s.payload.to_bytes()))
+            keys.mocap_key("cli", 4), lambda s: got.append(s.payload.to_bytes())
         )
-        deadline = time.monotonic() + 15
-        while len(got) < 20 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        got.clear()
-        time.sleep(1.0)
-        sub.undeclare()
+        clock = SwarmClock([4], roles=[Role.WORLD])
+        server = ClockServer(session, "cli", clock, speed_factor=0.0)
+        await server.start()
+        try:
+            assert await server.wait_for_members(30.0) == []
+            for _ in range(150):  # 1.5 s of simulated time
+                await asyncio.wait_for(server.run_step(), 10.0)
+            await asyncio.sleep(0.5)
+            return dict(clock.gone)
+        finally:
+            server.stop()
+            sub.undeclare()
+            session.close()
+
+    try:
+        gone = asyncio.run(drive())
     finally:
-        session.close()
         proc.terminate()
         proc.wait(timeout=10)
-    assert 180 <= len(got) <= 220, len(got)
-    poses = [(t, payloads.decode(d)) for t, d in got]
-    assert all(h.sender == payloads.MOCAP_SENDER and p.body == 4 for _, (h, p) in poses)
-    age = np.array([t - p.t_capture_s for t, (_, p) in poses])
-    # 8 ± 1 ms of emulated latency, plus at most one 4 ms wake-up and the Zenoh hop.
-    assert 0.0069 <= np.median(age) <= 0.014, np.median(age)
-    pos = np.array([p.position_m for _, (_, p) in poses])
+    assert not gone
+    poses = [payloads.decode(d) for d in got]
+    assert all(h.sender == payloads.MOCAP_SENDER and p.body == 4 for h, p in poses)
+    captures = np.array([p.t_capture_s for _, p in poses])
+    assert len(poses) == 299  # every 5 ms of 1.5 s, but the last ones still in latency
+    # Captured at physics instants (500 Hz): 4 or 6 ms apart, 5 ms on average.
+    assert set(np.round(np.diff(captures), 6)) <= {0.004, 0.006}
+    assert np.diff(captures).mean() == pytest.approx(0.005, rel=0.01)
+    # Sent at the end of the step in which its 8 ± 1 ms latency ran out.
+    age = np.array([h.t_send_s - p.t_capture_s for h, p in poses])
+    assert age.min() >= 0.007 - 1e-9 and age.max() <= 0.019 + 1e-9, (age.min(), age.max())
+    pos = np.array([p.position_m for _, p in poses])
     np.testing.assert_allclose(pos.mean(0), [1.0, -2.0, 0.0], atol=5e-4)
     assert 0.0005 < pos[:, 0].std() < 0.002

@@ -18,6 +18,8 @@ from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 from tests.mavlink_gcs import Gcs, feed_vision
 from tests.support import free_udp_port, wait_until
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 M = mavlink
 MAIN_AUTO, SUB_TAKEOFF, SUB_LOITER, SUB_LAND = 4, 2, 3, 6
@@ -25,12 +27,16 @@ MAIN_AUTO, SUB_TAKEOFF, SUB_LOITER, SUB_LAND = 4, 2, 3, 6
 
 @contextlib.asynccontextmanager
 async def mock_and_gcs(
-    system_id: int = 3, vision: bool = True
+    system_id: int = 3, vision: bool = True, lockstep: bool = False
 ) -> AsyncIterator[tuple[MockPx4, Gcs]]:
+    """A mock and a ground station on loopback; ``lockstep``: the mock's physics stands
+    still (no step is granted), for tests of the link alone, whatever the machine's load."""
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
     vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
     gcs_port, mock_port = free_udp_port(), free_udp_port()
-    mock = MockPx4(system_id, vehicle, local_port=mock_port, remote_port=gcs_port)
+    mock = MockPx4(
+        system_id, vehicle, local_port=mock_port, remote_port=gcs_port, lockstep=lockstep
+    )
     gcs = Gcs(gcs_port, mock_port)
     await gcs.start()
     await mock.start()
@@ -176,8 +182,10 @@ def test_offboard_loss_applies_com_obl_rc_act() -> None:
 def test_four_mocks_at_once_each_reachable() -> None:
     async def run() -> None:
         async with contextlib.AsyncExitStack() as stack:
-            pairs = [
-                await stack.enter_async_context(mock_and_gcs(system_id=i, vision=False))
+            pairs = [  # no physics: this is about the links, on any machine
+                await stack.enter_async_context(
+                    mock_and_gcs(system_id=i, vision=False, lockstep=True)
+                )
                 for i in (1, 2, 3, 4)
             ]
             for mock, gcs in pairs:
@@ -224,6 +232,14 @@ def test_fuzz_never_stops_the_mock() -> None:
             m = gcs.mav
             nan = float("nan")
             base = _valid_frames(gcs, sid)
+            c0 = dict(mock.counters)
+
+            def fuzz_received() -> int:  # datagrams since the fuzz began, the vision feed aside
+                c, vision = mock.counters, "rx_VISION_POSITION_ESTIMATE"
+                return (c["rx_datagrams"] - c0.get("rx_datagrams", 0)) - (
+                    c[vision] - c0.get(vision, 0)
+                )
+
             for i in range(10_000):
                 kind = i % 6
                 if kind == 0:  # random bytes
@@ -266,10 +282,13 @@ def test_fuzz_never_stops_the_mock() -> None:
                         0, sid, 1, 7, q, 0, 0, 0, float(rng.normal() * 5)
                     ).pack(m)
                 gcs.send_raw(frame)
-                if i % 50 == 0:
-                    await asyncio.sleep(0.005)  # let the vehicle fly; keep within UDP buffers
-            await asyncio.sleep(0.5)
+                if i % 50 == 49:  # let the mock take each burst (however slow this machine)
+                    await _until(lambda n=i + 1: fuzz_received() >= n, 10.0, "the fuzz")
+            await asyncio.sleep(0.5)  # vision resets the parser's state (issue 13: per datagram)
             c = mock.counters
+            # Every datagram reached the mock (a few vision datagrams land among them uncounted:
+            # the parser keeps a truncated frame's bytes across datagrams, issue 13).
+            assert fuzz_received() >= 10_000
             assert c["bad_data"] + c["parse_error"] > 1000, dict(c)
             assert c["not_for_me"] >= 1000 and c["rejected_setpoint"] >= 1000, dict(c)
             arrived = (
