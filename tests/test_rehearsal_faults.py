@@ -15,43 +15,16 @@ each with the behaviour the app documents (``deploy/README.md``, safety file):
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from flightapp.config import load_geofence
 from flightapp.flightlog import read_flight
+from tests.rehearsing import DEPLOY, fly, phases, safety
 
-ROOT = Path(__file__).resolve().parents[1]
-DEPLOY = ROOT / "deploy"
-
-
-def fly(tmp_path: Path, duration_s: float, extra: str = "", geofence: str | None = None):
-    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
-    text = text.replace("duration_s: 40.0", f"duration_s: {duration_s}")
-    text = text.replace("faults: []", extra or "faults: []")
-    if geofence is not None:
-        text = text.replace(f"geofence: {DEPLOY}/geofence.yaml", f"geofence: {geofence}")
-    spec = tmp_path / "rehearsal.yaml"
-    spec.write_text(text)
-    out = tmp_path / "logs"
-    proc = subprocess.run(
-        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=400,
-    )  # fmt: skip
-    assert proc.stdout, proc.stderr[-3000:]
-    return json.loads(proc.stdout), out
-
-
-def safety(out: Path, drone: int) -> list[dict]:
-    return read_flight(out / f"drone{drone}.mcap").topics.get("/safety", [])
-
-
-def phases(out: Path, drone: int) -> list[str]:
-    return [r["phase"] for r in read_flight(out / f"drone{drone}.mcap").topics["/lifecycle"]]
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
 
 def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path) -> None:
@@ -147,3 +120,24 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
         assert any(e["detail"] == "waiting for hold of 1" for e in events), events
         assert events[-1]["kind"] == "neighbour_gone" and phases(out, d)[-1] == "done"
     assert set(result["exit_codes"].values()) == {0}
+
+
+def test_sigint_to_an_airborne_app_lands_disarms_and_exits_0(tmp_path: Path) -> None:
+    """The operator's Ctrl-C, on one drone flying alone (one mock, one app, the clock)."""
+    solo = tmp_path / "solo.yaml"
+    solo.write_text(
+        "name: solo\ndrone_ids: [1]\nadjacency: [[0]]\nleader_links: [1]\n"
+        "formation:\n  leader: {x: 0.0, y: 0.2, z: 1.5}\n  offsets:\n"
+        "    - {x: {sines: [{amp: 0.5, freq_hz: 0.1, phase_deg: 90}]}, y: 0.0, z: 0.0}\n"
+    )
+    fault = "faults: [{kind: interrupt_app, drone: 1, at_s: 2.0}]"
+    result, out = fly(tmp_path, 8.0, fault, graph=str(solo))
+    assert result["exit_codes"] == {"app1": 0}
+    assert result["faults"][0]["kind"] == "interrupt_app"
+    assert phases(out, 1)[-4:] == ["formation", "stopping", "land", "done"], phases(out, 1)
+    truth = read_flight(out / "truth1.mcap").topics["/truth"]
+    t_int = result["faults"][0]["t"]
+    assert max(r["pos"][2] for r in truth if r["t"] <= t_int) > 1.0  # it was flying
+    assert truth[-1]["pos"][2] == 0.0
+    armed = [r for r in read_flight(out / "drone1.mcap").topics["/lifecycle"]]
+    assert armed[-1]["detail"] == "stopped on request"

@@ -44,6 +44,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("rehearsal", type=Path)
     p.add_argument("--out", type=Path, help="log folder (default logs/rehearsal-<name>-<time>)")
     p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     args = p.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
@@ -57,10 +58,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stamp = time.strftime("%Y%m%d-%H%M%S")
     logdir = args.out or ROOT / "logs" / f"rehearsal-{rehearsal.spec.name}-{stamp}"
-    seen = asyncio.run(fly(rehearsal, logdir))
+    seen = asyncio.run(fly(rehearsal, logdir, show_progress=not args.quiet))
     out = {"rehearsal": rehearsal.spec.name, "logdir": str(logdir), **seen}
+    if "sim_s" in seen and seen["wall_s"] > 0:
+        out["speed"] = seen["sim_s"] / seen["wall_s"]  # simulated over wall seconds
     out["report"] = report(logdir)
     print(json.dumps(out, indent=2, default=str))
+    for line in seen.get("diagnosis", []):
+        print(f"flightapp-rehearse: {line}", file=sys.stderr)
     ok = seen["start_sent"] and all(code == 0 for code in seen["exit_codes"].values())
     return 0 if ok else 1
 

@@ -28,18 +28,23 @@ class MocapSpec(StrictModel):
 class FaultSpec(StrictModel):
     """A fault at mission time ``at_s`` (after START).
 
-    ``kill_app``: SIGKILL drone N's flight app. ``mocap_blackout``: the mocap loses drone N
-    for ``duration_s``. ``link_outage``: drone N's MAVLink link is cut for ``duration_s``.
-    The last two go to the mock through MAV_CMD_INJECT_FAILURE, as on PX4.
+    ``kill_app``: SIGKILL drone N's flight app. ``interrupt_app``: SIGINT to it (an operator's
+    Ctrl-C: it lands and exits). ``pause_app``: SIGSTOP it for ``duration_s``
+    of *wall* time, then SIGCONT (a companion computer that froze; in lockstep the whole
+    swarm waits for it). ``mocap_blackout``: the mocap loses drone N for ``duration_s``.
+    ``link_outage``: drone N's MAVLink link is cut for ``duration_s``. The last two go to
+    the mock through MAV_CMD_INJECT_FAILURE, as on PX4.
     """
 
-    kind: Literal["kill_app", "mocap_blackout", "link_outage"]
+    kind: Literal["kill_app", "interrupt_app", "pause_app", "mocap_blackout", "link_outage"]
     drone: Annotated[int, Field(ge=1)]
     at_s: NonNegative
     duration_s: Positive = 1.0
 
 
 class RehearsalFile(StrictModel):
+    """In lockstep ``start_timeout_s`` and ``total_timeout_s`` count simulated seconds."""
+
     name: str
     graph: str
     scenario: str
@@ -53,6 +58,13 @@ class RehearsalFile(StrictModel):
     faults: list[FaultSpec] = Field(default_factory=list)
     start_timeout_s: Positive = 120.0
     total_timeout_s: Positive = 300.0
+    # lockstep: every process on the swarm clock's simulated time (any machine, any load);
+    # realtime: wall clock, as in flight (hardware in the loop; needs spare CPU).
+    time: Literal["lockstep", "realtime"] = "lockstep"
+    # Lockstep's upper bound of simulated over wall seconds; 0 = as fast as the machine goes.
+    speed_factor: NonNegative = 1.0
+    # Lockstep: wall seconds a live member may take for one step before it counts as gone.
+    member_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = 5.0
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,15 @@ Ports are all free ones picked at start (MAVLink UDP per drone, a Zenoh TCP list
 process); multicast scouting is off, every process connects explicitly. The rehearsal
 sends START once every drone reports WAITING at its start point, injects the file's faults
 at their mission times, and waits for every app to land and exit.
+
+Two clocks (``time:`` in the file):
+
+* **lockstep** (default): this process is the swarm clock (:mod:`comms.lockstep`). Every
+  mock and app runs on its simulated time and the next 10 ms step is granted only when all
+  have finished the last, so the result does not depend on the machine's speed or load.
+  START, faults and timeouts happen between steps, at exact simulated times.
+* **realtime**: everyone on the wall clock, as in flight (and as hardware in the loop
+  needs). A machine without spare CPU shows here; the rehearsal then says so in one line.
 """
 
 from __future__ import annotations
@@ -24,13 +33,18 @@ from pathlib import Path
 from typing import Any
 
 from comms import keys, payloads
-from comms.payloads import Command, CommandCode, NeighbourState, Status
+from comms.lockstep import ClockServer, Member, SwarmClock
+from comms.payloads import Command, CommandCode, NeighbourState, Role, Status
 from comms.session import loopback, open_session
 from flightapp.app.command import send
 from flightapp.rehearse.config import FaultSpec, Rehearsal
+from flightapp.rehearse.progress import Progress, diagnose
 
 log = logging.getLogger(__name__)
 FAILURE = {"mocap_blackout": (6, 1), "link_outage": (105, 1)}  # FAILURE_UNIT, FAILURE_TYPE OFF
+START_LEAD_S = 2.0  # START sets mission t = 0 this far ahead (real time: every app hears it)
+LOCKSTEP_START_LEAD_S = 0.5  # lockstep: START reaches every app within a step or two
+JOIN_TIMEOUT_S = 120.0  # wall seconds for every process to start and join the clock
 
 
 def free_port(kind: int) -> int:
@@ -60,6 +74,9 @@ class Swarm:
         self.procs[name] = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env)
         out.close()
 
+    def apps(self) -> dict[str, subprocess.Popen[bytes]]:
+        return {n: p for n, p in self.procs.items() if n.startswith("app")}
+
     def stop_all(self, timeout_s: float = 10.0) -> None:
         for proc in self.procs.values():
             if proc.poll() is None:
@@ -77,27 +94,43 @@ def _bin(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def mock_argv(r: Rehearsal, drone: int, p: DronePorts, swarm: str, logdir: Path) -> list[str]:
+def mock_argv(
+    r: Rehearsal, drone: int, p: DronePorts, swarm: str, logdir: Path, clock_port: int | None
+) -> list[str]:
     start = r.formation.place(drone, 0.0)
     m = r.spec.mocap
-    return [
+    connect = [p.app_zenoh] + ([clock_port] if clock_port is not None else [])
+    argv = [
         _bin("mock-px4"), "--id", str(drone), "--scenario", str(r.scenario_path),
         "--attitude-law", r.spec.attitude_law, "--seed", str(r.spec.seed + drone),
         f"--start={start[0]:.4f},{start[1]:.4f},0",
         "--local-port", str(p.mock_udp), "--remote-port", str(p.app_udp),
         "--mocap-zenoh", "--swarm", swarm, "--zenoh-listen", str(p.mock_zenoh),
-        "--zenoh-connect", str(p.app_zenoh), "--mocap-hz", str(m.rate_hz),
+        "--zenoh-connect", ",".join(map(str, connect)), "--mocap-hz", str(m.rate_hz),
         "--mocap-noise-mm", str(m.noise_mm), "--mocap-latency-ms", str(m.latency_ms),
         "--mocap-jitter-ms", str(m.jitter_ms), "--mocap-dropout", str(m.dropout),
         "--truth-log", str(logdir / f"truth{drone}.mcap"),
     ]  # fmt: skip
+    if clock_port is not None:
+        argv.append("--sim-time")
+    if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every mock
+        prof = ["-m", "cProfile", "-o", str(logdir / f"mock{drone}.prof"), "-m", "mock_px4.cli"]
+        argv = [sys.executable, *prof, *argv[1:]]
+    return argv
 
 
 def app_argv(
-    r: Rehearsal, drone: int, ports: dict[int, DronePorts], swarm: str, logdir: Path
+    r: Rehearsal,
+    drone: int,
+    ports: dict[int, DronePorts],
+    swarm: str,
+    logdir: Path,
+    clock_port: int | None,
 ) -> list[str]:
     mine = ports[drone]
     others = [str(q.app_zenoh) for d, q in ports.items() if d < drone]
+    if clock_port is not None:
+        others.append(str(clock_port))
     argv = [
         _bin("flightapp"), "--id", str(drone), "--graph", str(r.graph_path),
         "--scenario", str(r.scenario_path), "--geofence", str(r.geofence_path),
@@ -106,13 +139,15 @@ def app_argv(
         "--log-dir", str(logdir), "--duration", str(r.spec.duration_s),
         "--start-timeout", str(r.spec.start_timeout_s),
     ]  # fmt: skip
+    if clock_port is not None:
+        argv.append("--sim-time")
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every app
         argv += ["--profile", str(logdir / f"app{drone}.prof")]
     return argv if r.spec.policy else [*argv, "--no-policy"]
 
 
 class Watcher:
-    """The rehearsal's own swarm view: every drone's latest status."""
+    """The rehearsal's own swarm view (real time): every drone's latest status."""
 
     def __init__(self, session: Any, swarm: str, drones: tuple[int, ...]) -> None:
         self.status: dict[int, Status] = {}
@@ -134,8 +169,7 @@ class Watcher:
 
 
 @contextmanager
-def _session(ports: dict[int, DronePorts]) -> Iterator[Any]:
-    own = free_port(socket.SOCK_STREAM)
+def _session(own: int, ports: dict[int, DronePorts]) -> Iterator[Any]:
     session = open_session(loopback(own, [p.app_zenoh for p in ports.values()]))
     try:
         yield session
@@ -143,71 +177,117 @@ def _session(ports: dict[int, DronePorts]) -> Iterator[Any]:
         session.close()  # type: ignore[no-untyped-call]
 
 
-def inject(fault: FaultSpec, ports: DronePorts, swarm_procs: Swarm) -> None:
-    if fault.kind == "kill_app":
+def inject(fault: FaultSpec, ports: DronePorts, swarm_procs: Swarm) -> bool:
+    """Apply one fault; for a MAVLink one, True once the mock has acknowledged it."""
+    if fault.kind in ("kill_app", "interrupt_app", "pause_app"):
         proc = swarm_procs.procs.get(f"app{fault.drone}")
-        if proc is not None and proc.poll() is None:
+        if proc is None or proc.poll() is not None:
+            return False
+        if fault.kind == "kill_app":
             proc.send_signal(signal.SIGKILL)
-        return
+            proc.wait()
+        elif fault.kind == "interrupt_app":
+            proc.send_signal(signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGSTOP)
+            loop = asyncio.get_running_loop()
+            loop.call_later(fault.duration_s, _resume, proc)
+        return True
     from pymavlink import mavutil  # the rehearsal acts as a ground station here
 
     link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ports.mock_udp}", source_system=250)
-    unit, kind = FAILURE[fault.kind]
-    link.mav.param_set_send(fault.drone, 1, b"SYS_FAILURE_EN", 1.0, 6)
-    time.sleep(0.05)
-    link.mav.command_long_send(
-        fault.drone, 1, 420, 0, unit, kind, 0, fault.duration_s, float("nan"), 0, 0
-    )
-    link.close()
+    try:
+        unit, kind = FAILURE[fault.kind]
+        link.mav.param_set_send(fault.drone, 1, b"SYS_FAILURE_EN", 1.0, 6)
+        link.recv_match(type="PARAM_VALUE", blocking=True, timeout=2.0)
+        link.mav.command_long_send(
+            fault.drone, 1, 420, 0, unit, kind, 0, fault.duration_s, float("nan"), 0, 0
+        )
+        ack = link.recv_match(type="COMMAND_ACK", blocking=True, timeout=2.0)
+        return ack is not None and ack.result == 0
+    finally:
+        link.close()
 
 
-async def fly(r: Rehearsal, logdir: Path) -> dict[str, Any]:
+def _resume(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+
+
+async def fly(r: Rehearsal, logdir: Path, show_progress: bool = True) -> dict[str, Any]:
     """Run the rehearsal; exit codes of the apps and what the rehearsal saw."""
     logdir.mkdir(parents=True, exist_ok=True)
     swarm_name = r.spec.swarm
     drones = r.formation.drone_ids
     ports = {d: DronePorts() for d in drones}
+    lockstep = r.spec.time == "lockstep"
+    own = free_port(socket.SOCK_STREAM)
     procs = Swarm(logdir)
-    seen: dict[str, Any] = {"start_sent": False, "faults": []}
+    seen: dict[str, Any] = {"time": r.spec.time, "start_sent": False, "faults": []}
     started = time.monotonic()
+    progress = Progress(r.spec.duration_s, enabled=show_progress)
     try:
-        for d in drones:
-            procs.start(f"app{d}", app_argv(r, d, ports, swarm_name, logdir))
-        for d in drones:
-            procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm_name, logdir))
-        with _session(ports) as session:
-            watcher = Watcher(session, swarm_name, drones)
-            try:
-                t0 = await _start_when_ready(r, session, watcher, procs, seen)
-                if t0 is not None:
-                    await _run_faults(r, t0, ports, procs, seen)
-                    await _wait_apps(r, procs, started)
-            finally:
-                watcher.close()
+        with _session(own, ports) as session:
+            if lockstep:
+                await _fly_lockstep(r, session, own, ports, procs, logdir, seen, progress)
+            else:
+                for d in drones:
+                    procs.start(f"app{d}", app_argv(r, d, ports, swarm_name, logdir, None))
+                    procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm_name, logdir, None))
+                await _fly_realtime(r, session, ports, procs, seen, started, progress)
     finally:
+        progress.close()
         procs.stop_all()
-    seen["exit_codes"] = {
-        name: proc.returncode for name, proc in procs.procs.items() if name.startswith("app")
-    }
+    seen["exit_codes"] = {name: proc.returncode for name, proc in procs.apps().items()}
     seen["wall_s"] = time.monotonic() - started
+    if not lockstep:
+        seen["diagnosis"] = diagnose(logdir, drones, r.spec.duration_s)
     return seen
 
 
+# --- real time --------------------------------------------------------------------------
+
+
+async def _fly_realtime(
+    r: Rehearsal,
+    session: Any,
+    ports: dict[int, DronePorts],
+    procs: Swarm,
+    seen: dict[str, Any],
+    started: float,
+    progress: Progress,
+) -> None:
+    watcher = Watcher(session, r.spec.swarm, r.formation.drone_ids)
+    try:
+        t0 = await _start_when_ready(r, session, watcher, procs, seen, progress)
+        if t0 is not None:
+            await _run_faults(r, t0, ports, procs, seen)
+            await _wait_apps(r, procs, started, progress, t0)
+    finally:
+        watcher.close()
+
+
 async def _start_when_ready(
-    r: Rehearsal, session: Any, watcher: Watcher, procs: Swarm, seen: dict[str, Any]
+    r: Rehearsal,
+    session: Any,
+    watcher: Watcher,
+    procs: Swarm,
+    seen: dict[str, Any],
+    progress: Progress,
 ) -> float | None:
     deadline = time.monotonic() + r.spec.start_timeout_s
     drones = r.formation.drone_ids
     while time.monotonic() < deadline:
         if all(watcher.status.get(d) is Status.WAITING for d in drones):
-            t0 = time.time() + 2.0
+            t0 = time.time() + START_LEAD_S
             send(session, r.spec.swarm, Command(CommandCode.START, 0, t0), 5, 0.05)
             seen["start_sent"] = True
             log.info("all %d drones at their start points: START at %.3f", len(drones), t0)
             return t0
-        if any(p.poll() is not None for n, p in procs.procs.items() if n.startswith("app")):
+        if any(p.poll() is not None for p in procs.apps().values()):
             log.error("a flight app exited before START")
             return None
+        progress.show("setup", None, None)
         await asyncio.sleep(0.1)
     log.error("not every drone reached its start point within %.0f s", r.spec.start_timeout_s)
     return None
@@ -223,10 +303,115 @@ async def _run_faults(
         log.info("fault %s on drone %d at t = %.1f s", fault.kind, fault.drone, fault.at_s)
 
 
-async def _wait_apps(r: Rehearsal, procs: Swarm, started: float) -> None:
-    apps = [p for n, p in procs.procs.items() if n.startswith("app")]
+async def _wait_apps(
+    r: Rehearsal, procs: Swarm, started: float, progress: Progress, t0: float
+) -> None:
+    apps = list(procs.apps().values())
     while any(p.poll() is None for p in apps):
         if time.monotonic() - started > r.spec.total_timeout_s:
             log.error("rehearsal exceeded %.0f s; stopping", r.spec.total_timeout_s)
             return
+        progress.show("formation", time.time() - t0, None)
         await asyncio.sleep(0.2)
+
+
+# --- lockstep ---------------------------------------------------------------------------
+
+
+async def _fly_lockstep(
+    r: Rehearsal,
+    session: Any,
+    own_port: int,
+    ports: dict[int, DronePorts],
+    procs: Swarm,
+    logdir: Path,
+    seen: dict[str, Any],
+    progress: Progress,
+) -> None:
+    drones = r.formation.drone_ids
+    swarm = r.spec.swarm
+    clock = SwarmClock(drones, member_timeout_s=r.spec.member_timeout_s)
+    server = ClockServer(session, swarm, clock, r.spec.speed_factor)
+    await server.start()
+    try:
+        for d in drones:
+            procs.start(f"app{d}", app_argv(r, d, ports, swarm, logdir, own_port))
+            procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm, logdir, own_port))
+        missing = await server.wait_for_members(JOIN_TIMEOUT_S)
+        if missing:
+            names = ", ".join(m.name for m in missing)
+            log.error("rehearse: %s did not join the swarm clock within %.0f s (see %s)",
+                      names, JOIN_TIMEOUT_S, logdir)  # fmt: skip
+            return
+        await _steps(r, server, session, ports, procs, seen, progress)
+        await _apps_exit(procs, 15.0)
+    finally:
+        seen["sim_s"] = clock.t_s
+        walls = sorted(server.step_wall_s)
+        seen["clock"] = {
+            "steps": clock.index,
+            "step_wall_ms": {
+                q: 1e3 * walls[int(f * (len(walls) - 1))] for q, f in (("p50", 0.5), ("p99", 0.99))
+            }
+            if walls
+            else {},
+            "gone": {m.name: why for m, why in clock.gone.items()},
+            **dict(clock.counters),
+            **dict(server.counters),
+        }
+        server.stop()
+
+
+async def _steps(
+    r: Rehearsal,
+    server: ClockServer,
+    session: Any,
+    ports: dict[int, DronePorts],
+    procs: Swarm,
+    seen: dict[str, Any],
+    progress: Progress,
+) -> None:
+    """Step the swarm until every app has exited; START and faults between steps."""
+    clock = server.clock
+    drones = r.formation.drone_ids
+    apps = {d: Member(Role.APP, d) for d in drones}
+    faults = sorted(r.spec.faults, key=lambda f: f.at_s)
+    t0: float | None = None
+    while any(m not in clock.gone for m in apps.values()):
+        await server.run_step()
+        now = clock.t_s
+        for d, proc in procs.apps().items():  # an exited app is gone for the clock too
+            if proc.poll() is not None:
+                server.drop(apps[int(d[3:])], f"exited with {proc.returncode}")
+        if t0 is None:
+            if all(clock.status(d) is Status.WAITING for d in drones):
+                t0 = now + LOCKSTEP_START_LEAD_S
+                start = Command(CommandCode.START, 0, t0)
+                send(session, r.spec.swarm, start, 1, 0.0, t_send_s=now)
+                seen["start_sent"] = True
+                log.info("all %d drones at their start points at t = %.2f s: START, mission "
+                         "t = 0 at %.2f s", len(drones), now, t0)  # fmt: skip
+            elif now > r.spec.start_timeout_s:
+                log.error("not every drone reached its start point within %.0f s (simulated)",
+                          r.spec.start_timeout_s)  # fmt: skip
+                return
+        while t0 is not None and faults and now >= t0 + faults[0].at_s - 1e-9:
+            fault = faults.pop(0)
+            acked = inject(fault, ports[fault.drone], procs)
+            if fault.kind == "kill_app":
+                server.drop(apps[fault.drone], "killed by the rehearsal")
+            seen["faults"].append({"kind": fault.kind, "drone": fault.drone, "t": now,
+                                   "acknowledged": acked})  # fmt: skip
+            log.info("fault %s on drone %d at t = %.2f s", fault.kind, fault.drone, now)
+        if now > r.spec.total_timeout_s:
+            log.error("rehearsal exceeded %.0f s (simulated); stopping", r.spec.total_timeout_s)
+            return
+        mission = None if t0 is None else now - t0
+        progress.show("setup" if mission is None else "formation", mission, now)
+
+
+async def _apps_exit(procs: Swarm, timeout_s: float) -> None:
+    """Give the apps that left the clock the time to close their logs and exit."""
+    deadline = time.monotonic() + timeout_s
+    while any(p.poll() is None for p in procs.apps().values()) and time.monotonic() < deadline:
+        await asyncio.sleep(0.1)

@@ -1,0 +1,52 @@
+"""Flying p1 rehearsals from the tests: the deployed rehearsal file with a few changes, run
+as the README runs it (``flightapp-rehearse``), and readers for what it leaves behind."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from flightapp.flightlog import read_flight
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+
+
+def rehearsal_text(duration_s: float, faults: str = "", geofence: str | None = None,
+                   graph: str | None = None, **extra: object) -> str:  # fmt: skip
+    """``deploy/rehearsals/p1.yaml`` with its paths absolute and the given changes."""
+    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
+    text = text.replace("duration_s: 40.0", f"duration_s: {duration_s}")
+    text = text.replace("faults: []", faults or "faults: []")
+    if geofence is not None:
+        text = text.replace(f"geofence: {DEPLOY}/geofence.yaml", f"geofence: {geofence}")
+    if graph is not None:
+        text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
+    for key, value in extra.items():
+        text += f"{key}: {value}\n"
+    return text
+
+
+def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | None = None,
+        graph: str | None = None, **extra: object) -> tuple[dict[str, Any], Path]:  # fmt: skip
+    """Fly it; the rehearsal's JSON and its log folder."""
+    spec = tmp_path / "rehearsal.yaml"
+    spec.write_text(rehearsal_text(duration_s, faults, geofence, graph, **extra))
+    out = tmp_path / "logs"
+    proc = subprocess.run(
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.stdout, proc.stderr[-3000:]
+    return json.loads(proc.stdout), out
+
+
+def safety(out: Path, drone: int) -> list[dict[str, Any]]:
+    return read_flight(out / f"drone{drone}.mcap").topics.get("/safety", [])
+
+
+def phases(out: Path, drone: int) -> list[str]:
+    return [r["phase"] for r in read_flight(out / f"drone{drone}.mcap").topics["/lifecycle"]]

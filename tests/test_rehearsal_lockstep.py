@@ -1,0 +1,110 @@
+"""Issue 11: a lockstep rehearsal does not depend on what the machine does.
+
+Three short p1 rehearsals (four mocks, four apps, every process separate, on the swarm
+clock), the same seed:
+
+* ``plain``: as deployed;
+* ``paused``: drone 2's flight app SIGSTOPped for 2 s of wall time in formation;
+* ``loaded``: one CPU-burning process per core running beside it.
+
+A frozen app stops simulated time for everyone (nobody goes stale, no period is lost, the
+pause shows in the logs' wall time only); a loaded machine costs no deadline, no input
+and no member. What these tests do not claim (measured, docs/performance.md): the same
+formation RMS in every run. The phases before START still take a few steps more or less
+from run to run (PX4's telemetry reaches the app through MAVSDK's own threads), and the
+formation's start transient amplifies those millimetres into centimetres.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flightapp.flightlog import read_flight
+from tests.rehearsing import fly, phases, safety
+
+pytestmark = pytest.mark.slow  # real processes: not in make check
+
+DURATION_S = 12.0
+PAUSE_S = 2.0
+Flight = tuple[dict[str, Any], Path]
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    return fly(tmp_path_factory.mktemp("plain"), DURATION_S)
+
+
+@pytest.fixture(scope="module")
+def paused(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    fault = f"faults: [{{kind: pause_app, drone: 2, at_s: 4.0, duration_s: {PAUSE_S}}}]"
+    return fly(tmp_path_factory.mktemp("paused"), DURATION_S, fault)
+
+
+@pytest.fixture
+def burners() -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        for _ in range(os.cpu_count() or 2)
+    ]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def rms(flight: Flight) -> float:
+    return float(flight[0]["report"]["total"]["tracking"]["rms_last10s_m"])
+
+
+def assert_clean_lockstep_flight(flight: Flight) -> None:
+    """Everyone flew the mission and landed; nobody was dropped, late or over deadline."""
+    result, out = flight
+    assert result["time"] == "lockstep" and set(result["exit_codes"].values()) == {0}
+    gone = result["clock"]["gone"]
+    assert gone.keys() == {f"app-{d}" for d in (1, 2, 3, 4)}  # each left when it was done
+    assert all("left" in why or "exited" in why for why in gone.values()), gone
+    assert rms(flight) <= 0.10
+    for d in (1, 2, 3, 4):
+        assert phases(out, d)[-3:] == ["formation", "land", "done"]
+        counters = read_flight(out / f"drone{d}.mcap").topics["/counters"][-1]
+        assert counters["app"].get("deadline_miss", 0) == 0, counters
+        late = [k for k in counters["lockstep"] if k.startswith("late_")]
+        assert not late, counters  # no input ever waited for in vain
+
+
+def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:
+    assert_clean_lockstep_flight(plain)
+
+
+def test_a_paused_app_stops_simulated_time_for_everyone(paused: Flight) -> None:
+    assert_clean_lockstep_flight(paused)
+    result, out = paused
+    (fault,) = result["faults"]
+    assert fault["kind"] == "pause_app" and fault["acknowledged"]
+    for d in (1, 2, 3, 4):
+        assert not [e for e in safety(out, d) if e["kind"].startswith("neighbour")], d
+        timing = read_flight(out / f"drone{d}.mcap").topics["/timing"]
+        t = np.array([r["t"] for r in timing])
+        wall = np.array([r["wall_s"] for r in timing])
+        assert np.allclose(np.diff(t), 0.01, atol=1e-6)  # not one period lost or stretched
+        gap = int(np.argmax(np.diff(wall)))
+        assert np.diff(wall)[gap] >= PAUSE_S * 0.95, d  # the pause, in wall time only
+        assert abs(t[gap] - fault["t"]) <= 0.02, (d, t[gap], fault["t"])
+
+
+def test_a_loaded_machine_flies_the_same_clean_mission(
+    burners: list[subprocess.Popen[bytes]], tmp_path: Path
+) -> None:
+    loaded = fly(tmp_path, DURATION_S)
+    assert all(p.poll() is None for p in burners)  # they burned all along
+    assert_clean_lockstep_flight(loaded)
