@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo compare test lint typecheck unit bench results clean
+.PHONY: demo compare test check lint typecheck unit fast bench results clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,9 @@ compare: $(STAMP)
 
 test: lint typecheck unit
 
+# The edit loop's fast tier: no real process, no real time (under a minute).
+check: lint typecheck fast
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check flightapp/control mock_px4/dynamics.py mock_px4/sensors.py comms estimation
@@ -31,6 +34,9 @@ typecheck: $(STAMP)
 
 unit: $(STAMP)
 	$(BIN)/pytest
+
+fast: $(STAMP)
+	$(BIN)/pytest -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = str(ROOT / "deploy" / "graphs" / "p1.yaml")
 

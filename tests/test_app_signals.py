@@ -28,6 +28,8 @@ import yaml
 from flightapp.flightlog import read_flight
 from tests.support import free_tcp_port, free_udp_port
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 BIN = Path(sys.executable).parent

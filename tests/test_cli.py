@@ -16,6 +16,8 @@ import yaml
 
 from tests import support
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 S1 = DEPLOY / "scenarios" / "s1.yaml"

@@ -19,6 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from comms import keys, payloads
@@ -27,6 +28,8 @@ from comms.payloads import Command, CommandCode, NeighbourState, Status
 from comms.session import loopback, make_config, open_session
 from comms.table import LinkLimits, NeighbourTable
 from tests.support import free_tcp_port, wait_until
+
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
 SWARM = "test"
 

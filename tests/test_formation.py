@@ -20,6 +20,8 @@ from flightapp.sim import controllers
 from flightapp.sim.metrics import summarize
 from flightapp.sim.runner import simulate
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("s1", "s2")
 SEEDS = range(5)

@@ -12,6 +12,8 @@ from mock_px4.cli import build, build_parser
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from tests.test_mock_ground_station import _take_off, mock_and_gcs
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 FAN = Fan(position_m=(0.0, 0.0, 1.5), direction=(1.0, 0.0), force_n=0.8, width_m=0.5, reach_m=3.0)
 

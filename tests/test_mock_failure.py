@@ -13,6 +13,8 @@ from mock_px4.endpoint import mavlink
 from mock_px4.failure import UNTIL_CLEARED_S, interpret
 from tests.test_mock_ground_station import _take_off, _until, mock_and_gcs
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 NAN = math.nan
 M = mavlink
 

@@ -14,6 +14,8 @@ from flightapp.config.schema import Fault
 from mock_px4.endpoint import mavlink as mav
 from tests.test_mock_ground_station import _take_off, _until, mock_and_gcs
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -32,6 +32,8 @@ from mock_px4.endpoint import MockPx4  # noqa: E402
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noqa: E402
 from tests.support import free_udp_port, wait_until  # noqa: E402
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -13,6 +13,8 @@ import pytest
 from flightapp.control.policy import GainPolicy
 from tests.support import assert_usage_error
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

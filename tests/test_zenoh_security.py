@@ -40,7 +40,10 @@ SWARM = "test"
 SEND_S = 1.5  # the sender publishes at 100 Hz for this long
 MIN_ACCEPTED = 50  # what "delivered" means: half a second's worth, whatever the start order
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+pytestmark = [
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI"),
+    pytest.mark.slow,  # real processes: not in make check
+]
 
 
 # --- a throwaway PKI ------------------------------------------------------------------------
