@@ -1,4 +1,4 @@
-"""Control-loop timing of a rehearsed swarm on this machine (not a test).
+"""Control-loop timing of a swarm rehearsed in real time on this machine (not a test).
 
     .venv/bin/python bench/bench_rehearsal.py [--seconds 60] [--sweep 1,2,3]
 
@@ -10,7 +10,10 @@
    beyond four p1's circle shared evenly; 20 s of formation): the largest with no deadline
    miss, p1 included as the four-drone star.
 
-Prints JSON; the figures go to docs/performance.md with the command that made them.
+Both run with ``time: realtime`` (every process on the wall clock, as in flight and in
+hardware-in-the-loop), which is what needs spare CPU; the lockstep figures are
+``bench/bench_swarm_clock.py``'s. Prints JSON with the machine's speed probe before and
+after; the figures go to docs/performance.md with the command that made them.
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+from speed import probe  # noqa: E402
+
 from flightapp.flightlog import read_flight  # noqa: E402
 
 DEPLOY = ROOT / "deploy"
@@ -69,7 +75,7 @@ def rehearse(tmp: Path, seconds: float, graph: Path | None) -> tuple[dict[str, A
     if graph is not None:
         text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
     spec = tmp / f"rehearsal_{graph.stem if graph else 'p1'}.yaml"
-    spec.write_text(text)
+    spec.write_text(text + "time: realtime\n")
     out = tmp / spec.stem
     proc = subprocess.run(
         [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out)],
@@ -109,6 +115,7 @@ def main() -> None:
     args = p.parse_args()
     goals = {"deadline_misses": 0, "period_jitter_ms_p99": 2.0, "compute_ms_p99": 0.5}
     out: dict[str, Any] = {"goals": {**goals, "neighbour_age_ms_p99": 20.0}}
+    out["speed_probe_before"] = probe()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         sweep = {}
@@ -116,6 +123,7 @@ def main() -> None:
             result, logs = rehearse(tmp, args.seconds, None)
             out["p1"] = {
                 "exit_codes": result["exit_codes"],
+                "diagnosis": result.get("diagnosis", []),
                 "formation_rms_last10s_m": result["report"]["total"]["tracking"]["rms_last10s_m"],
                 **timing(logs, [1, 2, 3, 4]),
             }
@@ -126,6 +134,7 @@ def main() -> None:
         out["sweep"] = {n: v for n, v in sweep.items() if v is not out.get("p1")}
         clean = [n for n, s in sweep.items() if s["deadline_misses"] == 0]
         out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
+    out["speed_probe_after"] = probe()
     print(json.dumps(out, indent=2))
 
 
