@@ -262,6 +262,11 @@ async def _serve_steps(
                 getter.cancel()
                 break
             step = getter.result()
+            mine = step.drone(mock.system_id)
+            if mine is not None and mine.world_gone:
+                log.error("mock-px4 %d: the swarm clock went on without this vehicle (it was "
+                          "late); stopping", mock.system_id)  # fmt: skip
+                break
             if last is not None and step.t_us <= last.t_us:
                 if step.t_us == last.t_us:  # the clock asked again: it lost our answer
                     member.done(last)

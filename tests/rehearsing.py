@@ -40,6 +40,7 @@ def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | Non
         [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
+    (tmp_path / "rehearsal.err").write_text(proc.stderr)  # the clock's lines, for a failure
     assert proc.stdout, proc.stderr[-3000:]
     return json.loads(proc.stdout), out
 

@@ -237,15 +237,19 @@ class FlightApp:
         self._lockstep = AppLockstep(
             loop, session, self.cfg.swarm, self.cfg.drone_id,
             frozenset(self.controller.listens_to), link.heard_s, self._take_inputs, report,
-            on_clock_lost=self._on_clock_lost,
+            on_clock_lost=lambda: self._leave_simulation("the swarm clock is gone (the "
+                                                         "rehearsal ended or died)"),
+            on_dropped=lambda: self._leave_simulation("the swarm clock went on without this "
+                                                      "app (it was late or gone)"),
         )  # fmt: skip
         link.hold_states()  # released by the step, in _take_inputs
         self._lockstep.start()
 
-    def _on_clock_lost(self) -> None:
-        """Lockstep: the simulation (world and clock) is gone, so simulated time will never
-        move again and nothing can land: keep the log and leave at once."""
-        self._phase("abort", "the swarm clock is gone (the rehearsal ended or died)")
+    def _leave_simulation(self, why: str) -> None:
+        """Lockstep: the simulation has gone on without this app (or is gone), so nothing it
+        does reaches a vehicle and simulated time will not wait for it: keep the log and
+        leave at once."""
+        self._phase("abort", why)
         self._log("/counters", self._counters())
         self.flight_log.close()
         logging.shutdown()

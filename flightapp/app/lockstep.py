@@ -90,6 +90,7 @@ class AppLockstep:
         report: Callable[[], AppReport],
         wall: Callable[[], float] = time.monotonic,
         on_clock_lost: Callable[[], None] | None = None,
+        on_dropped: Callable[[], None] | None = None,
     ) -> None:
         self.loop = loop
         self.drone_id = drone_id
@@ -99,6 +100,7 @@ class AppLockstep:
         self.report = report
         self.wall = wall
         self.inputs = StepInputs()
+        self.on_dropped = on_dropped
         self.counters: Counter[str] = Counter()
         self.member = StepMember(
             session,
@@ -131,6 +133,10 @@ class AppLockstep:
     # --- inputs (event-loop thread) ---------------------------------------------------------
 
     def _on_step(self, step: Step) -> None:
+        mine = step.drone(self.drone_id)
+        if mine is not None and mine.app_gone and self.on_dropped is not None:
+            self.on_dropped()  # the swarm went on without this app: its world ignores it
+            return
         if step.t_us == self.done_us and self._last_done is not None:
             self.member.done(self._last_done)  # the clock lost our answer
             self.counters["done_resent"] += 1

@@ -66,10 +66,17 @@ class SimTimeLoop(asyncio.SelectorEventLoop):
         self.executor_jobs = 0
         self.on_idle: Callable[[], None] | None = None
         self._selector = _SimSelector(self._selector, self)  # type: ignore[has-type,arg-type]
-        # BaseEventLoop's timer heap and ready queue (mutated in place, so these stay live).
-        self._timers: list[asyncio.TimerHandle] = self._scheduled  # type: ignore[attr-defined]
-        self._ready_queue: deque[Any] = self._ready  # type: ignore[attr-defined]
         self._resolution: float = self._clock_resolution  # type: ignore[attr-defined]
+
+    # BaseEventLoop's timer heap and ready queue, read where they are now: _run_once
+    # rebuilds the heap as a new list when over half of many timers are cancelled.
+    @property
+    def _timers(self) -> list[asyncio.TimerHandle]:
+        return self._scheduled  # type: ignore[attr-defined,no-any-return]
+
+    @property
+    def _ready_queue(self) -> deque[Any]:
+        return self._ready  # type: ignore[attr-defined,no-any-return]
 
     def time(self) -> float:
         return self._sim_now
@@ -103,6 +110,13 @@ class SimTimeLoop(asyncio.SelectorEventLoop):
         return when is None or when > self._sim_now + self._resolution
 
     def _run_once(self) -> None:
+        # A timer due within the clock's resolution runs at once in asyncio, without the
+        # clock reaching its time: a wait that loops until a deadline 1e-12 s away
+        # (``wait_for(..., deadline - now)``) would spin for ever. Such a timer moves the
+        # clock to its time (by less than a nanosecond).
+        when = self.next_timer()
+        if when is not None and self._sim_now < when <= self._sim_now + self._resolution:
+            self._sim_now = when
         super()._run_once()  # type: ignore[misc]
         if self.on_idle is not None and self.idle():
             self.on_idle()

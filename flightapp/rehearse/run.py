@@ -42,8 +42,10 @@ from flightapp.rehearse.progress import Progress, diagnose
 
 log = logging.getLogger(__name__)
 FAILURE = {"mocap_blackout": (6, 1), "link_outage": (105, 1)}  # FAILURE_UNIT, FAILURE_TYPE OFF
-START_LEAD_S = 2.0  # START sets mission t = 0 this far ahead (real time: every app hears it)
-LOCKSTEP_START_LEAD_S = 0.5  # lockstep: START reaches every app within a step or two
+# START sets mission t = 0 this far ahead: every app hears it in time, and the drones, which
+# count as at their start point within 0.3 m, settle there first (a shorter lead gave
+# start transients of 0.3-0.5 m in lockstep rehearsals).
+START_LEAD_S = 2.0
 JOIN_TIMEOUT_S = 120.0  # wall seconds for every process to start and join the clock
 
 
@@ -385,7 +387,7 @@ async def _steps(
                 server.drop(apps[int(d[3:])], f"exited with {proc.returncode}")
         if t0 is None:
             if all(clock.status(d) is Status.WAITING for d in drones):
-                t0 = now + LOCKSTEP_START_LEAD_S
+                t0 = now + START_LEAD_S
                 start = Command(CommandCode.START, 0, t0)
                 send(session, r.spec.swarm, start, 1, 0.0, t_send_s=now)
                 seen["start_sent"] = True
