@@ -42,6 +42,8 @@ from flightapp.train.toy_env import (
     steady_state_optimal_gain,
 )
 
+pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+
 TOY = ToyGainParams()
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -242,7 +242,6 @@ class FlightApp:
             on_dropped=lambda: self._leave_simulation("the swarm clock went on without this "
                                                       "app (it was late or gone)"),
         )  # fmt: skip
-        link.hold_states()  # released by the step, in _take_inputs
         self._lockstep.start()
 
     def _leave_simulation(self, why: str) -> None:
