@@ -123,6 +123,11 @@ class AppLockstep:
         self.member.start(self.loop)
 
     def stop(self) -> None:
+        """Leave the swarm clock (the app's flight is over): from here on, a STEP that marks
+        this app gone, or the clock's end, is the expected consequence, not a reason to
+        abort."""
+        self.on_dropped = None
+        self.member.on_clock_lost = None
         self.loop.on_idle = None
         self.member.stop()
 
