@@ -22,7 +22,7 @@ compare: $(STAMP)
 
 test: lint typecheck unit
 
-# The edit loop's fast tier: no real process, no real time (under a minute).
+# The edit loop's fast tier: no real process, no real time (87 s here; goal 60 s).
 check: lint typecheck fast
 
 lint: $(STAMP)

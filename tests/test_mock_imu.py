@@ -6,9 +6,12 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import pytest
 
 from mock_px4.endpoint import mavlink
 from tests.test_mock_ground_station import mock_and_gcs
+
+pytestmark = pytest.mark.slow  # a mock in real time: not in make check
 
 M = mavlink
 IMU = M.MAVLINK_MSG_ID_HIGHRES_IMU

@@ -272,6 +272,7 @@ def test_unclosed_log_is_reported_with_a_warning(swarm: dict[str, Path], tmp_pat
     assert metrics["formation"]["t_end_s"] < DURATION_S - 1.0  # the common span is shorter
 
 
+@pytest.mark.slow  # a real process
 def test_cli_as_a_process(swarm: dict[str, Path]) -> None:
     logdir = swarm["estimate"]
     out_dir = logdir / "proc"
