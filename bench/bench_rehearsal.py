@@ -69,16 +69,20 @@ def star_graph(n: int, path: Path) -> Path:
     return path
 
 
-def rehearse(tmp: Path, seconds: float, graph: Path | None) -> tuple[dict[str, Any], Path]:
+def rehearse(
+    tmp: Path, seconds: float, graph: Path | None, extra: str = "time: realtime\n"
+) -> tuple[dict[str, Any], Path]:
+    """One rehearsal of p1 (or ``graph``) for ``seconds`` of formation; ``extra`` is appended
+    to the rehearsal file (real time by default: this benchmark's subject)."""
     text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
     text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
     if graph is not None:
         text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
     spec = tmp / f"rehearsal_{graph.stem if graph else 'p1'}.yaml"
-    spec.write_text(text + "time: realtime\n")
+    spec.write_text(text + extra)
     out = tmp / spec.stem
     proc = subprocess.run(
-        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out)],
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],
         cwd=ROOT, capture_output=True, text=True, timeout=seconds + 300,
     )  # fmt: skip
     return json.loads(proc.stdout), out

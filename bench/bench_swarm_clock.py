@@ -32,6 +32,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+from bench_rehearsal import rehearse as run_rehearsal  # noqa: E402
 from bench_rehearsal import star_graph  # noqa: E402
 from speed import probe  # noqa: E402
 
@@ -109,19 +110,9 @@ async def contract(members: int, steps: int) -> dict[str, Any]:
 
 
 def rehearse(tmp: Path, seconds: float, graph: Path | None) -> dict[str, Any]:
-    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
-    text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
-    if graph is not None:
-        text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
-    spec = tmp / f"lockstep_{graph.stem if graph else 'p1'}.yaml"
-    spec.write_text(text + "time: lockstep\nspeed_factor: 0\n")
+    """One lockstep rehearsal, as fast as the machine goes (bench_rehearsal's runner)."""
     wall0 = time.monotonic()
-    proc = subprocess.run(
-        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(tmp / spec.stem),
-         "-q"],
-        cwd=ROOT, capture_output=True, text=True, timeout=3600,
-    )  # fmt: skip
-    result = json.loads(proc.stdout)
+    result, _ = run_rehearsal(tmp, seconds, graph, extra="time: lockstep\nspeed_factor: 0\n")
     return {
         "exit_codes": result["exit_codes"],
         "simulated_s": result["sim_s"],

@@ -48,7 +48,6 @@ class NeighbourLink:
         self._seq = 0
         self.last_published_s = -1.0  # send time of the last state published
         self.heard: dict[int, float] = {}  # newest send time seen on each neighbour's key
-        self._held: list[tuple[bytes, str, float]] | None = None  # lockstep: not yet offered
         self.latencies_s: list[float] | None = None  # set to a list to record publish→table
         self._changed = asyncio.Event()
         self._declared: list[Any] = []
@@ -98,23 +97,6 @@ class NeighbourLink:
 
     # --- receiving (event-loop thread) -------------------------------------------------
 
-    def hold_states(self) -> None:
-        """Lockstep: keep arriving states back until :meth:`release`, so that each step sees
-        exactly its neighbours' states of the step before, however fast they ran."""
-        self._held = []
-
-    def release(self, before_s: float, now_s: float) -> None:
-        """Offer the held states sent before ``before_s`` (received at ``now_s``)."""
-        if self._held is None:
-            return
-        held, self._held = self._held, []
-        for data, key, t_recv in held:
-            t_send = _send_time(data)
-            if t_send is not None and t_send >= before_s - 1e-9:
-                self._held.append((data, key, t_recv))  # this step's: for the next one
-            else:
-                self._offer(data, key, now_s)
-
     def heard_s(self, drone_id: int) -> float:
         """The newest send time of anything on ``drone_id``'s key (-1 if nothing yet)."""
         return self.heard.get(drone_id, -1.0)
@@ -123,9 +105,6 @@ class NeighbourLink:
         drone, t_send = keys.drone_of(key), _send_time(data)
         if drone is not None and t_send is not None:
             self.heard[drone] = max(self.heard.get(drone, -1.0), t_send)
-        if self._held is not None:
-            self._held.append((data, key, t_recv_s))
-            return
         self._offer(data, key, t_recv_s)
 
     def _offer(self, data: bytes, key: str, t_recv_s: float) -> None:

@@ -552,10 +552,8 @@ class FlightApp:
         self._log("/imu", record, now)
 
     def _take_inputs(self, inputs: StepInputs, now: float) -> None:
-        """Lockstep: one step's inputs, at its start: the neighbours' states of the step
-        before, then the IMU, then mocap, each in arrival order."""
-        if self._link is not None:
-            self._link.release(before_s=now, now_s=now)
+        """Lockstep: one step's inputs, at its start: the IMU, then mocap, each in arrival
+        order."""
         for sample in inputs.imu:
             self._take_imu(sample, now)
         for pose in inputs.mocap:
