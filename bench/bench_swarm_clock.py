@@ -77,9 +77,16 @@ async def contract(members: int, steps: int) -> dict[str, Any]:
     await server.start()
     procs = [
         subprocess.Popen(
-            [sys.executable, __file__, "--member", f"{d},{role},{free_tcp_port()},{port}",
-             "--steps", str(steps)],
-            stdout=subprocess.PIPE, text=True,
+            [
+                sys.executable,
+                __file__,
+                "--member",
+                f"{d},{role},{free_tcp_port()},{port}",
+                "--steps",
+                str(steps),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         for d in drones
         for role in ("WORLD", "APP")

@@ -6,6 +6,10 @@ watches everyone's. Samples cross from Zenoh's thread through :class:`comms.brid
 into :class:`comms.table.NeighbourTable`, which accepts or counts each one. A neighbour whose
 token disappears (its process died) is forgotten at once, which Zenoh reports within a few
 milliseconds; a silently lost Wi-Fi link is only caught by the table's age check.
+
+In a lockstep rehearsal (``held=True``) states do not reach the table when they arrive: the
+step contract hands them in at the start of a step (:meth:`take_held`), so that which of
+them a cycle sees is decided by the contract, not by how the processes happened to race.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ class NeighbourLink:
         swarm: str,
         table: NeighbourTable,
         clock: Callable[[], float] = time.time,
+        held: bool = False,
     ) -> None:
         self.session = session
         self.swarm = keys.check_swarm(swarm)
@@ -49,6 +54,7 @@ class NeighbourLink:
         self.last_published_s = -1.0  # send time of the last state published
         self.heard: dict[int, float] = {}  # newest send time seen on each neighbour's key
         self.latencies_s: list[float] | None = None  # set to a list to record publish→table
+        self.held: list[tuple[int, float, bytes, str, float]] | None = [] if held else None
         self._changed = asyncio.Event()
         self._declared: list[Any] = []
         self._publisher: Any = None
@@ -105,7 +111,24 @@ class NeighbourLink:
         drone, t_send = keys.drone_of(key), _send_time(data)
         if drone is not None and t_send is not None:
             self.heard[drone] = max(self.heard.get(drone, -1.0), t_send)
+            if self.held is not None:
+                self.held.append((drone, t_send, data, key, t_recv_s))
+                return
         self._offer(data, key, t_recv_s)
+
+    def take_held(self, now_s: float, fresh_from: frozenset[int] = frozenset()) -> None:
+        """Lockstep: hand the table, in the order they came, the held states sent before
+        ``now_s``, and those sent at ``now_s`` by the drones in ``fresh_from``; keep the rest."""
+        if not self.held:
+            return
+
+        def due(h: tuple[int, float, bytes, str, float]) -> bool:
+            return h[1] < now_s or (h[0] in fresh_from and h[1] <= now_s)
+
+        taken = [h for h in self.held if due(h)]
+        self.held = [h for h in self.held if not due(h)]
+        for _, _, data, key, t_recv_s in taken:
+            self._offer(data, key, t_recv_s)
 
     def _offer(self, data: bytes, key: str, t_recv_s: float) -> None:
         if self.table.offer(data, keys.drone_of(key), t_recv_s):

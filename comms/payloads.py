@@ -10,7 +10,7 @@ Each message is an 18-byte header followed by a body of fixed size for its kind:
     STEP     t_us u64, index u32, n u8, n × (drone u16, flags u8, setpoint mark,
              vision_count u32, state_t_s f64)                                → 31 + 36 n bytes
     DONE     role u8, drone u16, t_us u64, imu_us u64, mocap_t_s f64, setpoint mark,
-             vision_count u32, state_t_s f64, status u8                      → 79 bytes
+             vision_count u32, state_t_s f64, status u8, px4 flags u8         → 80 bytes
              (setpoint mark: count u32, kind u8, 4 f32)
 
 STEP and DONE are the swarm clock's (:mod:`comms.lockstep`, ``docs/lockstep.md``): in a
@@ -143,6 +143,19 @@ class SetpointMark:
     values: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
+class Px4Flags(enum.IntFlag):
+    """What a flight app's MAVSDK reports of its PX4, as far as the app decides on it. A
+    lockstep world reports these as of the last HEARTBEAT it sent (MAVSDK hands health,
+    armed and mode to the app on a HEARTBEAT), and the app waits until it sees the same."""
+
+    NONE = 0
+    ARMED = 1
+    OFFBOARD = 2
+    LOCAL_POSITION = 4  # MAVSDK's health.is_local_position_ok
+    ARMABLE = 8  # MAVSDK's health.is_armable
+    ON_GROUND = 16  # landed state ON_GROUND (EXTENDED_SYS_STATE)
+
+
 class Role(enum.IntEnum):
     WORLD = 1  # a vehicle's physics, sensors and autopilot (mock-px4)
     APP = 2  # a flight app
@@ -178,8 +191,9 @@ class StepDone:
     """A participant has finished the step that ends at ``t_us``.
 
     A world reports what it sent its app in that step (``imu_us``: the stamp of the last
-    HIGHRES_IMU, 0 if none yet; ``mocap_t_s``: the capture time of the last pose, -1 if none);
-    an app what it sent (setpoints, vision, its own state)."""
+    HIGHRES_IMU, 0 if none yet; ``mocap_t_s``: the capture time of the last pose, -1 if none;
+    ``px4_flags``: what its telemetry tells the app's MAVSDK); an app what it sent
+    (setpoints, vision, its own state)."""
 
     role: Role
     drone: int
@@ -190,6 +204,7 @@ class StepDone:
     vision_count: int = 0
     state_t_s: float = -1.0
     status: Status = Status.LANDED  # an app's own status at the end of the step
+    px4_flags: Px4Flags = Px4Flags.NONE  # a world's
 
 
 Body = NeighbourState | MocapPose | Command | Step | StepDone
@@ -200,7 +215,7 @@ _COMMAND = struct.Struct("<BHd")
 _MARK = "IB4f"
 _STEP = struct.Struct("<QIB")
 _STEP_DRONE = struct.Struct(f"<HB{_MARK}Id")
-_DONE = struct.Struct(f"<BHQQd{_MARK}IdB")
+_DONE = struct.Struct(f"<BHQQd{_MARK}IdBB")
 _BODY = {
     Kind.STATE: _STATE,
     Kind.MOCAP: _MOCAP,
@@ -216,6 +231,7 @@ _KIND_OF = {
     StepDone: Kind.DONE,
 }
 QUAT_NORM_TOL = 1e-3
+_ALL_FLAGS = Px4Flags(sum(Px4Flags))
 MAX_STEP_DRONES = 255
 
 
@@ -252,6 +268,7 @@ def _encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
         return head + _DONE.pack(
             int(body.role), body.drone, body.t_us, body.imu_us, body.mocap_t_s,
             *_mark(body.setpoint), body.vision_count, body.state_t_s, int(body.status),
+            int(body.px4_flags),
         )  # fmt: skip
     return head + _COMMAND.pack(int(body.code), body.target, body.time_s)
 
@@ -382,4 +399,5 @@ def _done(fields: tuple[float | int, ...]) -> StepDone:
         int(fields[11]),
         _time(fields[12], "state time"),
         status,
+        Px4Flags(int(fields[14]) & int(_ALL_FLAGS)),
     )

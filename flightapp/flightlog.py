@@ -219,8 +219,11 @@ TOPICS: dict[str, dict[str, Any]] = {
         "flightapp.Counters",
         "Written once at the end: every counted event of the flight, by part.",
         {
-            part: {"type": "object", "additionalProperties": {"type": "integer"},
-                   "description": what}
+            part: {
+                "type": "object",
+                "additionalProperties": {"type": "integer"},
+                "description": what,
+            }
             for part, what in (
                 ("app", "rejected inputs, commands, watchdog, deadline misses, callback errors"),
                 ("sensing", "filter verdicts for mocap and IMU, IMU gaps, pending poses"),

@@ -7,8 +7,9 @@ here (ENU/FLU inside, NED/FRD on the wire; :mod:`mock_px4.frames`).
 
 What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
 
-* HEARTBEAT at 1 Hz, and at once on every mode or armed change; MAVSDK reports
-  "connected" from it.
+* HEARTBEAT at 1 Hz, and at once on every change of mode, armed or of the health MAVSDK
+  derives; MAVSDK reports "connected" from it, and hands health, armed and flight mode to
+  its subscribers only when one arrives (``Announced``).
 * LOCAL_POSITION_NED only while the vision-based estimate is valid: MAVSDK calls any
   LOCAL_POSITION_NED "local position ok".
 * Every COMMAND_LONG gets a COMMAND_ACK addressed to its sender.
@@ -51,7 +52,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from comms.lockstep import us_to_s
-from comms.payloads import Role, SetpointKind, SetpointMark, Step, StepDone
+from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDone
 from flightapp.config.schema import Fault
 from flightapp.sim.disturbance import Disturbance
 from mock_px4 import failure, frames
@@ -59,6 +60,7 @@ from mock_px4.autopilot import (
     SETPOINT_STREAM_MIN,
     FlightLogic,
     GuidanceKind,
+    LandedState,
     MavResult,
     Mode,
     OffboardSetpoint,
@@ -93,6 +95,25 @@ LANDED = {
 SETPOINT_MATCH_TOL = 1e-4  # rotation-matrix entries / metres: float32 on the wire
 STEP_INPUT_WAIT_S = 1.0  # wall seconds a step waits for its app's setpoints and vision
 MAVSDK_RESEND_S = 0.05  # MAVSDK re-sends the last offboard setpoint at 20 Hz
+
+
+@dataclass(frozen=True)
+class Announced:
+    """What a HEARTBEAT tells MAVSDK, with the health it derived from the messages before it
+    (MAVSDK 4.x: SYS_STATUS's vision bit and any LOCAL_POSITION_NED make local position ok,
+    its pre-arm bit makes the vehicle armable; health reaches subscribers on a HEARTBEAT)."""
+
+    custom_mode: int
+    armed: bool
+    local_position_ok: bool
+    armable: bool
+
+    def flags(self, offboard_mode: int) -> Px4Flags:
+        f = Px4Flags.NONE
+        f |= Px4Flags.ARMED if self.armed else Px4Flags.NONE
+        f |= Px4Flags.OFFBOARD if self.custom_mode == offboard_mode else Px4Flags.NONE
+        f |= Px4Flags.LOCAL_POSITION if self.local_position_ok else Px4Flags.NONE
+        return f | (Px4Flags.ARMABLE if self.armable else Px4Flags.NONE)
 
 
 class SteppedClock:
@@ -182,7 +203,9 @@ class MockPx4(asyncio.DatagramProtocol):
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._t0 = 0.0
-        self._last_hb_state: tuple[int, bool] | None = None
+        self._announced: Announced | None = None  # the last HEARTBEAT's
+        self._mavsdk_health = (False, False)  # local position ok, armable: as MAVSDK derives
+        self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
         self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
         self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
@@ -209,6 +232,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self._setpoints_taken = 0
         self._last_setpoint_s = -math.inf
         self._latest_setpoint: tuple[OffboardSetpoint, SetpointMark] | None = None
+        self._taken: OffboardSetpoint | None = None  # the app's setpoint in force (lockstep)
         self._inputs = asyncio.Event()
         self._ticks = 0
         self._late_logged = False
@@ -302,10 +326,10 @@ class MockPx4(asyncio.DatagramProtocol):
             int(msg.command),
             [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7],
         )
+        self._heartbeat_if_changed()  # before the ack: MAVSDK has the news when the call returns
         self.tx.command_ack_send(
             msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
-        self._heartbeat_if_changed()
 
     def _command(self, command: int, p: list[float]) -> MavResult:
         now, pos = self.now, self._pos_or_zero()
@@ -509,8 +533,17 @@ class MockPx4(asyncio.DatagramProtocol):
             await self._take_app_inputs(mine.setpoint, mine.vision_count)
         self._advance_to(us_to_s(step.t_us))
         return StepDone(
-            Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.last_mocap_capture_s
-        )
+            Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.last_mocap_capture_s,
+            px4_flags=self.px4_flags,
+        )  # fmt: skip
+
+    @property
+    def px4_flags(self) -> Px4Flags:
+        """What the app's MAVSDK reports of this PX4 once everything sent so far is in."""
+        if self._announced is None:
+            return Px4Flags.NONE
+        flags = self._announced.flags(Mode.OFFBOARD.custom_mode)
+        return flags | (Px4Flags.ON_GROUND if self._mavsdk_on_ground else Px4Flags.NONE)
 
     async def _take_app_inputs(self, sent: SetpointMark, visions: int) -> None:
         """Wait until what the app sent in the last step is here (bounded), then take its
@@ -536,9 +569,13 @@ class MockPx4(asyncio.DatagramProtocol):
                 await asyncio.wait_for(self._inputs.wait(), 0.05)
         self.vision_received = max(self.vision_received, visions)
         new = sent.count - self._setpoints_taken
-        latest = self._latest_setpoint
-        if latest is not None and (new > 0 or self._resend_due()):
-            sp = dataclasses.replace(latest[0], time_s=self.now)
+        if new > 0 and self._latest_setpoint is not None:
+            # What the app reported sending, as the wire carries it, once it is here: the
+            # latest datagram may be an earlier setpoint within the match tolerance.
+            arrived = self._has_setpoint(sent)
+            self._taken = _from_mark(sent) if arrived else self._latest_setpoint[0]
+        if self._taken is not None and (new > 0 or self._resend_due()):
+            sp = dataclasses.replace(self._taken, time_s=self.now)
             for _ in range(min(max(new, 1), SETPOINT_STREAM_MIN)):  # enough for the stream check
                 self.logic.offboard_setpoint(sp)
             self._last_setpoint_s = self.now
@@ -601,8 +638,8 @@ class MockPx4(asyncio.DatagramProtocol):
         traffic (telemetry, IMU, setpoints, vision) is cut."""
         while True:
             hz = self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0)
-            if hz > 0:
-                self._send_once(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+            if hz > 0:  # what the last step announced: news goes out with the step only
+                self._announce(self._announced or self._to_announce())
             await asyncio.sleep(1.0 / hz if hz > 0 else 1.0)
 
     def _tick(self, t: float, h: float) -> None:
@@ -690,9 +727,14 @@ class MockPx4(asyncio.DatagramProtocol):
         self._heartbeat_if_changed()
 
     def _heartbeat_if_changed(self) -> None:
-        state = (self.logic.mode.custom_mode, self.logic.armed)
-        if state != self._last_hb_state:
-            self._send_once(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+        """A HEARTBEAT now if it would tell MAVSDK something new (mode, armed, health), so
+        that the app hears of it in the step it happened, not at the next 1 Hz beat."""
+        state = self._to_announce()
+        if state != self._announced:
+            self._announce(state)
+
+    def _to_announce(self) -> Announced:
+        return Announced(self.logic.mode.custom_mode, self.logic.armed, *self._mavsdk_health)
 
     def _send_once(self, msg_id: int) -> bool:
         sender = SENDERS.get(msg_id)
@@ -706,18 +748,17 @@ class MockPx4(asyncio.DatagramProtocol):
         return True
 
     def _send_heartbeat(self) -> None:
+        self._announce(self._to_announce())
+
+    def _announce(self, state: Announced) -> None:
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.logic.armed:
+        if state.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        state = mavlink.MAV_STATE_ACTIVE if self.logic.armed else mavlink.MAV_STATE_STANDBY
+        status = mavlink.MAV_STATE_ACTIVE if state.armed else mavlink.MAV_STATE_STANDBY
         self.tx.heartbeat_send(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
-            base,
-            self.logic.mode.custom_mode,
-            state,
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, state.custom_mode, status
         )
-        self._last_hb_state = (self.logic.mode.custom_mode, self.logic.armed)
+        self._announced = state
 
     def _send_sys_status(self) -> None:
         present = SENSOR_BITS | VISION_BIT | PREARM_BIT
@@ -727,6 +768,7 @@ class MockPx4(asyncio.DatagramProtocol):
         if self.logic.can_arm(self.now):
             healthy |= PREARM_BIT
         self.tx.sys_status_send(present, present, healthy, 200, 16000, -1, -1, 0, 0, 0, 0, 0, 0)
+        self._mavsdk_health = (bool(healthy & VISION_BIT), bool(healthy & PREARM_BIT))
 
     def _send_attitude(self) -> None:
         rho_ned = frames.matrix_to_euler(
@@ -743,11 +785,13 @@ class MockPx4(asyncio.DatagramProtocol):
     def _send_local_position_ned(self) -> None:
         p, v = frames.enu_to_ned(self._pos_or_zero()), frames.enu_to_ned(self.est_vel)
         self.tx.local_position_ned_send(self._boot_ms(), *map(float, p), *map(float, v))
+        self._mavsdk_health = (True, self._mavsdk_health[1])  # MAVSDK: "local position ok"
 
     def _send_extended_sys_state(self) -> None:
         self.tx.extended_sys_state_send(
             mavlink.MAV_VTOL_STATE_UNDEFINED, LANDED[int(self.logic.landed)]
         )
+        self._mavsdk_on_ground = self.logic.landed == LandedState.ON_GROUND
 
     def _send_home_position(self) -> None:
         self.tx.home_position_send(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
@@ -786,6 +830,18 @@ class MockPx4(asyncio.DatagramProtocol):
 
     def _boot_ms(self) -> int:
         return int(self.now * 1000) & 0xFFFFFFFF
+
+
+def _from_mark(mark: SetpointMark) -> OffboardSetpoint:
+    """The setpoint an app reported (NED/FRD degrees, float32 on the swarm's wire), in the
+    mock's terms: the same values whatever datagram happened to arrive last."""
+    v = np.array(mark.values, dtype=np.float64)
+    if mark.kind is SetpointKind.ATTITUDE:
+        q = frames.matrix_to_quat_wxyz(frames.euler_to_matrix(np.radians(v[:3])))
+        rho = frames.quat_ned_to_euler_enu(q.astype(np.float32).astype(np.float64))
+        return OffboardSetpoint(0.0, GuidanceKind.ATTITUDE, rho, float(v[3]))
+    pos = frames.ned_to_enu(v[:3])
+    return OffboardSetpoint(0.0, GuidanceKind.POSITION, pos=pos, vel=np.zeros(3))
 
 
 SENDERS: dict[int, Callable[[MockPx4], None]] = {

@@ -35,6 +35,7 @@ class Gcs(asyncio.DatagramProtocol):
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
         self.inbox: dict[str, list[Any]] = defaultdict(list)
+        self.arrivals: list[Any] = []  # every message, in the order it came
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -50,6 +51,7 @@ class Gcs(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         for msg in self.rx.parse_buffer(data) or []:
             self.inbox[msg.get_type()].append(msg)
+            self.arrivals.append(msg)
 
     def send_raw(self, data: bytes) -> None:
         self.wire.write(data)

@@ -8,6 +8,8 @@ import subprocess
 import time
 from collections.abc import Callable
 
+from comms.ports import free_port
+
 
 def assert_usage_error(proc: subprocess.CompletedProcess[str], prog: str, *words: str) -> str:
     """Exit 2, nothing on stdout, one line ``<prog>: error: …`` on stderr, no traceback."""
@@ -25,17 +27,13 @@ def assert_usage_error(proc: subprocess.CompletedProcess[str], prog: str, *words
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A UDP port on 127.0.0.1 that is free right now (and no outgoing connection takes)."""
+    return free_port(socket.SOCK_DGRAM)
 
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that is free right now (for a Zenoh listener)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port(socket.SOCK_STREAM)
 
 
 async def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> None:

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import asyncio
+import socket
 import struct
 import threading
 
 import numpy as np
 import pytest
 
-from comms import keys, payloads
+from comms import keys, payloads, ports
 from comms.bridge import ThreadBridge
+from comms.link import NeighbourLink
 from comms.payloads import (
     Command,
     CommandCode,
@@ -19,6 +21,7 @@ from comms.payloads import (
     PayloadError,
     Status,
 )
+from comms.ports import free_port
 from comms.table import LinkLimits, NeighbourTable
 
 
@@ -274,3 +277,28 @@ def test_endpoints_from_the_command_line() -> None:
     assert endpoint(" 7401") == "tcp/127.0.0.1:7401"
     assert endpoint("10.0.0.2:7447") == "tcp/10.0.0.2:7447"
     assert endpoint("tls/10.0.0.2:7447") == "tls/10.0.0.2:7447"  # flightapp-command too
+
+
+def test_ports_are_free_distinct_and_outside_the_kernels_ephemeral_range() -> None:
+    """An outgoing connection can never take a port the rehearsal chose for a listener."""
+    chosen = [free_port(socket.SOCK_STREAM) for _ in range(40)]
+    assert len(set(chosen)) == 40
+    assert all(ports.LOW <= p <= ports.HIGH < 32_768 for p in chosen)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", ports._next))  # the very next candidate is taken
+        taken = busy.getsockname()[1]
+        assert free_port(socket.SOCK_DGRAM) != taken
+
+
+def test_a_held_link_hands_states_in_only_at_the_step_after_they_were_sent() -> None:
+    """Lockstep: whether a neighbour's state of this step won the race to this app or not,
+    the cycle sees the one of the step before."""
+    link = NeighbourLink(None, "s", table(), clock=lambda: 0.02, held=True)  # type: ignore[arg-type]
+    key = keys.state_key("s", 2)
+    link._on_state(msg(2, 0, 0.01), key, 0.01)  # the step before
+    link._on_state(msg(2, 1, 0.02), key, 0.02)  # this step's, early
+    assert link.heard_s(2) == 0.02 and not link.table.entries  # heard, not yet taken
+    link.take_held(0.02)
+    assert link.table.entries[2].header.t_send_s == 0.01
+    link.take_held(0.03)
+    assert link.table.entries[2].header.t_send_s == 0.02 and not link.held

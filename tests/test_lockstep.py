@@ -14,6 +14,7 @@ from comms import payloads
 from comms.lockstep import ClockServer, Member, Pacer, StepMember, SwarmClock
 from comms.payloads import (
     PayloadError,
+    Px4Flags,
     Role,
     SetpointKind,
     SetpointMark,
@@ -42,7 +43,9 @@ def test_step_and_done_round_trip() -> None:
     assert body == step and header.kind is payloads.Kind.STEP and header.seq == 5
     report = StepDone(Role.APP, 2, 20_000, 0, -1.0, mark, 4, 0.01, Status.WAITING)
     assert payloads.decode(payloads.encode(report, 2, 0, 0.02))[1] == report
-    assert len(payloads.encode(report, 2, 0, 0.02)) == 79
+    assert len(payloads.encode(report, 2, 0, 0.02)) == 80
+    world = StepDone(Role.WORLD, 2, 20_000, px4_flags=Px4Flags.ARMED | Px4Flags.ON_GROUND)
+    assert payloads.decode(payloads.encode(world, 2, 0, 0.02))[1] == world
     assert len(payloads.encode(step, 0, 0, 0.02)) == 31 + 2 * 36
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comms.payloads import Role, SetpointKind, SetpointMark, Step, StepDrone
+from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDrone
 from flightapp.config import load_scenario
 from mock_px4 import frames
 from mock_px4.autopilot import Mode
@@ -98,6 +98,49 @@ def test_heartbeats_keep_wall_clock_rate_while_the_simulation_waits() -> None:
         async with lockstep_mock() as (_, gcs):
             await asyncio.sleep(2.2)
             assert len(gcs.inbox["HEARTBEAT"]) >= 2  # 1 Hz of wall time, no step granted
+
+    asyncio.run(main())
+
+
+def test_what_mavsdk_will_report_is_announced_with_the_step_that_changed_it() -> None:
+    """MAVSDK hands health, armed and mode to the app only on a HEARTBEAT: the mock sends one
+    right after the message that changed MAVSDK's view, reports that view in its DONE, and
+    its wall-clock heartbeats between steps repeat it."""
+
+    def beat(msg: object) -> tuple[bool, int]:
+        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
+        return armed, int(msg.custom_mode)  # type: ignore[attr-defined]
+
+    async def main() -> None:
+        async with lockstep_mock() as (mock, gcs):
+            stepper = Stepper(mock)
+            assert mock.px4_flags & Px4Flags.LOCAL_POSITION == 0
+            for _ in range(200):
+                await stepper.steps(1)
+                if mock.px4_flags & Px4Flags.ARMABLE:
+                    break
+            await asyncio.sleep(0.05)
+            flags = mock.px4_flags
+            assert flags & (Px4Flags.LOCAL_POSITION | Px4Flags.ARMABLE | Px4Flags.ON_GROUND)
+            assert not flags & (Px4Flags.ARMED | Px4Flags.OFFBOARD)
+            kinds = [m.get_type() for m in gcs.arrivals]
+            healthy = next(
+                i for i, m in enumerate(gcs.arrivals)
+                if m.get_type() == "SYS_STATUS"
+                and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            )  # fmt: skip
+            assert "HEARTBEAT" in kinds[healthy + 1 :]  # the news, announced in its step
+            assert await gcs.command(mock.system_id, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == 0
+            ack = next(i for i, m in enumerate(gcs.arrivals) if m.get_type() == "COMMAND_ACK")
+            assert beat(gcs.arrivals[ack - 1])[0]  # armed: announced before the ack
+            assert mock.px4_flags & Px4Flags.ARMED
+            mock.logic.armed = False  # a change no step has announced yet
+            gcs.inbox["HEARTBEAT"].clear()
+            await gcs.wait_for("HEARTBEAT", 2.5)  # a wall-clock beat between steps
+            between = [beat(m) for m in gcs.arrivals[ack:] if m.get_type() == "HEARTBEAT"]
+            assert all(armed for armed, _ in between)  # repeats what was announced
+            await stepper.steps(1)
+            assert not mock.px4_flags & Px4Flags.ARMED  # the step announces it
 
     asyncio.run(main())
 

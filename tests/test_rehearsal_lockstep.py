@@ -1,18 +1,16 @@
 """Issue 11: a lockstep rehearsal does not depend on what the machine does.
 
-Three short p1 rehearsals (four mocks, four apps, every process separate, on the swarm
-clock), the same seed:
+Short p1 rehearsals (four mocks, four apps, every process separate, on the swarm clock),
+all with the same seed:
 
-* ``plain``: as deployed;
+* ``plain`` and ``again``: as deployed, twice;
 * ``paused``: drone 2's flight app SIGSTOPped for 2 s of wall time in formation;
 * ``loaded``: one CPU-burning process per core running beside it.
 
-A frozen app stops simulated time for everyone (nobody goes stale, no period is lost, the
-pause shows in the logs' wall time only); a loaded machine costs no deadline, no input
-and no member. What these tests do not claim (measured, docs/performance.md): the same
-formation RMS in every run. The phases before START still take a few steps more or less
-from run to run (PX4's telemetry reaches the app through MAVSDK's own threads), and the
-formation's start transient amplifies those millimetres into centimetres.
+The same seed flies the same flight: the same events at the same simulated instants and
+the same formation RMS. A frozen app stops simulated time for everyone (nobody goes stale,
+no period is lost, the pause shows in the logs' wall time only); a loaded machine costs no
+deadline, no input and no member, and changes nothing in the flight.
 """
 
 from __future__ import annotations
@@ -43,6 +41,11 @@ def plain(tmp_path_factory: pytest.TempPathFactory) -> Flight:
 
 
 @pytest.fixture(scope="module")
+def again(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    return fly(tmp_path_factory.mktemp("again"), DURATION_S)
+
+
+@pytest.fixture(scope="module")
 def paused(tmp_path_factory: pytest.TempPathFactory) -> Flight:
     fault = f"faults: [{{kind: pause_app, drone: 2, at_s: 4.0, duration_s: {PAUSE_S}}}]"
     return fly(tmp_path_factory.mktemp("paused"), DURATION_S, fault)
@@ -66,6 +69,17 @@ def rms(flight: Flight) -> float:
     return float(flight[0]["report"]["total"]["tracking"]["rms_last10s_m"])
 
 
+def events(flight: Flight) -> dict[int, list[tuple[float, str]]]:
+    """Each drone's phases and safety events, at their simulated instants."""
+    out = flight[1]
+    topics = {d: read_flight(out / f"drone{d}.mcap").topics for d in (1, 2, 3, 4)}
+    return {
+        d: [(round(r["t"], 3), r["phase"]) for r in t["/lifecycle"]]
+        + [(round(r["t"], 3), r["kind"]) for r in t.get("/safety", [])]
+        for d, t in topics.items()
+    }
+
+
 def assert_clean_lockstep_flight(flight: Flight) -> None:
     """Everyone flew the mission and landed; nobody was dropped, late or over deadline."""
     result, out = flight
@@ -86,8 +100,15 @@ def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:
     assert_clean_lockstep_flight(plain)
 
 
-def test_a_paused_app_stops_simulated_time_for_everyone(paused: Flight) -> None:
+def test_the_same_seed_flies_the_same_flight(plain: Flight, again: Flight) -> None:
+    assert_clean_lockstep_flight(again)
+    assert events(again) == events(plain)
+    assert rms(again) == pytest.approx(rms(plain), rel=0.02)
+
+
+def test_a_paused_app_stops_simulated_time_for_everyone(plain: Flight, paused: Flight) -> None:
     assert_clean_lockstep_flight(paused)
+    assert events(paused) == events(plain)  # no drone drifted: the flight is the same
     result, out = paused
     (fault,) = result["faults"]
     assert fault["kind"] == "pause_app" and fault["acknowledged"]
@@ -103,8 +124,10 @@ def test_a_paused_app_stops_simulated_time_for_everyone(paused: Flight) -> None:
 
 
 def test_a_loaded_machine_flies_the_same_clean_mission(
-    burners: list[subprocess.Popen[bytes]], tmp_path: Path
+    plain: Flight, burners: list[subprocess.Popen[bytes]], tmp_path: Path
 ) -> None:
     loaded = fly(tmp_path, DURATION_S)
     assert all(p.poll() is None for p in burners)  # they burned all along
-    assert_clean_lockstep_flight(loaded)
+    assert_clean_lockstep_flight(loaded)  # 0 deadline misses among its checks
+    assert events(loaded) == events(plain)
+    assert rms(loaded) == pytest.approx(rms(plain), rel=0.05)

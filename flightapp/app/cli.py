@@ -162,14 +162,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ConfigError, PolicyFormatError, ZenohConfigError, OSError) as exc:
         print(f"flightapp: error: {exc}", file=sys.stderr)
         return 2
-    if args.profile is None:
-        return _run(cfg)
-    import cProfile
+    try:
+        if args.profile is None:
+            return _run(cfg)
+        import cProfile
 
-    with cProfile.Profile() as profiler:
-        code = _run(cfg)
-    profiler.dump_stats(args.profile)
-    return code
+        with cProfile.Profile() as profiler:
+            code = _run(cfg)
+        profiler.dump_stats(args.profile)
+        return code
+    except ZenohConfigError as exc:  # e.g. its listen port taken since it was checked
+        print(f"flightapp: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def _run(cfg: AppConfig) -> int:

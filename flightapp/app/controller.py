@@ -3,9 +3,10 @@
 The same :class:`~flightapp.control.loops.ConsensusSmcLoop` the simulator runs for every
 row, here for one row: filter state + the neighbours' latest states → consensus error
 (SPEC §4) → FTDO → gains (policy under a budget) → translational FNTSMC → limited ``u``,
-then eq. (6) → attitude + thrust. Neighbour positions are moved forward by their age
-(``η_j + η̇_j · age``, at most :data:`MAX_EXTRAPOLATION_S`), since they were estimated
-up to a period and a network hop ago.
+then eq. (6) → attitude + thrust. Neighbour states are moved forward by their age (at
+most :data:`MAX_EXTRAPOLATION_S`) on the translational model (5) with the neighbour's own
+command and disturbance estimate, ``η̈_j = −(k_t/m) η̇_j + u_j + Δ̂_j``, since they were
+estimated up to a period and a network hop ago.
 """
 
 from __future__ import annotations
@@ -171,8 +172,9 @@ class FormationController:
             age = now_s - s.t_state_s
             ages[drone] = age
             ahead = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
-            self._pos[j] = s.eta_m + s.eta_dot_m_s * ahead
-            self._vel[j] = s.eta_dot_m_s
+            acc = -self.loop.drag_over_mass * s.eta_dot_m_s + s.u_m_s2 + s.z3
+            self._pos[j] = s.eta_m + (s.eta_dot_m_s + 0.5 * acc * ahead) * ahead
+            self._vel[j] = s.eta_dot_m_s + acc * ahead
             self._u[j] = s.u_m_s2
             self._z3[j] = s.z3
         return ages

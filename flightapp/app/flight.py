@@ -140,9 +140,7 @@ class FlightApp:
         self.cfg = cfg
         self.clock = clock
         self._connect: Connect = connect or (
-            lambda stop: Px4.connect(
-                cfg.px4_url, cfg.connect_timeout_s, cfg.connect_attempts, stop
-            )
+            lambda stop: Px4.connect(cfg.px4_url, cfg.connect_timeout_s, cfg.connect_attempts, stop)
         )
         self.sensing = Sensing(stamps_on_clock=cfg.sim_time)
         self.mission = Mission()
@@ -209,7 +207,7 @@ class FlightApp:
             frozenset(self.controller.listens_to),
             LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
         )
-        link = NeighbourLink(session, self.cfg.swarm, table, self.clock)
+        link = NeighbourLink(session, self.cfg.swarm, table, self.clock, held=self.cfg.sim_time)
         self._link, self._px4 = link, px4
         subscribers: list[Any] = []
         try:
@@ -237,6 +235,7 @@ class FlightApp:
         self._lockstep = AppLockstep(
             loop, session, self.cfg.swarm, self.cfg.drone_id,
             frozenset(self.controller.listens_to), link.heard_s, self._take_inputs, report,
+            px4.state.flags,
             on_clock_lost=lambda: self._leave_simulation("the swarm clock is gone (the "
                                                          "rehearsal ended or died)"),
             on_dropped=lambda: self._leave_simulation("the swarm clock went on without this "
@@ -553,11 +552,13 @@ class FlightApp:
 
     def _take_inputs(self, inputs: StepInputs, now: float) -> None:
         """Lockstep: one step's inputs, at its start: the IMU, then mocap, each in arrival
-        order."""
+        order, then the neighbours' states the step contract says this step sees."""
         for sample in inputs.imu:
             self._take_imu(sample, now)
         for pose in inputs.mocap:
             self._take_mocap(pose, now)
+        if self._link is not None:
+            self._link.take_held(now, inputs.fresh_from)
 
     async def _run_vision(self, px4: Autopilot) -> None:
         """Forward fresh mocap to PX4's estimator, so PX4 has local position (and loses it

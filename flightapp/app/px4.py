@@ -37,7 +37,7 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNed
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from numpy.typing import NDArray
 
-from comms.payloads import SetpointKind, SetpointMark
+from comms.payloads import Px4Flags, SetpointKind, SetpointMark
 from flightapp.app.aio import unless_stopped
 from mock_px4 import frames
 
@@ -63,6 +63,26 @@ class Px4State:
     local_position_ok: bool = False
     armable: bool = False
     connected: bool = False
+    heard: set[str] = field(default_factory=set)  # the streams that have reported
+
+    def flags(self) -> tuple[Px4Flags, Px4Flags]:
+        """What the app decides on, as :class:`~comms.payloads.Px4Flags`, and which of
+        them it has heard of yet (the lockstep step contract compares them with the
+        world's report)."""
+        value, known = Px4Flags.NONE, Px4Flags.NONE
+        if {"armed", "mode"} <= self.heard:
+            known |= Px4Flags.ARMED | Px4Flags.OFFBOARD
+            value |= Px4Flags.ARMED if self.armed else Px4Flags.NONE
+            value |= Px4Flags.OFFBOARD if self.mode == FlightMode.OFFBOARD else Px4Flags.NONE
+        if "health" in self.heard:
+            known |= Px4Flags.LOCAL_POSITION | Px4Flags.ARMABLE
+            value |= Px4Flags.LOCAL_POSITION if self.local_position_ok else Px4Flags.NONE
+            value |= Px4Flags.ARMABLE if self.armable else Px4Flags.NONE
+        if "landed" in self.heard:
+            known |= Px4Flags.ON_GROUND
+            on_ground = self.landed == LandedState.ON_GROUND
+            value |= Px4Flags.ON_GROUND if on_ground else Px4Flags.NONE
+        return value, known
 
 
 @dataclass(frozen=True)
@@ -162,12 +182,14 @@ class Px4:
         async with contextlib.aclosing(stream) as updates:
             async for value in updates:
                 setattr(self.state, field, value)
+                self.state.heard.add(field)
 
     async def _follow_health(self) -> None:
         async with contextlib.aclosing(self.telemetry.subscribe_health()) as updates:
             async for h in updates:
                 self.state.local_position_ok = bool(h.is_local_position_ok)
                 self.state.armable = bool(h.is_armable)
+                self.state.heard.add("health")
 
     async def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]:
         """HIGHRES_IMU samples (FRD) as MAVSDK delivers them."""

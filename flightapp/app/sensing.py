@@ -179,6 +179,4 @@ class Sensing:
         est = self.filter.estimate()
         ahead = min(max(now_s - est.t_s, 0.0), MAX_EXTRAPOLATION_S)
         pos = est.position_m + est.velocity_m_s * ahead
-        return OwnState(
-            pos, est.velocity_m_s.copy(), est.yaw_rad, now_s, est.accel_bias_body_m_s2
-        )
+        return OwnState(pos, est.velocity_m_s.copy(), est.yaw_rad, now_s, est.accel_bias_body_m_s2)

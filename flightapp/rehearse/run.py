@@ -35,6 +35,7 @@ from typing import Any
 from comms import keys, payloads
 from comms.lockstep import ClockServer, Member, SwarmClock
 from comms.payloads import Command, CommandCode, NeighbourState, Role, Status
+from comms.ports import free_port
 from comms.session import loopback, open_session
 from flightapp.app.command import send
 from flightapp.rehearse.config import FaultSpec, Rehearsal
@@ -47,12 +48,6 @@ FAILURE = {"mocap_blackout": (6, 1), "link_outage": (105, 1)}  # FAILURE_UNIT, F
 # start transients of 0.3-0.5 m in lockstep rehearsals).
 START_LEAD_S = 2.0
 JOIN_TIMEOUT_S = 120.0  # wall seconds for every process to start and join the clock
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -75,6 +70,16 @@ class Swarm:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.procs[name] = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env)
         out.close()
+
+    def exited(self) -> list[str]:
+        """``name (exit code): last line of its log`` for each process that has ended."""
+        lines = []
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                log_lines = (self.logdir / f"{name}.log").read_text(errors="replace").splitlines()
+                last = log_lines[-1].strip() if log_lines else "no output"
+                lines.append(f"{name} (exit {proc.returncode}): {last}")
+        return lines
 
     def apps(self) -> dict[str, subprocess.Popen[bytes]]:
         return {n: p for n, p in self.procs.items() if n.startswith("app")}
@@ -339,11 +344,9 @@ async def _fly_lockstep(
         for d in drones:
             procs.start(f"app{d}", app_argv(r, d, ports, swarm, logdir, own_port))
             procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm, logdir, own_port))
-        missing = await server.wait_for_members(JOIN_TIMEOUT_S)
-        if missing:
-            names = ", ".join(m.name for m in missing)
-            log.error("rehearse: %s did not join the swarm clock within %.0f s (see %s)",
-                      names, JOIN_TIMEOUT_S, logdir)  # fmt: skip
+        why = await _join(server, procs, logdir)
+        if why is not None:
+            log.error("rehearse: %s", why)
             return
         await _steps(r, server, session, ports, procs, seen, progress)
         await _apps_exit(procs, 15.0)
@@ -362,6 +365,20 @@ async def _fly_lockstep(
             **dict(server.counters),
         }
         server.stop()
+
+
+async def _join(server: ClockServer, procs: Swarm, logdir: Path) -> str | None:
+    """Wait for every member to join the clock; why not, in one line, if one never will."""
+    deadline = time.monotonic() + JOIN_TIMEOUT_S
+    while missing := await server.wait_for_members(0.5):
+        if exited := procs.exited():
+            return f"{'; '.join(exited)}: exited before joining the swarm clock (see {logdir})"
+        if time.monotonic() > deadline:
+            names = ", ".join(m.name for m in missing)
+            return (
+                f"{names} did not join the swarm clock within {JOIN_TIMEOUT_S:.0f} s (see {logdir})"
+            )
+    return None
 
 
 async def _steps(

@@ -1,0 +1,40 @@
+"""Loopback ports for the processes of a rehearsal or a test, each its own.
+
+A port the kernel hands out for ``bind(0)`` comes from its ephemeral range (Linux:
+32768-60999), the same range every outgoing TCP connection takes its local port from; with
+a dozen Zenoh sessions connecting to each other, one of them can take a port in the moment
+between choosing it and the process that is given it binding it ("Address already in
+use"). So these ports come from below that range: the kernel never gives them to anyone
+on its own, and each one is checked free and never handed out twice by this process.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+
+LOW, HIGH = 20_000, 32_767  # below the ephemeral ranges of Linux, macOS and Windows
+_handed: set[tuple[int, int]] = set()
+_next = LOW + (os.getpid() * 389) % (HIGH - LOW)  # processes side by side start apart
+
+
+class NoFreePortError(RuntimeError):
+    pass
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A free 127.0.0.1 port of ``kind`` (``SOCK_STREAM`` or ``SOCK_DGRAM``)."""
+    global _next
+    for _ in range(HIGH - LOW):
+        port = _next
+        _next = LOW if _next >= HIGH else _next + 1
+        if (kind, port) in _handed:
+            continue
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _handed.add((kind, port))
+        return port
+    raise NoFreePortError(f"no free 127.0.0.1 port in {LOW}-{HIGH}")
