@@ -302,3 +302,6 @@ def test_a_held_link_hands_states_in_only_at_the_step_after_they_were_sent() -> 
     assert link.table.entries[2].header.t_send_s == 0.01
     link.take_held(0.03)
     assert link.table.entries[2].header.t_send_s == 0.02 and not link.held
+    link._on_state(msg(2, 2, 0.03), key, 0.03)
+    link.take_held(0.03, fresh_from=frozenset({2}))  # a lower-numbered neighbour's: this step's
+    assert link.table.entries[2].header.t_send_s == 0.03 and not link.held
