@@ -69,6 +69,29 @@ def star_graph(n: int, path: Path) -> Path:
     return path
 
 
+def two_star_graph(path: Path) -> Path:
+    """The eight-drone mission: p1's star twice, hubs 1 and 5 (each pinned to the leader
+    and linked to the other), leaves 2-4 and 6-8, on p1's circle shared evenly. (One star
+    of eight loads its hub with a consensus gain of 8: its start transient put a leaf
+    through the ceiling margin.)"""
+    n = 8
+    adj = [[0] * n for _ in range(n)]
+    for hub, leaves in ((0, (1, 2, 3)), (4, (5, 6, 7))):
+        for j in leaves:
+            adj[hub][j] = adj[j][hub] = 1
+    adj[0][4] = adj[4][0] = 1
+    p1 = yaml.safe_load((DEPLOY / "graphs" / "p1.yaml").read_text())
+    graph = {
+        "name": "two_stars8",
+        "drone_ids": list(range(1, n + 1)),
+        "adjacency": adj,
+        "leader_links": [1, 0, 0, 0, 1, 0, 0, 0],
+        "formation": {"leader": p1["formation"]["leader"], "offsets": ring_offsets(n)},
+    }  # fmt: skip
+    path.write_text(yaml.safe_dump(graph))
+    return path
+
+
 def rehearse(
     tmp: Path, seconds: float, graph: Path | None, extra: str = "time: realtime\n"
 ) -> tuple[dict[str, Any], Path]:

@@ -1,13 +1,14 @@
 """The swarm clock (lockstep) on this machine (not a test).
 
     .venv/bin/python bench/bench_swarm_clock.py [--members 8] [--steps 2000]
-        [--seconds 20] [--sizes 4,8] [--skip-rehearsals]
+        [--seconds 20] [--sizes 8] [--skip-rehearsals] [--logs DIR]
 
 1. **The step contract alone**: a clock and ``--members`` members, each its own process on
    loopback Zenoh, answering every step at once. CPU per step of a member and of the
    clock (user + system, this process), wall time per step. A member's CPU per step is
    what the contract adds to one 10 ms control cycle.
-2. **Lockstep rehearsals**: p1 (4 drones) and a star of each size in ``--sizes`` beyond 4
+2. **Lockstep rehearsals**: p1 (4 drones), the eight-drone mission (p1's star twice, hubs
+   linked: ``bench_rehearsal.two_star_graph``) and a star of each size in ``--sizes``
    (drones 1..N, p1's circle shared evenly; ``bench_rehearsal.star_graph``), ``--seconds``
    of formation each: simulated-over-wall speed, formation RMS over the last 10 s on the
    truth, wall time, steps, and the wall time per step (p50, p99).
@@ -33,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from bench_rehearsal import rehearse as run_rehearsal  # noqa: E402
-from bench_rehearsal import star_graph  # noqa: E402
+from bench_rehearsal import star_graph, two_star_graph  # noqa: E402
 from speed import probe  # noqa: E402
 
 from comms.lockstep import ClockServer, Member, StepMember, SwarmClock  # noqa: E402
@@ -136,8 +137,9 @@ def main() -> None:
     p.add_argument("--members", type=int, default=8)
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--sizes", default="8")
+    p.add_argument("--sizes", default="", help="also stars of these sizes, e.g. 8")
     p.add_argument("--skip-rehearsals", action="store_true")
+    p.add_argument("--logs", type=Path, help="keep the rehearsals' logs here (default: dropped)")
     p.add_argument("--member", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.member:
@@ -148,8 +150,11 @@ def main() -> None:
     out["contract"] = asyncio.run(contract(args.members, args.steps))
     if not args.skip_rehearsals:
         with tempfile.TemporaryDirectory() as tmp_name:
-            tmp = Path(tmp_name)
+            tmp = args.logs or Path(tmp_name)
+            tmp.mkdir(parents=True, exist_ok=True)
             out["p1"] = rehearse(tmp, args.seconds, None)
+            eight = two_star_graph(tmp / "two_stars8.yaml")
+            out["two_stars8"] = rehearse(tmp, args.seconds, eight)
             for n in (int(v) for v in args.sizes.split(",") if v.strip()):
                 out[f"star{n}"] = rehearse(tmp, args.seconds, star_graph(n, tmp / f"star{n}.yaml"))
     out["speed_probe_after"] = probe()

@@ -577,6 +577,11 @@ class FlightApp:
         """Outside the formation the app still publishes its state (20 Hz), so neighbours see
         it for the start barrier and know what it is doing."""
         while True:
+            # Every task due at this instant runs first (the formation loop among them), so
+            # whether the loop has taken over publishing is decided by the mission, not by
+            # which of two timers of the same instant the event loop happened to pop first
+            # (in lockstep that order would change what a neighbour's cycle sees).
+            await asyncio.sleep(0)
             if not self.mission.in_formation:
                 own = self.sensing.state(self.clock())
                 if own is not None:
