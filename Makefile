@@ -22,7 +22,7 @@ compare: $(STAMP)
 
 test: lint typecheck unit
 
-# The edit loop's fast tier: no real process, no real time (87 s here; goal 60 s).
+# The edit loop's fast tier: no real process, no real time, on every core (docs/performance.md).
 check: lint typecheck fast
 
 lint: $(STAMP)
@@ -36,7 +36,7 @@ unit: $(STAMP)
 	$(BIN)/pytest
 
 fast: $(STAMP)
-	$(BIN)/pytest -m "not slow"
+	$(BIN)/pytest -m "not slow" -n auto
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py
