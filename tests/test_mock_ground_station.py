@@ -171,9 +171,10 @@ def test_offboard_loss_applies_com_obl_rc_act() -> None:
                 await asyncio.sleep(0.05)
             assert await gcs.command(sid, M.MAV_CMD_DO_SET_MODE, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
             assert mock.logic.mode.name == "OFFBOARD"
-            t_stop = mock.now  # the companion dies: no more setpoints
+            assert mock.logic.setpoint is not None
+            t_last = mock.logic.setpoint.time_s  # the companion died after its last setpoint
             await _until(lambda: mock.logic.mode.name == "AUTO_LAND", 3.0, "offboard-loss failsafe")
-            assert mock.now - t_stop >= 0.9  # COM_OF_LOSS_T = 1 s
+            assert mock.now - t_last >= 0.9  # COM_OF_LOSS_T = 1 s, from the last setpoint taken
             await _until(lambda: mock.vehicle.pos[2] == 0.0, 20.0, "touchdown")
 
     asyncio.run(asyncio.wait_for(run(), 60.0))
