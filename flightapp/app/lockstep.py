@@ -202,7 +202,7 @@ class AppLockstep:
         now = us_to_s(step.t_us)
         self.loop.advance(now)
         inputs, self.inputs = self.inputs, self.inputs.carried_over()
-        fresh = frozenset(j for j in self._waited_lower(step) if j in self._neighbour_done)
+        fresh = frozenset(self._waited_lower(step))  # heard from, live: waited for above
         self.take(dataclasses.replace(inputs.live(), fresh_from=fresh), now)
         self.loop.call_soon(_nothing)  # one more iteration, so idleness is seen at once
 
