@@ -117,7 +117,12 @@ async def fly() -> None:
                 target = np.array([truth.pos[0], truth.pos[1], 1.5])
                 pid = PositionPid(PositionPidGains(), 1)
                 t_max = truth.params.thrust_max_n
-                await offboard.set_attitude(attitude_command(pid, mock, target, t_max))
+                # PX4 takes OFFBOARD only while a setpoint stream (> 2 Hz) is live: stream
+                # first, as its offboard guide says, rather than trust MAVSDK's resend to
+                # have gone out before the mode command.
+                for _ in range(10):
+                    await offboard.set_attitude(attitude_command(pid, mock, target, t_max))
+                    await asyncio.sleep(0.02)
                 await offboard.start()
                 assert (
                     await tel.flight_mode() == FlightMode.OFFBOARD
