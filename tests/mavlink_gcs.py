@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import os
-import time
 from collections import defaultdict
 from typing import Any
 
@@ -57,8 +56,9 @@ class Gcs(asyncio.DatagramProtocol):
         self.wire.write(data)
 
     async def wait_for(self, kind: str, timeout_s: float = 3.0, where: Any = None) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        loop = asyncio.get_running_loop()  # its time: simulated under run_simulated
+        deadline = loop.time() + timeout_s
+        while loop.time() < deadline:
             for msg in self.inbox[kind]:
                 if where is None or where(msg):
                     self.inbox[kind].remove(msg)
@@ -81,5 +81,6 @@ async def feed_vision(gcs: Gcs, mock: MockPx4, stop: asyncio.Event, period_s: fl
     """Forward the mock's truth as VISION_POSITION_ESTIMATE, as a mocap bridge would."""
     while not stop.is_set():
         x, y, z = map(float, frames.enu_to_ned(mock.vehicle.pos))
-        gcs.mav.vision_position_estimate_send(int(time.monotonic() * 1e6), x, y, z, 0.0, 0.0, 0.0)
+        t_us = int(asyncio.get_running_loop().time() * 1e6)
+        gcs.mav.vision_position_estimate_send(t_us, x, y, z, 0.0, 0.0, 0.0)
         await asyncio.sleep(period_s)

@@ -5,10 +5,13 @@ from __future__ import annotations
 import asyncio
 import socket
 import subprocess
-import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
+from typing import Any, TypeVar
 
 from comms.ports import free_port
+from flightapp.app import simloop
+
+T = TypeVar("T")
 
 
 def assert_usage_error(proc: subprocess.CompletedProcess[str], prog: str, *words: str) -> str:
@@ -36,10 +39,22 @@ def free_tcp_port() -> int:
     return free_port(socket.SOCK_STREAM)
 
 
+def run_simulated(main: Coroutine[Any, Any, T], timeout_s: float) -> T:
+    """Run ``main`` on simulated time: a loop whose clock jumps to its next timer whenever
+    nothing is ready (``flightapp.app.simloop``). A mock, a ground station and every wait
+    of the test then count simulated seconds, so a loaded machine makes the test slower,
+    never different. Loopback UDP between them is delivered by ``sendto`` itself, so a
+    datagram is ready before the clock can jump past it. ``timeout_s`` is simulated too."""
+    result: T = simloop.run(asyncio.wait_for(main, timeout_s), simloop.SimTimeLoop(autojump=True))
+    return result
+
+
 async def wait_until(predicate: Callable[[], object], timeout_s: float, what: str) -> None:
-    """Poll ``predicate`` every 50 ms; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
+    """Poll ``predicate`` every 50 ms of the loop's time (simulated under
+    :func:`run_simulated`); fail naming ``what`` after ``timeout_s``."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
     while not predicate():
-        if time.monotonic() > deadline:
+        if loop.time() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         await asyncio.sleep(0.05)

@@ -10,9 +10,10 @@ import pytest
 
 from mock_px4.cli import build, build_parser
 from mock_px4.disturbances import Fan, FanField, SuspendedMass
+from tests.support import run_simulated
 from tests.test_mock_ground_station import _take_off, mock_and_gcs
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = pytest.mark.slow  # simulated flights, seconds of CPU each: not in make check
 
 ROOT = Path(__file__).resolve().parents[1]
 FAN = Fan(position_m=(0.0, 0.0, 1.5), direction=(1.0, 0.0), force_n=0.8, width_m=0.5, reach_m=3.0)
@@ -62,7 +63,7 @@ def test_mock_holds_through_a_released_weight() -> None:
             assert lowest < 1.47  # the weight was felt
             assert abs(mock.vehicle.pos[2] - 1.5) < 0.15 and mock.logic.armed
 
-    asyncio.run(asyncio.wait_for(run(), 40.0))
+    run_simulated(run(), 40.0)
 
 
 def test_scenario_mass_changes_reach_the_mock_vehicle() -> None:

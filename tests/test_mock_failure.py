@@ -11,9 +11,10 @@ import pytest
 from mock_px4.autopilot import MavResult
 from mock_px4.endpoint import mavlink
 from mock_px4.failure import UNTIL_CLEARED_S, interpret
+from tests.support import run_simulated
 from tests.test_mock_ground_station import _take_off, _until, mock_and_gcs
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = pytest.mark.slow  # simulated flights, seconds of CPU each: not in make check
 
 NAN = math.nan
 M = mavlink
@@ -120,4 +121,4 @@ def test_injection_over_mavlink_needs_sys_failure_en_and_acts() -> None:
             assert mock._imu_queue == []  # what the cut link lost is not sent later
             await gcs.wait_for("HEARTBEAT", timeout_s=2.0)  # and back after the outage
 
-    asyncio.run(asyncio.wait_for(run(), 60.0))
+    run_simulated(run(), 60.0)

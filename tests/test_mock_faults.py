@@ -12,9 +12,10 @@ import yaml
 from flightapp.config import ConfigError, load_scenario
 from flightapp.config.schema import Fault
 from mock_px4.endpoint import mavlink as mav
+from tests.support import run_simulated
 from tests.test_mock_ground_station import _take_off, _until, mock_and_gcs
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = pytest.mark.slow  # simulated flights, seconds of CPU each: not in make check
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,7 +35,7 @@ def test_link_outage_silences_both_directions_then_recovers() -> None:
             assert not gcs.inbox["COMMAND_ACK"]
             await gcs.wait_for("HEARTBEAT", 3.0)  # back after the outage
 
-    asyncio.run(asyncio.wait_for(run(), 30.0))
+    run_simulated(run(), 30.0)
 
 
 def test_mocap_dropout_in_flight_triggers_the_vision_failsafe() -> None:
@@ -45,7 +46,7 @@ def test_mocap_dropout_in_flight_triggers_the_vision_failsafe() -> None:
             await _until(lambda: mock.logic.mode.name == "AUTO_LAND", 3.0, "vision-loss land")
             assert mock.counters["dropped_mocap_dropout"] > 10
 
-    asyncio.run(asyncio.wait_for(run(), 40.0))
+    run_simulated(run(), 40.0)
 
 
 def test_short_mocap_dropout_is_coasted_through() -> None:
@@ -57,7 +58,7 @@ def test_short_mocap_dropout_is_coasted_through() -> None:
             assert mock.logic.mode.name == "AUTO_LOITER"  # 0.4 s < the position timeout
             assert abs(mock.vehicle.pos[2] - 1.5) < 0.15
 
-    asyncio.run(asyncio.wait_for(run(), 40.0))
+    run_simulated(run(), 40.0)
 
 
 def test_thrust_loss_is_flown_through_when_thrust_allows() -> None:
@@ -85,7 +86,7 @@ def test_thrust_loss_is_flown_through_when_thrust_allows() -> None:
             np.testing.assert_allclose(mock.vehicle.motor_efficiency, 1.0)
             await _until(lambda: abs(mock.vehicle.pos[2] - 1.5) < 0.15, 6.0, "recovery to 1.5 m")
 
-    asyncio.run(asyncio.wait_for(run(), 40.0))
+    run_simulated(run(), 40.0)
 
 
 def test_imu_freeze_repeats_the_last_sample() -> None:
@@ -99,7 +100,7 @@ def test_imu_freeze_repeats_the_last_sample() -> None:
             samples = {(m.xacc, m.yacc, m.zacc) for m in gcs.inbox["HIGHRES_IMU"]}
             assert len(gcs.inbox["HIGHRES_IMU"]) > 20 and len(samples) == 1
 
-    asyncio.run(asyncio.wait_for(run(), 30.0))
+    run_simulated(run(), 30.0)
 
 
 def _scenario_with(tmp_path: Path, faults: list[dict[str, object]]) -> Path:

@@ -16,9 +16,9 @@ from flightapp.config import load_scenario
 from mock_px4.endpoint import MockPx4, mavlink
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 from tests.mavlink_gcs import Gcs, feed_vision
-from tests.support import free_udp_port, wait_until
+from tests.support import free_udp_port, run_simulated, wait_until
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = pytest.mark.slow  # simulated flights, seconds of CPU each: not in make check
 
 ROOT = Path(__file__).resolve().parents[1]
 M = mavlink
@@ -35,8 +35,9 @@ async def mock_and_gcs(
     vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
     gcs_port, mock_port = free_udp_port(), free_udp_port()
     mock = MockPx4(
-        system_id, vehicle, local_port=mock_port, remote_port=gcs_port, lockstep=lockstep
-    )
+        system_id, vehicle, local_port=mock_port, remote_port=gcs_port,
+        clock=asyncio.get_running_loop().time, lockstep=lockstep,
+    )  # fmt: skip
     gcs = Gcs(gcs_port, mock_port)
     await gcs.start()
     await mock.start()
@@ -120,7 +121,7 @@ def test_ground_station_view() -> None:
             await _until(lambda: not mock.logic.armed, 20.0, "land and auto-disarm")
             assert mock.vehicle.pos[2] == 0.0
 
-    asyncio.run(asyncio.wait_for(run(), 60.0))
+    run_simulated(run(), 60.0)
 
 
 def test_vision_loss_in_flight_lands() -> None:
@@ -133,7 +134,7 @@ def test_vision_loss_in_flight_lands() -> None:
             )
             await _until(lambda: mock.vehicle.pos[2] == 0.0, 15.0, "touchdown without position")
 
-    asyncio.run(asyncio.wait_for(run(), 60.0))
+    run_simulated(run(), 60.0)
 
 
 def test_geofence_breach_applies_gf_action() -> None:
@@ -154,8 +155,8 @@ def test_geofence_breach_applies_gf_action() -> None:
             else:
                 await _until(lambda: mock.vehicle.pos[2] == 0.0, 15.0, "touchdown")
 
-    asyncio.run(asyncio.wait_for(run(2.0, "AUTO_LOITER"), 60.0))
-    asyncio.run(asyncio.wait_for(run(5.0, "AUTO_LAND"), 60.0))
+    run_simulated(run(2.0, "AUTO_LOITER"), 60.0)
+    run_simulated(run(5.0, "AUTO_LAND"), 60.0)
 
 
 def test_offboard_loss_applies_com_obl_rc_act() -> None:
@@ -177,7 +178,7 @@ def test_offboard_loss_applies_com_obl_rc_act() -> None:
             assert mock.now - t_last >= 0.9  # COM_OF_LOSS_T = 1 s, from the last setpoint taken
             await _until(lambda: mock.vehicle.pos[2] == 0.0, 20.0, "touchdown")
 
-    asyncio.run(asyncio.wait_for(run(), 60.0))
+    run_simulated(run(), 60.0)
 
 
 def test_four_mocks_at_once_each_reachable() -> None:
@@ -203,7 +204,7 @@ def test_four_mocks_at_once_each_reachable() -> None:
                 await gcs.wait_for("AUTOPILOT_VERSION")
                 assert mock.counters["not_for_me"] >= 1
 
-    asyncio.run(asyncio.wait_for(run(), 60.0))
+    run_simulated(run(), 60.0)
 
 
 def _valid_frames(gcs: Gcs, sid: int) -> list[bytes]:
@@ -221,17 +222,13 @@ def _valid_frames(gcs: Gcs, sid: int) -> list[bytes]:
     ]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="intermittent, cause not found: now and then the mock climbs away during the fuzz "
-    "(10.97 m in a clean-clone CI run, 58 and 62 m with one CPU burner per core; it passes "
-    "alone and passed 4 of 4 runs under burners afterwards). Suspects: the vision feed "
-    "starved by the fuzz on a wall-clock mock, or a fuzzed command; the assertion prints "
-    "mode, estimate, truth and counters. Issue 13 (bad input) takes it up.",
-)
 def test_fuzz_never_stops_the_mock() -> None:
     """≥ 10 000 random and mutated frames while flying: the mock keeps flying, acks or
-    rejects what parses, and counts what it drops."""
+    rejects what parses, and counts what it drops.
+
+    On simulated time the run is the same every time. On the wall clock it failed now and
+    then under load (the mock climbed to 11–62 m, cause not found: a starved vision feed is
+    the suspect); issue 13 takes that up."""
 
     async def run() -> None:
         async with mock_and_gcs() as (mock, gcs):
@@ -318,7 +315,7 @@ def test_fuzz_never_stops_the_mock() -> None:
             assert await gcs.command(sid, 12345) == M.MAV_RESULT_UNSUPPORTED
             assert await gcs.command(sid, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
 
-    asyncio.run(asyncio.wait_for(run(), 90.0))
+    run_simulated(run(), 90.0)
 
 
 def test_odometry_is_accepted_as_vision() -> None:
@@ -353,4 +350,4 @@ def test_odometry_is_accepted_as_vision() -> None:
             await asyncio.sleep(0.1)
             assert mock.counters["rejected_odometry_frame"] == 1
 
-    asyncio.run(asyncio.wait_for(run(), 20.0))
+    run_simulated(run(), 20.0)

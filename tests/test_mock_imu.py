@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from mock_px4.endpoint import mavlink
+from tests.support import run_simulated
 from tests.test_mock_ground_station import mock_and_gcs
 
-pytestmark = pytest.mark.slow  # a mock in real time: not in make check
+pytestmark = pytest.mark.slow  # simulated flights, seconds of CPU each: not in make check
 
 M = mavlink
 IMU = M.MAVLINK_MSG_ID_HIGHRES_IMU
@@ -44,7 +45,7 @@ def test_imu_rate_follows_set_message_interval() -> None:
             await asyncio.sleep(0.3)
             assert gcs.inbox["HIGHRES_IMU"] == []
 
-    asyncio.run(asyncio.wait_for(run(), 30.0))
+    run_simulated(run(), 30.0)
 
 
 def test_imu_reads_gravity_plus_its_bias_at_rest() -> None:
@@ -63,4 +64,4 @@ def test_imu_reads_gravity_plus_its_bias_at_rest() -> None:
             gyro_bias_frd = mock.imu.gyro_bias * np.array([1.0, -1.0, -1.0])
             np.testing.assert_allclose(gyro.mean(0), gyro_bias_frd, atol=0.001)
 
-    asyncio.run(asyncio.wait_for(run(), 30.0))
+    run_simulated(run(), 30.0)

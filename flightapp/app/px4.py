@@ -135,6 +135,12 @@ class Px4:
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self.mocap = MocapAsync(system)
+        # The streamed sends (setpoints at 100 Hz, vision at the mocap rate) go to the
+        # wrappers' synchronous plugins: MAVSDK only queues the message and returns, so a
+        # trip through the executor (a thread hand-off and a loop wake-up each, 300 a
+        # second) buys nothing. Commands, which wait for PX4's answer, keep the executor.
+        self._offboard_now = self.offboard._plugin
+        self._mocap_now = self.mocap._plugin
         self.state = Px4State(connected=True)
         self.sent = Sent()
         self._cov = Covariance([math.nan])
@@ -213,7 +219,7 @@ class Px4:
             time_usec, PositionBody(n, e, d), AngleBody(0.0, 0.0, 0.0), self._cov
         )
         self.sent.visions += 1
-        await self.mocap.set_vision_position_estimate(estimate)
+        self._mocap_now.set_vision_position_estimate(estimate)
 
     async def attitude(self, rho_enu: Array, thrust_frac: float) -> None:
         """Offboard attitude + thrust: ENU/FLU Euler → NED/FRD degrees for MAVSDK."""
@@ -222,14 +228,14 @@ class Px4:
         thrust = min(max(thrust_frac, 0.0), 1.0)
         values = (float(roll), float(pitch), float(yaw), float(np.float32(thrust)))
         self.sent.mark(SetpointKind.ATTITUDE, values)
-        await self.offboard.set_attitude(Attitude(*values[:3], thrust))
+        self._offboard_now.set_attitude(Attitude(*values[:3], thrust))
 
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None:
         """Offboard position setpoint (PX4's own position controller flies to it)."""
         n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
         yaw_ned_deg = math.degrees(math.pi / 2 - yaw_enu_rad)
         self.sent.mark(SetpointKind.POSITION, (n, e, d, yaw_ned_deg))
-        await self.offboard.set_position_ned(PositionNedYaw(n, e, d, yaw_ned_deg))
+        self._offboard_now.set_position_ned(PositionNedYaw(n, e, d, yaw_ned_deg))
 
     async def arm(self) -> None:
         await self.command("arm", self.action.arm)
