@@ -3,14 +3,17 @@
 Short p1 rehearsals (four mocks, four apps, every process separate, on the swarm clock),
 all with the same seed:
 
-* ``plain`` and ``again``: as deployed, twice;
-* ``paused``: drone 2's flight app SIGSTOPped for 2 s of wall time in formation;
-* ``loaded``: one CPU-burning process per core running beside it.
+* ``plain``: as deployed;
+* ``loaded``: the same, with one CPU-burning process per core running beside it;
+* ``paused``: drone 2's flight app SIGSTOPped for 2 s of wall time in formation.
 
 The same seed flies the same flight: the same events at the same simulated instants and
-the same formation RMS. A frozen app stops simulated time for everyone (nobody goes stale,
-no period is lost, the pause shows in the logs' wall time only); a loaded machine costs no
-deadline, no input and no member, and changes nothing in the flight.
+the same formation RMS (``plain`` against ``loaded``: a second flight on a machine as
+different as the suite can make it; a flight of its own for this alone would cost two
+minutes of the suite and prove less). A frozen app stops simulated time for everyone
+(nobody goes stale, no period is lost, the pause shows in the logs' wall time only); a
+loaded machine costs no deadline, no input and no member, and changes nothing in the
+flight.
 """
 
 from __future__ import annotations
@@ -18,7 +21,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,24 +43,22 @@ def plain(tmp_path_factory: pytest.TempPathFactory) -> Flight:
 
 
 @pytest.fixture(scope="module")
-def again(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    return fly(tmp_path_factory.mktemp("again"), DURATION_S)
-
-
-@pytest.fixture(scope="module")
 def paused(tmp_path_factory: pytest.TempPathFactory) -> Flight:
     fault = f"faults: [{{kind: pause_app, drone: 2, at_s: 4.0, duration_s: {PAUSE_S}}}]"
     return fly(tmp_path_factory.mktemp("paused"), DURATION_S, fault)
 
 
-@pytest.fixture
-def burners() -> Iterator[list[subprocess.Popen[bytes]]]:
+@pytest.fixture(scope="module")
+def loaded(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    """The plain flight again, with one CPU-burning process per core beside it."""
     procs = [
         subprocess.Popen([sys.executable, "-c", "while True: pass"])
         for _ in range(os.cpu_count() or 2)
     ]
     try:
-        yield procs
+        flight = fly(tmp_path_factory.mktemp("loaded"), DURATION_S)
+        assert all(p.poll() is None for p in procs)  # they burned all along
+        return flight
     finally:
         for p in procs:
             p.kill()
@@ -100,10 +100,9 @@ def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:
     assert_clean_lockstep_flight(plain)
 
 
-def test_the_same_seed_flies_the_same_flight(plain: Flight, again: Flight) -> None:
-    assert_clean_lockstep_flight(again)
-    assert events(again) == events(plain)
-    assert rms(again) == pytest.approx(rms(plain), rel=0.02)
+def test_the_same_seed_flies_the_same_flight(plain: Flight, loaded: Flight) -> None:
+    assert events(loaded) == events(plain)
+    assert rms(loaded) == pytest.approx(rms(plain), rel=0.02)
 
 
 def test_a_paused_app_stops_simulated_time_for_everyone(plain: Flight, paused: Flight) -> None:
@@ -123,11 +122,7 @@ def test_a_paused_app_stops_simulated_time_for_everyone(plain: Flight, paused: F
         assert abs(t[gap] - fault["t"]) <= 0.02, (d, t[gap], fault["t"])
 
 
-def test_a_loaded_machine_flies_the_same_clean_mission(
-    plain: Flight, burners: list[subprocess.Popen[bytes]], tmp_path: Path
-) -> None:
-    loaded = fly(tmp_path, DURATION_S)
-    assert all(p.poll() is None for p in burners)  # they burned all along
+def test_a_loaded_machine_flies_the_same_clean_mission(plain: Flight, loaded: Flight) -> None:
     assert_clean_lockstep_flight(loaded)  # 0 deadline misses among its checks
     assert events(loaded) == events(plain)
     assert rms(loaded) == pytest.approx(rms(plain), rel=0.05)
