@@ -89,7 +89,7 @@ class Header:
 
 @dataclass(frozen=True)
 class NeighbourState:
-    """What SPEC §4 needs from drone j, in the world ENU frame.
+    """What the consensus law (docs/equations.md §4) needs from drone j, in the world ENU frame.
 
     ``eta_m`` η_j, ``eta_dot_m_s`` η̇_j, ``u_m_s2`` its translational control u_j,
     ``z3`` its disturbance estimate, ``t_state_s`` when the state was estimated.

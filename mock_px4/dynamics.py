@@ -1,4 +1,4 @@
-"""Quadrotor plant of paper eq. (1) (SPEC §2), vectorised over N drones.
+"""Quadrotor plant of paper eq. (1) (docs/equations.md §2), vectorised over N drones.
 
 World frame z up (ENU-like), gravity ``[0, 0, g]``, Euler ZYX ``ρ = [φ, θ, ψ]``.
 The state of the formation is one array of shape (N, 12):
@@ -106,7 +106,8 @@ def euler_rate_matrix_inv(rho: Array) -> Array:
 
 
 def euler_rate_matrix_dot(rho: Array, rho_dot: Array) -> Array:
-    """``Ẇ(ρ, ρ̇)``, shape (N, 3, 3). Row 3 carries the ``/cθ²`` the paper drops (SPEC §6)."""
+    """``Ẇ(ρ, ρ̇)``, shape (N, 3, 3). Row 3 carries the ``/cθ²`` the paper drops
+    (docs/equations.md §6)."""
     cphi, sphi = np.cos(rho[:, 0]), np.sin(rho[:, 0])
     cth, sth, tth = np.cos(rho[:, 1]), np.sin(rho[:, 1]), np.tan(rho[:, 1])
     dphi, dth = rho_dot[:, 0], rho_dot[:, 1]
@@ -157,7 +158,8 @@ def body_rates(tr: EulerTrig, rho_dot: Array) -> Array:
 
 
 def euler_rate_dot_times(tr: EulerTrig, rho_dot: Array, omega: Array) -> Array:
-    """``Ẇ(ρ, ρ̇) ω`` component-wise (row 3 with the ``/cθ²`` of SPEC §6), shape (N, 3)."""
+    """``Ẇ(ρ, ρ̇) ω`` component-wise (row 3 with the ``/cθ²`` of docs/equations.md §6),
+    shape (N, 3)."""
     a = tr.sphi * omega[:, 1] + tr.cphi * omega[:, 2]
     b = tr.cphi * omega[:, 1] - tr.sphi * omega[:, 2]
     dphi, dth = rho_dot[:, 0], rho_dot[:, 1]

@@ -1,4 +1,4 @@
-"""The one place that knows frames and quaternion order (SPEC §1, STYLE habit 3).
+"""The one place that knows frames and quaternion order (docs/equations.md §1).
 
 * Controller / plant / mocap world: ENU-like, z up (``x`` east, ``y`` north by the
   convention of this module); body FLU (forward, left, up). Attitude as Euler ZYX

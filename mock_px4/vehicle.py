@@ -1,10 +1,11 @@
-"""The mock autopilot's vehicle: the SPEC §2 plant with PX4-style inner loops (pure).
+"""The mock autopilot's vehicle: the plant of docs/equations.md §2 with PX4-style inner
+loops (pure).
 
 One :class:`MockVehicle` integrates :func:`mock_px4.dynamics.rk4_step` (the very plant
 of the offline simulator) at ``physics_hz``, runs an inner attitude loop at
-``attitude_hz`` (the rotational FNTSMC + FTDO of SPEC §6, or a PX4-style attitude/rate
-PID), and for the AUTO modes a PX4-style position/velocity PID on the autopilot's own
-position estimate. Motor lag (first order), thrust and torque saturation and a floor
+``attitude_hz`` (the rotational FNTSMC + FTDO of docs/equations.md §6, or a PX4-style
+attitude/rate PID), and for the AUTO modes a PX4-style position/velocity PID on the
+autopilot's own position estimate. Motor lag (first order), thrust and torque saturation and a floor
 with ground contact sit between the commands and the plant.
 
 It has no clock and no I/O: the caller steps it and passes what

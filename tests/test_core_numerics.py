@@ -1,4 +1,4 @@
-"""Numerical properties of the pure control core (SPEC §2, §3, §4–§8, §13).
+"""Numerical properties of the pure control core (docs/equations.md §2, §3, §4–§8, §13).
 
 Every check compares the code with an independent computation: a finite difference, a
 closed-form solution, an explicit rotation matrix, a plain loop over the printed equation,
@@ -101,7 +101,7 @@ def _rotation_zyx(rho: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------
-# 1. Hover equilibrium (SPEC §2)
+# 1. Hover equilibrium (docs/equations.md §2)
 # ---------------------------------------------------------------------------------------
 
 
@@ -194,7 +194,7 @@ def test_rk4_step_is_fourth_order() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 2. Attitude kinematics: A(ρ), W, Ẇ, W⁻¹ (SPEC §2, §6)
+# 2. Attitude kinematics: A(ρ), W, Ẇ, W⁻¹ (docs/equations.md §2, §6)
 # ---------------------------------------------------------------------------------------
 
 
@@ -238,7 +238,7 @@ def test_euler_rates_from_w_reproduce_body_rates() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 3. Attitude and thrust from the virtual acceleration (SPEC §8, eq. 6)
+# 3. Attitude and thrust from the virtual acceleration (docs/equations.md §8, eq. 6)
 # ---------------------------------------------------------------------------------------
 
 
@@ -290,7 +290,8 @@ def test_mapping_clips_tilt_and_thrust() -> None:
 
 
 def test_mapping_is_finite_for_any_request() -> None:
-    """A saturated request must give a clipped attitude, never NaN (SPEC §8: clip φ_d, θ_d)."""
+    """A saturated request must give a clipped attitude, never NaN (docs/equations.md §8:
+    clip φ_d, θ_d)."""
     mag = np.logspace(3, 12, 400)
     u = np.stack([mag, -mag, np.full_like(mag, -1e3)], axis=1)
     limits = MappingLimits()
@@ -304,7 +305,7 @@ def test_mapping_is_finite_for_any_request() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 4. Fixed-time disturbance observer (SPEC §5)
+# 4. Fixed-time disturbance observer (docs/equations.md §5)
 # ---------------------------------------------------------------------------------------
 
 # A double integrator ÿ = f(t) + Δ(t) with closed-form y(t), so the "true" system is exact.
@@ -505,7 +506,7 @@ def test_clip_norm() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 6. Fixed-time bound (SPEC §13)
+# 6. Fixed-time bound (docs/equations.md §13)
 # ---------------------------------------------------------------------------------------
 
 
@@ -617,7 +618,7 @@ def test_settling_time_is_unbounded_without_the_fixed_time_condition() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 7. Graph validation (SPEC §3)
+# 7. Graph validation (docs/equations.md §3)
 # ---------------------------------------------------------------------------------------
 
 
@@ -694,7 +695,7 @@ def test_make_graph_rules(
 
 
 # ---------------------------------------------------------------------------------------
-# 8. Consensus error (SPEC §4)
+# 8. Consensus error (docs/equations.md §4)
 # ---------------------------------------------------------------------------------------
 
 
@@ -766,7 +767,7 @@ def test_single_drone_rows_equal_all_rows() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# 9. FNTSMC cancellation: ṡ equals the reaching law (SPEC §6, §7)
+# 9. FNTSMC cancellation: ṡ equals the reaching law (docs/equations.md §6, §7)
 # ---------------------------------------------------------------------------------------
 
 EX = SmcExponents()

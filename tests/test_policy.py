@@ -1,4 +1,4 @@
-"""Exported gain policy (SPEC §10): torch export → numpy runtime equivalence, the gain
+"""Exported gain policy (docs/equations.md §10): torch export → numpy runtime equivalence, the gain
 floor under any input, NaN fallback, malformed files, and the GainSource contract."""
 
 from __future__ import annotations

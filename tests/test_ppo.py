@@ -1,4 +1,4 @@
-"""The PPO + GAE trainer (SPEC §10): GAE by hand, running statistics against numpy, the
+"""The PPO + GAE trainer (docs/equations.md §10): GAE by hand, running statistics against numpy, the
 exploration schedule and stage resets, checkpoint resume bit for bit, the progress CSV, and
 PPO learning the toy gain problem's optimum. Every run is seeded and small."""
 

@@ -2,11 +2,11 @@
 
 The same :class:`~flightapp.control.loops.ConsensusSmcLoop` the simulator runs for every
 row, here for one row: filter state + the neighbours' latest states → consensus error
-(SPEC §4) → FTDO → gains (policy under a budget) → translational FNTSMC → limited ``u``,
-then eq. (6) → attitude + thrust. Neighbour states are moved forward by their age (at
-most :data:`MAX_EXTRAPOLATION_S`) on the translational model (5) with the neighbour's own
-command and disturbance estimate, ``η̈_j = −(k_t/m) η̇_j + u_j + Δ̂_j``, since they were
-estimated up to a period and a network hop ago.
+(docs/equations.md §4) → FTDO → gains (policy under a budget) → translational FNTSMC →
+limited ``u``, then eq. (6) → attitude + thrust. Neighbour states are moved forward by
+their age (at most :data:`MAX_EXTRAPOLATION_S`) on the translational model (5) with the
+neighbour's own command and disturbance estimate, ``η̈_j = −(k_t/m) η̇_j + u_j + Δ̂_j``,
+since they were estimated up to a period and a network hop ago.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Fixed-time settling bound, Lemma 2 in the form of Polyakov (2011) (SPEC §13)."""
+"""Fixed-time settling bound, Lemma 2 in the form of Polyakov (2011) (docs/equations.md §13)."""
 
 from __future__ import annotations
 

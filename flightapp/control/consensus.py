@@ -1,4 +1,5 @@
-"""Distributed consensus error and its known dynamics, eqs. (7)–(12) corrected (SPEC §4).
+"""Distributed consensus error and its known dynamics, eqs. (7)–(12) corrected
+(docs/equations.md §4).
 
 Every function takes ``rows``: the adjacency rows and leader links of the drones being
 controlled. In the simulator these are all N rows (``ConsensusRows.of(graph)``); on a

@@ -1,4 +1,4 @@
-"""Fast nonsingular terminal sliding-mode laws (SPEC §6 rotational, §7 translational).
+"""Fast nonsingular terminal sliding-mode laws (docs/equations.md §6 rotational, §7 translational).
 
 Both loops share the surface ``s = e + k1 sig^{p1/p2}(e) + k2 sig^{p3/p4}(ė)`` and the
 reaching law ``k3 sgn(s) + k4 sig^{p5/p6}(s)``; only the equivalent control differs.
@@ -41,8 +41,8 @@ class SmcExponents:
             raise ValueError(f"sliding-mode exponents must be positive, got {values}")
         if not 1.0 < self.p3 / self.p4 < 2.0:
             raise ValueError("sliding-mode exponents need 1 < p3/p4 < 2 (nonsingular surface)")
-        # The paper also asks p1/p2 > p3/p4 but its own values give 9/7 < 5/3 (SPEC §6):
-        # we keep the paper's values and do not enforce that inequality.
+        # The paper also asks p1/p2 > p3/p4 but its own values give 9/7 < 5/3
+        # (docs/equations.md §6): we keep the paper's values and do not enforce that inequality.
 
 
 @dataclass(frozen=True)

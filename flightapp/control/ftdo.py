@@ -1,4 +1,4 @@
-"""Fixed-time disturbance observer, paper eqs. (14), (17), (29) (SPEC §5).
+"""Fixed-time disturbance observer, paper eqs. (14), (17), (29) (docs/equations.md §5).
 
 For a signal ``y`` with model ``ÿ = f + Δ`` (known ``f``, unknown ``Δ``) the third-order
 observer tracks ``z1 → y``, ``z2 → ẏ``, ``z3 → Δ``. Exponents switch on the per-drone

@@ -102,7 +102,8 @@ class AttitudeLaw(Protocol):
 
 
 class ConsensusSmcLoop:
-    """Distributed translational loop (SPEC §4, §5 (29), §7) for the drones in ``rows``."""
+    """Distributed translational loop (docs/equations.md §4, §5 (29), §7) for the drones in
+    ``rows``."""
 
     def __init__(
         self,
@@ -167,7 +168,7 @@ class ConsensusSmcLoop:
 
 
 class AttitudeSmcLoop:
-    """Rotational FNTSMC (SPEC §6) with the rotational FTDO (14), torque saturated."""
+    """Rotational FNTSMC (docs/equations.md §6) with the rotational FTDO (14), torque saturated."""
 
     def __init__(
         self,

@@ -1,4 +1,4 @@
-"""Virtual acceleration → attitude and thrust, paper eq. (6) (SPEC §8)."""
+"""Virtual acceleration → attitude and thrust, paper eq. (6) (docs/equations.md §8)."""
 
 from __future__ import annotations
 

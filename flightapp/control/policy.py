@@ -1,4 +1,5 @@
-"""Exported DRL gain policy: file format, validating loader and numpy runtime (SPEC §10).
+"""Exported DRL gain policy: file format, validating loader and numpy runtime
+(docs/equations.md §10).
 
 A policy is two files that share a stem: ``<stem>.json`` (header) and ``<stem>.npz``
 (weights). Only numpy reads them; the trainer writes them through :func:`save` (see

@@ -1,8 +1,8 @@
 """Post-flight report of one swarm flight (``flightapp-report LOGDIR``).
 
 ``logs`` reads a log folder (``drone<N>.mcap`` from the app, optional ``truth<N>.mcap`` from
-the mock autopilot) into arrays; ``metrics`` scores it (SPEC §12, paper Table 6, through
-:mod:`flightapp.sim.metrics`) and summarises each drone's health; ``figures`` draws the
-counterparts of the paper's Fig. 15–18; ``markdown`` writes ``report.md``; ``cli`` is the
-command.
+the mock autopilot) into arrays; ``metrics`` scores it (docs/equations.md §12, paper
+Table 6, through :mod:`flightapp.sim.metrics`) and summarises each drone's health;
+``figures`` draws the counterparts of the paper's Fig. 15–18; ``markdown`` writes
+``report.md``; ``cli`` is the command.
 """

@@ -81,8 +81,8 @@ def render(metrics: Mapping[str, Any], logdir: Path) -> str:
     lines += [
         "## Consensus error (Table 6)",
         "",
-        f"L2 = Σ∫‖e‖₂dt, L1 = Σ∫‖e‖₁dt, MSE, EV as in SPEC §12; convergence: every ‖e_i‖ "
-        f"stays below {metrics['threshold_m']:g} m from then on (t_mission, s).",
+        "L2 = Σ∫‖e‖₂dt, L1 = Σ∫‖e‖₁dt, MSE, EV as in docs/equations.md §12; convergence: "
+        f"every ‖e_i‖ stays below {metrics['threshold_m']:g} m from then on (t_mission, s).",
         "",
         *_table(
             ("drone", "L2", "L1", "MSE", "EV", "convergence (s)"),

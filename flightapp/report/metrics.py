@@ -1,4 +1,4 @@
-"""Scores of a flown formation (SPEC §12, paper Table 6) and each drone's health.
+"""Scores of a flown formation (docs/equations.md §12, paper Table 6) and each drone's health.
 
 Consensus error: the drones log ``e_i`` at their own control instants, so each drone's
 formation-phase ``e_i`` is linearly interpolated (per axis, in mission time) onto one uniform

@@ -92,7 +92,8 @@ def compare_table(scenario: Scenario, rows: list[dict[str, Any]], seeds: Sequenc
     lines = [
         f"Scenario `{scenario.name}` ({scenario.formation.graph.size} drones, "
         f"{scenario.spec.duration_s:g} s, dt {scenario.spec.dt_s:g} s), seeds {seed_text}; "
-        f"consensus error integrals (SPEC §12, s·m), settle = all ‖e_i‖ < {threshold:g} m; "
+        "consensus error integrals (docs/equations.md §12, s·m), "
+        f"settle = all ‖e_i‖ < {threshold:g} m; "
         "mean ± std over seeds.",
         "",
         "| controller | " + " | ".join(title for _, title, _ in COLUMNS) + " | diverged |",

@@ -1,4 +1,4 @@
-"""Scores of a run, SPEC §12 (paper Tables 3, 4, 6)."""
+"""Scores of a run, docs/equations.md §12 (paper Tables 3, 4, 6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Batched single-drone training environments (SPEC §10), on the simulator's own code.
+"""Batched single-drone training environments (docs/equations.md §10), on the simulator's own code.
 
 Both environments step K independent drones, each tracking its own reference
 ``A sin(2π t / T + φ)`` per axis with its own seeded disturbance, and run the very loops,
@@ -58,7 +58,7 @@ R_DIAG = 0.01
 @dataclass(frozen=True)
 class EnvConfig:
     """Sampling ranges of the training episodes; defaults are the position loop's
-    (SPEC §10). :data:`ATTITUDE_DEFAULTS` holds the attitude loop's."""
+    (docs/equations.md §10). :data:`ATTITUDE_DEFAULTS` holds the attitude loop's."""
 
     num_envs: int = 16
     episode_s: float = 10.0

@@ -3,7 +3,7 @@
 The actor is an ``nn.Sequential`` of ``nn.Linear`` layers, each followed by at most one
 ``nn.Tanh`` / ``nn.ReLU`` / ``nn.Identity`` (or any module exposing such a Sequential as
 ``.net``). Its raw output ``a`` (9) becomes gains ``ReLU(a) + ε`` at run time; the
-observation normaliser's mean and variance are saved with the weights (SPEC §10).
+observation normaliser's mean and variance are saved with the weights (docs/equations.md §10).
 """
 
 from __future__ import annotations

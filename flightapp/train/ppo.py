@@ -1,4 +1,5 @@
-"""PPO + GAE trainer of the DRL gain optimiser (SPEC §10, paper Algorithm 1 and Table 2).
+"""PPO + GAE trainer of the DRL gain optimiser (docs/equations.md §10, paper Algorithm 1 and
+Table 2).
 
 It reads top to bottom like CleanRL's ``ppo_continuous_action.py``:
 
@@ -75,7 +76,8 @@ PROGRESS_COLUMNS = (
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Every setting of :func:`train`; defaults from the paper's Table 2 and SPEC §10."""
+    """Every setting of :func:`train`; defaults from the paper's Table 2 and
+    docs/equations.md §10."""
 
     seed: int = 0
     """seed of torch, of the numpy generator (action noise, minibatches) and of env.reset"""
