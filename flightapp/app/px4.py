@@ -35,6 +35,7 @@ from mavsdk.asyncio.plugins.mocap import (
 )
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from mavsdk.plugins.offboard.offboard import OffboardError, OffboardResult
 from numpy.typing import NDArray
 
 from comms.payloads import Px4Flags, SetpointKind, SetpointMark
@@ -42,7 +43,9 @@ from flightapp.app.aio import unless_stopped
 from mock_px4 import frames
 
 Array = NDArray[np.float64]
+Quad = tuple[float, float, float, float]
 log = logging.getLogger(__name__)
+OFFBOARD_START_TRIES = 3  # start() answered NO_SETPOINT_SET: the setpoint again, then retry
 
 
 class Px4Error(RuntimeError):
@@ -141,6 +144,8 @@ class Px4:
         # second) buys nothing. Commands, which wait for PX4's answer, keep the executor.
         self._offboard_now = self.offboard._plugin
         self._mocap_now = self.mocap._plugin
+        self._last_setpoint: tuple[SetpointKind, Quad, Callable[[], object]] | None
+        self._last_setpoint = None
         self.state = Px4State(connected=True)
         self.sent = Sent()
         self._cov = Covariance([math.nan])
@@ -227,15 +232,25 @@ class Px4:
         roll, pitch, yaw = np.degrees(frames.matrix_to_euler(r_ned))
         thrust = min(max(thrust_frac, 0.0), 1.0)
         values = (float(roll), float(pitch), float(yaw), float(np.float32(thrust)))
-        self.sent.mark(SetpointKind.ATTITUDE, values)
-        self._offboard_now.set_attitude(Attitude(*values[:3], thrust))
+        command = Attitude(*values[:3], thrust)
+        self._setpoint(
+            SetpointKind.ATTITUDE, values, lambda: self._offboard_now.set_attitude(command)
+        )
 
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None:
         """Offboard position setpoint (PX4's own position controller flies to it)."""
         n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
         yaw_ned_deg = math.degrees(math.pi / 2 - yaw_enu_rad)
-        self.sent.mark(SetpointKind.POSITION, (n, e, d, yaw_ned_deg))
-        self._offboard_now.set_position_ned(PositionNedYaw(n, e, d, yaw_ned_deg))
+        command = PositionNedYaw(n, e, d, yaw_ned_deg)
+        values = (n, e, d, yaw_ned_deg)
+        self._setpoint(
+            SetpointKind.POSITION, values, lambda: self._offboard_now.set_position_ned(command)
+        )
+
+    def _setpoint(self, kind: SetpointKind, values: Quad, send: Callable[[], object]) -> None:
+        self.sent.mark(kind, values)
+        send()
+        self._last_setpoint = (kind, values, send)
 
     async def arm(self) -> None:
         await self.command("arm", self.action.arm)
@@ -250,7 +265,31 @@ class Px4:
         await self.command("takeoff", self.action.takeoff)
 
     async def start_offboard(self) -> None:
-        await self.command("offboard start", self.offboard.start)
+        """OFFBOARD, with the last setpoint sent again just before the request.
+
+        MAVSDK forgets the setpoint (stops its 20 Hz resend) whenever a HEARTBEAT that is not
+        OFFBOARD arrives later than 3 s after its last start(), so a PX4 heartbeat between
+        the last setpoint and this request makes start() answer NO_SETPOINT_SET
+        (``docs/mavsdk.md``). Sending the setpoint right before shrinks that window to the
+        request's own trip; should a heartbeat land in it all the same, the setpoint goes
+        again and the request is retried."""
+        for attempt in range(1, OFFBOARD_START_TRIES + 1):
+            if self._last_setpoint is not None:
+                self._setpoint(*self._last_setpoint)
+            try:
+                await asyncio.wait_for(self.offboard.start(), 5.0)
+            except TimeoutError:
+                raise Px4Error("offboard start: no answer from PX4 within 5 s") from None
+            except OffboardError as exc:
+                if exc.result != OffboardResult.NO_SETPOINT_SET or attempt == OFFBOARD_START_TRIES:
+                    raise Px4Error(f"offboard start: {exc}") from None
+            except Exception as exc:
+                raise Px4Error(f"offboard start: {exc}") from None
+            else:
+                return
+            log.warning("offboard start: MAVSDK had dropped the setpoint (a heartbeat came "
+                        "between); sending it again (try %d/%d)", attempt + 1,
+                        OFFBOARD_START_TRIES)  # fmt: skip
 
     async def hold(self) -> None:
         await self.command("hold", self.action.hold)

@@ -403,6 +403,12 @@ async def _steps(
             if proc.poll() is not None:
                 server.drop(apps[int(d[3:])], f"exited with {proc.returncode}")
         if t0 is None:
+            if left := [d for d, m in apps.items() if m in clock.gone]:
+                # START needs every drone at its start point: one that left never will be.
+                names = "; ".join(f"drone {d}'s flight app {clock.gone[apps[d]]}" for d in left)
+                log.error("%s before START: the mission cannot start (see %s)", names,
+                          procs.logdir)  # fmt: skip
+                return
             if all(clock.status(d) is Status.WAITING for d in drones):
                 t0 = now + START_LEAD_S
                 start = Command(CommandCode.START, 0, t0)

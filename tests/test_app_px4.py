@@ -1,0 +1,79 @@
+"""The MAVSDK-backed ``Px4`` where it does more than forward a call: asking for OFFBOARD.
+
+MAVSDK drops its offboard setpoint whenever a HEARTBEAT that is not OFFBOARD arrives (more
+than 3 s after its last start), and ``start()`` then answers NO_SETPOINT_SET. PX4 beats at
+1 Hz, so now and then one lands between the app's last setpoint and its request: in a
+lockstep rehearsal on a loaded machine two of four drones aborted so. Here MAVSDK's
+offboard plugin is replaced by a recorder with scripted answers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+from mavsdk.plugins.offboard.offboard import OffboardError, OffboardResult
+
+from flightapp.app.px4 import OFFBOARD_START_TRIES, Px4, Px4Error, Sent
+
+R = OffboardResult
+
+
+class ScriptedOffboard:
+    """What ``Px4`` uses of MAVSDK's offboard plugin, answering ``start()`` from a script."""
+
+    def __init__(self, *answers: OffboardResult) -> None:
+        self.answers = list(answers)
+        self.calls: list[str] = []
+
+    def set_position_ned(self, _: object) -> None:
+        self.calls.append("setpoint")
+
+    async def start(self) -> None:
+        self.calls.append("start")
+        result = self.answers.pop(0)
+        if result is not R.SUCCESS:
+            raise OffboardError(result, "start()")
+
+
+def px4_with(offboard: ScriptedOffboard) -> Px4:
+    px4 = Px4.__new__(Px4)  # no MAVSDK system: only the offboard path is exercised
+    px4.offboard = px4._offboard_now = offboard
+    px4.sent = Sent()
+    px4._last_setpoint = None
+    return px4
+
+
+async def primed_start(px4: Px4) -> None:
+    await px4.position(np.array([1.0, 2.0, 1.5]))
+    await px4.start_offboard()
+
+
+def test_the_setpoint_goes_again_right_before_the_request() -> None:
+    offboard = ScriptedOffboard(R.SUCCESS)
+    px4 = px4_with(offboard)
+    asyncio.run(primed_start(px4))
+    assert offboard.calls == ["setpoint", "setpoint", "start"]
+    assert px4.sent.setpoint.count == 2  # the step report counts the resend too
+
+
+def test_a_dropped_setpoint_is_sent_again_and_the_request_retried() -> None:
+    offboard = ScriptedOffboard(R.NO_SETPOINT_SET, R.SUCCESS)
+    px4 = px4_with(offboard)
+    asyncio.run(primed_start(px4))
+    assert offboard.calls == ["setpoint", "setpoint", "start", "setpoint", "start"]
+
+
+def test_a_setpoint_dropped_every_time_is_a_one_line_error() -> None:
+    offboard = ScriptedOffboard(*[R.NO_SETPOINT_SET] * OFFBOARD_START_TRIES)
+    with pytest.raises(Px4Error, match=r"offboard start: .*NO_SETPOINT_SET"):
+        asyncio.run(primed_start(px4_with(offboard)))
+    assert offboard.calls.count("start") == OFFBOARD_START_TRIES
+
+
+def test_a_refusal_is_not_retried() -> None:
+    offboard = ScriptedOffboard(R.COMMAND_DENIED)
+    with pytest.raises(Px4Error, match=r"offboard start: .*COMMAND_DENIED"):
+        asyncio.run(primed_start(px4_with(offboard)))
+    assert offboard.calls.count("start") == 1
