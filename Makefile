@@ -32,8 +32,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy flightapp mock_px4 comms estimation
 
+# Everything but the swarm flights on every core, then the flights one at a time: a lockstep
+# flight is a chain of processes waiting on each other, and two at once on a 2-core machine
+# take longer than one after the other (docs/performance.md).
 unit: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -m "not flight" -n auto
+	$(BIN)/pytest -m flight
 
 fast: $(STAMP)
 	$(BIN)/pytest -m "not slow" -n auto

@@ -32,12 +32,14 @@ def rehearsal_text(duration_s: float, faults: str = "", geofence: str | None = N
 
 def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | None = None,
         graph: str | None = None, **extra: object) -> tuple[dict[str, Any], Path]:  # fmt: skip
-    """Fly it; the rehearsal's JSON and its log folder."""
+    """Fly it (no figures: no test here looks at them); the rehearsal's JSON and its log
+    folder."""
     spec = tmp_path / "rehearsal.yaml"
     spec.write_text(rehearsal_text(duration_s, faults, geofence, graph, **extra))
     out = tmp_path / "logs"
     proc = subprocess.run(
-        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q",
+         "--no-figures"],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     (tmp_path / "rehearsal.err").write_text(proc.stderr)  # the clock's lines, for a failure

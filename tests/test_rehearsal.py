@@ -19,7 +19,7 @@ import pytest
 from flightapp.config import load_geofence
 from flightapp.flightlog import read_flight
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = [pytest.mark.slow, pytest.mark.flight]  # real processes: not in make check
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

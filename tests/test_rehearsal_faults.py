@@ -24,11 +24,11 @@ from flightapp.config import load_geofence
 from flightapp.flightlog import read_flight
 from tests.rehearsing import DEPLOY, fly, phases, safety
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+pytestmark = [pytest.mark.slow, pytest.mark.flight]  # real processes: not in make check
 
 
 def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path) -> None:
-    fault = "faults: [{kind: mocap_blackout, drone: 4, at_s: 5.0, duration_s: 1.0}]"
+    fault = "faults: [{kind: mocap_blackout, drone: 4, at_s: 3.0, duration_s: 1.0}]"
     result, out = fly(tmp_path, 14.0, fault)
     t_fault = result["faults"][0]["t"]
     lost = [e for e in safety(out, 4) if e["kind"] == "mocap_lost"]
@@ -48,7 +48,7 @@ def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path
 
 
 def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
-    result, out = fly(tmp_path, 12.0, "faults: [{kind: kill_app, drone: 3, at_s: 5.0}]")
+    result, out = fly(tmp_path, 12.0, "faults: [{kind: kill_app, drone: 3, at_s: 3.0}]")
     t_kill = result["faults"][0]["t"]
     stale = [e for e in safety(out, 1) if e["kind"] == "neighbour_stale"]
     assert stale and 0.0 <= stale[0]["t"] - t_kill < 0.5, (stale, t_kill)
@@ -98,7 +98,7 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
     """Drone 2's MAVLink link is cut for 1.5 s, longer than COM_OF_LOSS_T (1 s): the app
     logs the silent link, PX4 leaves OFFBOARD by its own failsafe, and the app then stops
     flying the formation and lands the drone instead of fighting PX4."""
-    fault = "faults: [{kind: link_outage, drone: 2, at_s: 5.0, duration_s: 1.5}]"
+    fault = "faults: [{kind: link_outage, drone: 2, at_s: 3.0, duration_s: 1.5}]"
     result, out = fly(tmp_path, 14.0, fault)
     t_cut = result["faults"][0]["t"]
     events = safety(out, 2)

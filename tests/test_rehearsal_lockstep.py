@@ -1,19 +1,19 @@
 """Issue 11: a lockstep rehearsal does not depend on what the machine does.
 
-Short p1 rehearsals (four mocks, four apps, every process separate, on the swarm clock),
-all with the same seed:
+Two short p1 rehearsals (four mocks, four apps, every process separate, on the swarm clock)
+with the same seed:
 
 * ``plain``: as deployed;
-* ``loaded``: the same, with one CPU-burning process per core running beside it;
-* ``paused``: drone 2's flight app SIGSTOPped for 2 s of wall time in formation.
+* ``disturbed``: the same, with one CPU-burning process per core running beside it all
+  along, and drone 2's flight app SIGSTOPped for 2 s of wall time in formation.
 
 The same seed flies the same flight: the same events at the same simulated instants and
-the same formation RMS (``plain`` against ``loaded``: a second flight on a machine as
-different as the suite can make it; a flight of its own for this alone would cost two
-minutes of the suite and prove less). A frozen app stops simulated time for everyone
-(nobody goes stale, no period is lost, the pause shows in the logs' wall time only); a
-loaded machine costs no deadline, no input and no member, and changes nothing in the
-flight.
+the same formation RMS, ``plain`` against ``disturbed``, a second flight on a machine as
+different as the suite can make it (a flight for each disturbance alone would cost two
+minutes of the suite each, and any effect of either shows here). A frozen app stops
+simulated time for everyone (nobody goes stale, no period is lost, the pause shows in the
+logs' wall time only); a loaded machine costs no deadline, no input and no member, and
+changes nothing in the flight.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import pytest
 from flightapp.flightlog import read_flight
 from tests.rehearsing import fly, phases, safety
 
-pytestmark = pytest.mark.slow  # real processes: not in make check
+pytestmark = [pytest.mark.slow, pytest.mark.flight]  # real processes: not in make check
 
 DURATION_S = 12.0
 PAUSE_S = 2.0
@@ -43,20 +43,16 @@ def plain(tmp_path_factory: pytest.TempPathFactory) -> Flight:
 
 
 @pytest.fixture(scope="module")
-def paused(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+def disturbed(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    """The plain flight again, with one CPU-burning process per core beside it and drone
+    2's app frozen for ``PAUSE_S`` of wall time, 4 s into the formation."""
     fault = f"faults: [{{kind: pause_app, drone: 2, at_s: 4.0, duration_s: {PAUSE_S}}}]"
-    return fly(tmp_path_factory.mktemp("paused"), DURATION_S, fault)
-
-
-@pytest.fixture(scope="module")
-def loaded(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    """The plain flight again, with one CPU-burning process per core beside it."""
     procs = [
         subprocess.Popen([sys.executable, "-c", "while True: pass"])
         for _ in range(os.cpu_count() or 2)
     ]
     try:
-        flight = fly(tmp_path_factory.mktemp("loaded"), DURATION_S)
+        flight = fly(tmp_path_factory.mktemp("disturbed"), DURATION_S, fault)
         assert all(p.poll() is None for p in procs)  # they burned all along
         return flight
     finally:
@@ -100,15 +96,13 @@ def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:
     assert_clean_lockstep_flight(plain)
 
 
-def test_the_same_seed_flies_the_same_flight(plain: Flight, loaded: Flight) -> None:
-    assert events(loaded) == events(plain)
-    assert rms(loaded) == pytest.approx(rms(plain), rel=0.02)
+def test_the_same_seed_flies_the_same_flight(plain: Flight, disturbed: Flight) -> None:
+    assert events(disturbed) == events(plain)
+    assert rms(disturbed) == pytest.approx(rms(plain), rel=0.02)
 
 
-def test_a_paused_app_stops_simulated_time_for_everyone(plain: Flight, paused: Flight) -> None:
-    assert_clean_lockstep_flight(paused)
-    assert events(paused) == events(plain)  # no drone drifted: the flight is the same
-    result, out = paused
+def test_a_paused_app_stops_simulated_time_for_everyone(disturbed: Flight) -> None:
+    result, out = disturbed
     (fault,) = result["faults"]
     assert fault["kind"] == "pause_app" and fault["acknowledged"]
     for d in (1, 2, 3, 4):
@@ -122,7 +116,7 @@ def test_a_paused_app_stops_simulated_time_for_everyone(plain: Flight, paused: F
         assert abs(t[gap] - fault["t"]) <= 0.02, (d, t[gap], fault["t"])
 
 
-def test_a_loaded_machine_flies_the_same_clean_mission(plain: Flight, loaded: Flight) -> None:
-    assert_clean_lockstep_flight(loaded)  # 0 deadline misses among its checks
-    assert events(loaded) == events(plain)
-    assert rms(loaded) == pytest.approx(rms(plain), rel=0.05)
+def test_a_loaded_machine_flies_the_same_clean_mission(plain: Flight, disturbed: Flight) -> None:
+    assert_clean_lockstep_flight(disturbed)  # 0 deadline misses among its checks
+    assert events(disturbed) == events(plain)  # no drone drifted: the flight is the same
+    assert rms(disturbed) == pytest.approx(rms(plain), rel=0.05)

@@ -147,10 +147,10 @@ def swarm(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def reports(swarm: dict[str, Path]) -> dict[str, dict[str, Any]]:
     """``metrics.json`` of each folder, from ``flightapp-report`` run in this process: with
-    truth into ``--out``, without truth into the default ``LOGDIR/report``."""
+    truth into ``--out`` without figures, without truth into the default ``LOGDIR/report``."""
     got = {}
     for source, args in (
-        ("truth", [swarm["truth"], "--out", swarm["truth"] / "out"]),
+        ("truth", [swarm["truth"], "--out", swarm["truth"] / "out", "--no-figures"]),
         ("estimate", [swarm["estimate"]]),
     ):
         stdout = io.StringIO()
@@ -208,6 +208,13 @@ def test_report_with_truth_matches_closed_forms(reports: dict[str, dict[str, Any
     assert metrics["total"]["tracking"]["position_source"] == "truth"
     assert metrics["total"]["tracking"]["rms_last10s_m"] == pytest.approx(0.04, rel=0.01)
     assert metrics["warnings"] == []
+
+
+def test_no_figures_draws_none_and_links_none(swarm: dict[str, Path], reports: Any) -> None:
+    folder = swarm["truth"] / "out"
+    assert not [name for name in FIGURES if (folder / name).exists()]
+    md = (folder / "report.md").read_text()
+    assert "No figures were drawn" in md and "](fig" not in md
 
 
 def test_report_without_truth_uses_the_estimate(

@@ -31,10 +31,10 @@ from flightapp.report.logs import ReportError
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def report(logdir: Path) -> dict[str, Any]:
-    """The flight report's metrics (and figures under ``logdir/report``)."""
+def report(logdir: Path, figures: bool) -> dict[str, Any]:
+    """The flight report's metrics (and its figures, if asked, under ``logdir/report``)."""
     try:
-        return make_report(logdir, logdir / "report", threshold_m=0.1)
+        return make_report(logdir, logdir / "report", threshold_m=0.1, figures=figures)
     except (UsageError, ReportError, FlightLogError) as exc:
         return {"error": f"no report: {exc}"}
 
@@ -45,6 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help="log folder (default logs/rehearsal-<name>-<time>)")
     p.add_argument("-v", "--verbose", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    p.add_argument("--no-figures", action="store_true",
+                   help="metrics and report.md only, no Fig. 15-18 (soak runs, tests)")  # fmt: skip
     args = p.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
@@ -62,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = {"rehearsal": rehearsal.spec.name, "logdir": str(logdir), **seen}
     if "sim_s" in seen and seen["wall_s"] > 0:
         out["speed"] = seen["sim_s"] / seen["wall_s"]  # simulated over wall seconds
-    out["report"] = report(logdir)
+    out["report"] = report(logdir, figures=not args.no_figures)
     print(json.dumps(out, indent=2, default=str))
     for line in seen.get("diagnosis", []):
         print(f"flightapp-rehearse: {line}", file=sys.stderr)

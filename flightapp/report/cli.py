@@ -45,21 +45,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.1,
         help="convergence threshold on every ‖e_i‖, m (default 0.1)",
     )
+    p.add_argument("--no-figures", action="store_true", help="metrics and report.md only")
     return p
 
 
-def report(logdir: Path, out: Path, threshold_m: float) -> dict[str, Any]:
-    """Read, score, draw and write; returns the metrics object."""
+def report(logdir: Path, out: Path, threshold_m: float, figures: bool = True) -> dict[str, Any]:
+    """Read, score, draw (unless not ``figures``) and write; returns the metrics object."""
     drones = load_logdir(logdir)
     metrics = cast(dict[str, Any], json_ready(swarm_metrics(drones, threshold_m)))
     try:
         out.mkdir(parents=True, exist_ok=True)
-        from flightapp.report.figures import write_figures
+        if figures:
+            from flightapp.report.figures import write_figures
 
-        total = metrics["total"]["consensus"]
-        write_figures(drones, threshold_m, total and total["convergence_time_s"], out)
+            total = metrics["total"]["consensus"]
+            write_figures(drones, threshold_m, total and total["convergence_time_s"], out)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", "utf-8")
-        (out / "report.md").write_text(render(metrics, logdir), "utf-8")
+        (out / "report.md").write_text(render(metrics, logdir, figures), "utf-8")
     except OSError as exc:
         where = exc.filename or out
         raise UsageError(f"cannot write {where} ({exc.strerror})") from None
@@ -72,7 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if not args.threshold > 0:
             raise UsageError(f"argument --threshold: must be > 0, not {args.threshold}")
-        metrics = report(args.logdir, args.out or args.logdir / "report", args.threshold)
+        out = args.out or args.logdir / "report"
+        metrics = report(args.logdir, out, args.threshold, figures=not args.no_figures)
     except (UsageError, ReportError, FlightLogError) as exc:
         one_line = str(exc).replace("\r", "\\r").replace("\n", "\\n")
         print(f"{PROG}: error: {one_line}", file=sys.stderr)

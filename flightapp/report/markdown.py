@@ -62,8 +62,9 @@ def _health_row(name: str, h: Mapping[str, Any], log: Mapping[str, Any]) -> list
     ]
 
 
-def render(metrics: Mapping[str, Any], logdir: Path) -> str:
-    """The whole report as Markdown; figure links are relative (the PNGs sit beside it)."""
+def render(metrics: Mapping[str, Any], logdir: Path, figures: bool = True) -> str:
+    """The whole report as Markdown; figure links are relative (the PNGs sit beside it),
+    and there are none without ``figures``."""
     per = metrics["per_drone"]
     total = metrics["total"]
     lines = [f"# Flight report: {logdir}", ""]
@@ -120,6 +121,8 @@ def render(metrics: Mapping[str, Any], logdir: Path) -> str:
     ]
     if metrics["warnings"]:
         lines += ["## Warnings", "", *(f"- {w}" for w in metrics["warnings"]), ""]
+    if not figures:
+        return "\n".join([*lines, "No figures were drawn (`--no-figures`).", ""])
     lines += ["## Figures", ""]
     for key, name in FIGURES.items():
         lines += [f"### {FIGURE_TITLES[key]}", "", f"![{FIGURE_TITLES[key]}]({name})", ""]
