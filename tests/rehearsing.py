@@ -30,6 +30,23 @@ def rehearsal_text(duration_s: float, faults: str = "", geofence: str | None = N
     return text
 
 
+def fence_file(tmp_path: Path, *changes: tuple[str, str]) -> Path:
+    """``deploy/geofence.yaml`` with each ``(old, new)`` text replaced, written to
+    ``tmp_path``; every replacement must apply."""
+    text = (DEPLOY / "geofence.yaml").read_text()
+    for old, new in changes:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "geofence.yaml"
+    path.write_text(text)
+    return path
+
+
+# The fault rehearsals hold for a lost neighbour 2 s instead of the lab's 5 s before they
+# land: the same sequence of events, 3 simulated seconds (some 20 s of the suite) sooner.
+QUICK_LAND = ("land_after_s: 5.0", "land_after_s: 2.0")
+
+
 def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | None = None,
         graph: str | None = None, **extra: object) -> tuple[dict[str, Any], Path]:  # fmt: skip
     """Fly it (no figures: no test here looks at them); the rehearsal's JSON and its log

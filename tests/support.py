@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import io
 import socket
 import subprocess
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Sequence
 from typing import Any, TypeVar
 
 from comms.ports import free_port
@@ -27,6 +29,23 @@ def assert_usage_error(proc: subprocess.CompletedProcess[str], prog: str, *words
     for word in words:
         assert word in line, line
     return line
+
+
+def run_main(
+    main: Callable[[Sequence[str]], int], *args: object
+) -> subprocess.CompletedProcess[str]:
+    """A command's ``main(argv)`` run in this process, as a finished process would report
+    it: exit status, stdout, stderr. For the many bad-input cases of a command, which are
+    refused before anything starts; each command keeps a real-process test besides (an
+    interpreter start with its imports costs 1–4 s of CPU, in-process a few ms)."""
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # what argparse does on its own
+            code = exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
 def free_udp_port() -> int:

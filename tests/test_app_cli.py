@@ -1,5 +1,6 @@
 """``flightapp`` and ``flightapp-rehearse`` refuse bad input before anything flies: one line
-on stderr, exit status 2, no traceback."""
+on stderr, exit status 2, no traceback. One case of each runs the real process; the others
+call its ``main`` in this process (``tests.support.run_main``)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from flightapp.app.cli import main as app_main
+from flightapp.rehearse.cli import main as rehearse_main
+from tests.support import run_main
 
 pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
@@ -61,28 +66,28 @@ def test_bad_config_files(tmp_path: Path, flag: str, content: str, words: list[s
     args = ["--id", "2", "--graph", GRAPH, flag, path, "--log-dir", str(tmp_path)]
     if flag == "--graph":
         args = ["--id", "2", "--graph", path, "--log-dir", str(tmp_path)]
-    one_line_error(run("flightapp.app.cli", *args), "flightapp", "bad.yaml", *words)
+    one_line_error(run_main(app_main, *args), "flightapp", "bad.yaml", *words)
 
 
 def test_a_start_point_outside_the_fence(tmp_path: Path) -> None:
     fence = write(
         tmp_path, "small.yaml", "name: s\nbox: {x_m: [-1, 1], y_m: [-1, 1]}\nceiling_m: 3\n"
     )
-    proc = run("flightapp.app.cli", "--id", "1", "--graph", GRAPH, "--geofence", fence,
-               "--log-dir", str(tmp_path))  # fmt: skip
+    proc = run_main(app_main, "--id", "1", "--graph", GRAPH, "--geofence", fence,
+                    "--log-dir", tmp_path)  # fmt: skip
     one_line_error(proc, "flightapp", "drone 1 would start at", "small.yaml")
 
 
 def test_a_bad_policy_file(tmp_path: Path) -> None:
     (tmp_path / "position.json").write_text("{not json")
     (tmp_path / "position.npz").write_bytes(b"\0")
-    proc = run("flightapp.app.cli", "--id", "2", "--graph", GRAPH, "--policies", str(tmp_path),
-               "--log-dir", str(tmp_path))  # fmt: skip
+    proc = run_main(app_main, "--id", "2", "--graph", GRAPH, "--policies", tmp_path,
+                    "--log-dir", tmp_path)  # fmt: skip
     one_line_error(proc, "flightapp", "position.json")
 
 
 def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
-    proc = run("flightapp.app.cli", "--id", "2", "--graph", GRAPH, "--policies", str(tmp_path))
+    proc = run_main(app_main, "--id", "2", "--graph", GRAPH, "--policies", tmp_path)
     one_line_error(proc, "flightapp", "position")
     for args in (
         ["--id", "x", "--graph", GRAPH],
@@ -93,7 +98,7 @@ def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
         ["--id", "2", "--graph", GRAPH, "--connect-attempts", "0"],
         ["--id", "2"],
     ):
-        one_line_error(run("flightapp.app.cli", *args), "flightapp")
+        one_line_error(run_main(app_main, *args), "flightapp")
 
 
 @pytest.mark.parametrize(
@@ -112,7 +117,12 @@ def test_bad_rehearsal_files(content: str, words: list[str]) -> None:
     path = ROOT / "deploy" / "rehearsals" / "_bad_test.yaml"
     path.write_text(content)
     try:
-        proc = run("flightapp.rehearse.cli", str(path))
+        proc = run_main(rehearse_main, path)
     finally:
         path.unlink()
     one_line_error(proc, "flightapp-rehearse", "_bad_test.yaml", *words)
+
+
+def test_a_bad_rehearsal_file_as_a_process(tmp_path: Path) -> None:
+    path = write(tmp_path, "bad_rehearsal.yaml", "name: r\ngraph: nope.yaml\n")
+    one_line_error(run("flightapp.rehearse.cli", path), "flightapp-rehearse", "bad_rehearsal")

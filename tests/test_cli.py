@@ -1,5 +1,6 @@
-"""``flightapp-sim`` as a user runs it: bad input exits 2 with one line on stderr, and the
-README commands work on a short copy of scenario s1."""
+"""``flightapp-sim`` as a user runs it: bad input exits 2 with one line on stderr (its
+``main`` in this process, ``tests.support.run_main``), and the README commands work, as
+real processes, on a short copy of scenario s1."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import Any
 import pytest
 import yaml
 
+from flightapp.sim.cli import main
 from tests import support
 
 pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
@@ -26,6 +28,10 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def run_cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return support.run_main(main, *args)
+
+
+def run_process(*args: str | Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "flightapp.sim.cli", *map(str, args)],
         cwd=ROOT,
@@ -164,7 +170,7 @@ SCORE_KEYS = {
 
 
 def test_run_json(short_s1: Path) -> None:
-    proc = run_cli("run", short_s1, "--controller", "fntsmc-ftdo", "--seed", "0", "--json")
+    proc = run_process("run", short_s1, "--controller", "fntsmc-ftdo", "--seed", "0", "--json")
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     scores: dict[str, Any] = json.loads(proc.stdout)
@@ -197,7 +203,7 @@ def test_run_json(short_s1: Path) -> None:
 
 def test_compare_markdown(short_s1: Path, tmp_path: Path) -> None:
     out = tmp_path / "t.md"
-    proc = run_cli(
+    proc = run_process(
         "compare", short_s1, "--seeds", "0-1", "--controllers", ",".join(CONTROLLERS), "--out", out
     )
     assert proc.returncode == 0, proc.stderr
@@ -220,7 +226,9 @@ def test_run_plots(short_s1: Path, tmp_path: Path) -> None:
     if importlib.util.find_spec("flightapp.sim.plots") is None:
         pytest.skip("flightapp/sim/plots.py is not written yet")
     folder = tmp_path / "plots"
-    proc = run_cli("run", short_s1, "--controller", "fntsmc-ftdo", "--seed", "0", "--plots", folder)
+    proc = run_process(
+        "run", short_s1, "--controller", "fntsmc-ftdo", "--seed", "0", "--plots", folder
+    )
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     pngs = sorted(folder.glob("*.png"))

@@ -15,8 +15,9 @@ from comms import keys, payloads
 from comms.lockstep import ClockServer, SwarmClock
 from comms.payloads import Role
 from comms.session import loopback, open_session
+from mock_px4.cli import main as mock_main
 from tests.mavlink_gcs import Gcs
-from tests.support import assert_usage_error, free_tcp_port, free_udp_port
+from tests.support import assert_usage_error, free_tcp_port, free_udp_port, run_main
 
 pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
@@ -79,14 +80,7 @@ def test_process_sends_heartbeats_as_its_system_id() -> None:
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str]) -> None:
-    proc = subprocess.run(
-        [sys.executable, "-m", "mock_px4.cli", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert_usage_error(proc, "mock-px4")
+    assert_usage_error(run_main(mock_main, *args), "mock-px4")  # in this process
 
 
 def test_port_in_use_is_a_clear_error() -> None:

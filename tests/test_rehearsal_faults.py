@@ -11,6 +11,9 @@ each with the behaviour the app documents (``deploy/README.md``, safety file):
   lands the drone rather than fight it; the rest of the formation holds, then lands.
 * a ceiling the formation would cross: the drones that climb brake and hold below it, and
   their followers, seeing them stopped, hold too (then land when they do not resume).
+
+Each fault comes 3 s into the formation, and a drone holding for a lost neighbour lands
+after 2 s instead of the lab file's 5 s (``QUICK_LAND``): the same events, sooner.
 """
 
 from __future__ import annotations
@@ -22,14 +25,14 @@ import pytest
 
 from flightapp.config import load_geofence
 from flightapp.flightlog import read_flight
-from tests.rehearsing import DEPLOY, fly, phases, safety
+from tests.rehearsing import QUICK_LAND, fence_file, fly, phases, safety
 
 pytestmark = [pytest.mark.slow, pytest.mark.flight]  # real processes: not in make check
 
 
 def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path) -> None:
     fault = "faults: [{kind: mocap_blackout, drone: 4, at_s: 3.0, duration_s: 1.0}]"
-    result, out = fly(tmp_path, 14.0, fault)
+    result, out = fly(tmp_path, 14.0, fault, geofence=str(fence_file(tmp_path, QUICK_LAND)))
     t_fault = result["faults"][0]["t"]
     lost = [e for e in safety(out, 4) if e["kind"] == "mocap_lost"]
     assert lost and 0.45 <= lost[0]["t"] - t_fault <= 1.0, lost  # coasted, then the threshold
@@ -48,7 +51,8 @@ def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path
 
 
 def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
-    result, out = fly(tmp_path, 12.0, "faults: [{kind: kill_app, drone: 3, at_s: 3.0}]")
+    fault = "faults: [{kind: kill_app, drone: 3, at_s: 3.0}]"
+    result, out = fly(tmp_path, 12.0, fault, geofence=str(fence_file(tmp_path, QUICK_LAND)))
     t_kill = result["faults"][0]["t"]
     stale = [e for e in safety(out, 1) if e["kind"] == "neighbour_stale"]
     assert stale and 0.0 <= stale[0]["t"] - t_kill < 0.5, (stale, t_kill)
@@ -72,9 +76,7 @@ def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
 def test_a_setpoint_that_would_cross_the_ceiling_brakes_and_holds(tmp_path: Path) -> None:
     # Drones 1 and 3 start at 2.0 m and climb to 2.3 m; a 2.5 m ceiling with a 0.3 m margin
     # lets them reach only 2.2 m.
-    text = (DEPLOY / "geofence.yaml").read_text().replace("ceiling_m: 3.5", "ceiling_m: 2.5")
-    fence_path = tmp_path / "low_ceiling.yaml"
-    fence_path.write_text(text)
+    fence_path = fence_file(tmp_path, ("ceiling_m: 3.5", "ceiling_m: 2.5"), QUICK_LAND)
     fence = load_geofence(fence_path).fence
     result, out = fly(tmp_path, 14.0, geofence=str(fence_path))
     # The first climber to reach the margin brakes for the ceiling, then holds; the other
@@ -99,7 +101,8 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
     logs the silent link, PX4 leaves OFFBOARD by its own failsafe, and the app then stops
     flying the formation and lands the drone instead of fighting PX4."""
     fault = "faults: [{kind: link_outage, drone: 2, at_s: 3.0, duration_s: 1.5}]"
-    result, out = fly(tmp_path, 14.0, fault)
+    fence_path = fence_file(tmp_path, QUICK_LAND)
+    result, out = fly(tmp_path, 14.0, fault, geofence=str(fence_path))
     t_cut = result["faults"][0]["t"]
     events = safety(out, 2)
     kinds = [e["kind"] for e in events]
@@ -107,7 +110,7 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
     assert lost and 0.2 <= lost[0]["t"] - t_cut <= 0.8, events
     assert "px4_link_back" in kinds and "px4_left_offboard" in kinds, kinds
     assert phases(out, 2)[-2:] == ["land", "done"]
-    fence = load_geofence(DEPLOY / "geofence.yaml").fence
+    fence = load_geofence(fence_path).fence
     for d in (1, 2, 3, 4):
         truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
         assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9, d

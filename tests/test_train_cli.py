@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from flightapp.control.policy import GainPolicy
-from tests.support import assert_usage_error
+from flightapp.train.cli import main as train_main
+from tests.support import assert_usage_error, run_main
 
 pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
@@ -69,12 +70,12 @@ def test_short_training_run_exports_a_loadable_policy(tmp_path: Path) -> None:
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], tmp_path: Path) -> None:
-    proc = _train(*args, "--out", str(tmp_path / "r"), "--export", str(tmp_path / "p"))
+    proc = run_main(train_main, *args, "--out", tmp_path / "r", "--export", tmp_path / "p")
     assert_usage_error(proc, "flightapp-train")
 
 
 def test_resume_without_checkpoint_is_refused(tmp_path: Path) -> None:
-    proc = _train("--loop", "position", "--resume", "--out", str(tmp_path / "none"))
+    proc = run_main(train_main, "--loop", "position", "--resume", "--out", tmp_path / "none")
     assert_usage_error(proc, "flightapp-train", "no checkpoint")
 
 
