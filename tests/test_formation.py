@@ -1,7 +1,9 @@
 """Issue 2 acceptance: the paper's simulation groups s1 and s2 on seeds 0–4.
 
-All 30 runs (2 scenarios × 3 controllers × 5 seeds) are computed once per session, two
-processes at a time, and shared by the assertions below.
+All 40 runs (2 scenarios × 4 controllers × 5 seeds) are computed once per session, two
+processes at a time, each controller's five seeds in one batched run
+(``simulate_seeds``, checked against single runs in ``test_sim_batched.py``), and shared
+by the assertions below.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import pytest
 from flightapp.config import Scenario, load_scenario
 from flightapp.sim import controllers
 from flightapp.sim.metrics import summarize
-from flightapp.sim.runner import simulate
+from flightapp.sim.runner import simulate, simulate_seeds
 
 pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
 
@@ -29,15 +31,17 @@ FORMATION_LIMIT_M = {"s1": 0.05, "s2": 0.10}
 SHIPPED_POLICY = (ROOT / "deploy" / "policies" / "position.json").is_file()
 
 
-def _score(job: tuple[str, str, int]) -> dict[str, Any]:
-    name, ctrl, seed = job
+def _score(job: tuple[str, str]) -> list[dict[str, Any]]:
+    name, ctrl = job
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / f"{name}.yaml")
-    result = simulate(scenario, ctrl, seed)
-    scores = summarize(result, scenario.spec.metrics.settle_threshold_m)
-    scores["finite"] = bool(
-        np.all(np.isfinite(result.pos)) and np.all(np.isfinite(result.consensus_error))
-    )
-    return scores
+    out = []
+    for result in simulate_seeds(scenario, ctrl, SEEDS):
+        scores = summarize(result, scenario.spec.metrics.settle_threshold_m)
+        scores["finite"] = bool(
+            np.all(np.isfinite(result.pos)) and np.all(np.isfinite(result.consensus_error))
+        )
+        out.append(scores)
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -45,9 +49,9 @@ def scores() -> list[dict[str, Any]]:
     names = ["fntsmc", "fntsmc-ftdo", "pid"]
     if SHIPPED_POLICY:
         names.append("proposed")
-    jobs = [(s, c, seed) for s in SCENARIOS for c in names for seed in SEEDS]
+    jobs = [(s, c) for s in SCENARIOS for c in names]
     with ProcessPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(_score, jobs))
+        return [scores for batch in pool.map(_score, jobs) for scores in batch]
 
 
 def _select(scores: list[dict[str, Any]], scenario: str, ctrl: str) -> list[dict[str, Any]]:

@@ -13,7 +13,7 @@ import numpy as np
 from flightapp.config import Scenario, load_scenario
 from flightapp.sim import controllers
 from flightapp.sim.metrics import summarize
-from flightapp.sim.runner import simulate
+from flightapp.sim.runner import simulate_seeds
 
 
 class SeedListError(ValueError):
@@ -42,21 +42,31 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _one(job: tuple[Path, str, int]) -> dict[str, Any]:
-    path, name, seed = job
+def _batch(job: tuple[Path, str, list[int]]) -> list[dict[str, Any]]:
+    path, name, seeds = job
     scenario = load_scenario(path)
-    return summarize(simulate(scenario, name, seed), scenario.spec.metrics.settle_threshold_m)
+    threshold = scenario.spec.metrics.settle_threshold_m
+    return [summarize(r, threshold) for r in simulate_seeds(scenario, name, seeds)]
 
 
 def run_many(
     path: Path, names: Sequence[str], seeds: Sequence[int], jobs: int = 1
 ) -> list[dict[str, Any]]:
-    """Scores of every (controller, seed) pair; each controller sees the same draws."""
-    work = [(path, name, seed) for name in names for seed in seeds]
+    """Scores of every (controller, seed) pair, controller by controller; each controller
+    sees the same draws. A controller flies its seeds in one batched run
+    (:func:`simulate_seeds`), split in as many parts as it takes to keep ``jobs``
+    processes busy."""
+    parts = max(1, min(len(seeds), -(-jobs // len(names))))
+    chunks = [list(seeds[i::parts]) for i in range(parts)]
+    work = [(path, name, chunk) for name in names for chunk in chunks]
     if jobs <= 1:
-        return [_one(w) for w in work]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(_one, work))
+        batches = [_batch(w) for w in work]
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            batches = list(pool.map(_batch, work))
+    order = {seed: i for i, seed in enumerate(seeds)}
+    rows = [row for batch in batches for row in batch]
+    return sorted(rows, key=lambda r: (names.index(r["controller"]), order[r["seed"]]))
 
 
 COLUMNS = (

@@ -8,8 +8,10 @@ app receives), its disturbance estimate ``z3_j`` is the one it published then.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,8 +19,10 @@ from numpy.typing import NDArray
 
 from flightapp.config import Scenario
 from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
+from flightapp.control.graph import Graph
 from flightapp.control.loops import AttitudeLaw, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
+from flightapp.control.trajectory import SineSignals
 from flightapp.sim import controllers
 from flightapp.sim.controllers import Controller
 from flightapp.sim.disturbance import Disturbance, MassSchedule
@@ -122,6 +126,25 @@ def mapping_limits(scenario: Scenario) -> MappingLimits:
     )
 
 
+def replicate(scenario: Scenario, copies: int) -> Scenario:
+    """The scenario's formation ``copies`` times over, as one swarm of ``copies · N`` drones
+    in which no copy hears another: a block-diagonal graph, the offsets repeated. Each copy
+    then flies exactly what the formation flies alone, so one array call steps every copy
+    (``simulate_seeds``)."""
+    if copies == 1:
+        return scenario
+    f = scenario.formation
+    adjacency = np.asarray(np.kron(np.eye(copies), f.graph.adjacency), dtype=np.float64)
+    graph = Graph(adjacency, np.tile(f.graph.leader, copies))
+    formation = dataclasses.replace(
+        f,
+        drone_ids=tuple(range(1, copies * len(f.drone_ids) + 1)),
+        graph=graph,
+        offsets=SineSignals.stack([f.offsets] * copies),
+    )
+    return dataclasses.replace(scenario, formation=formation)
+
+
 def simulate(
     scenario: Scenario,
     controller: str | Controller,
@@ -134,37 +157,68 @@ def simulate(
     ``disturbance`` replaces the seed's draws (the training environment's equivalence
     test uses it).
     """
+    (result,) = _simulate(scenario, controller, [seed], disturbance)
+    return result
+
+
+def simulate_seeds(scenario: Scenario, controller: str, seeds: Sequence[int]) -> list[SimResult]:
+    """:func:`simulate` for every seed at once: the formation replicated once per seed
+    (:func:`replicate`), every copy on its own seed's draws, all stepped in one array
+    call. Each result equals its own :func:`simulate` to rounding; a copy that diverges
+    stops alone. ``wall_s`` of each is its share of the batch's wall time."""
+    return _simulate(scenario, controller, list(seeds), None)
+
+
+def _simulate(
+    scenario: Scenario,
+    controller: str | Controller,
+    seeds: list[int],
+    disturbance: Disturbance | None,
+) -> list[SimResult]:
     spec = scenario.spec
     vehicle = scenario.vehicle
-    graph = scenario.formation.graph
-    n = graph.size
+    copies, n = len(seeds), scenario.formation.graph.size
+    swarm = replicate(scenario, copies)
+    total = copies * n
     dt = spec.dt_s
     steps = round(spec.duration_s / dt)
     if isinstance(controller, str):
-        name, ctrl = controller, controllers.get(controller).build(scenario)
-    else:
+        name, ctrl = controller, controllers.get(controller).build(swarm)
+    elif copies == 1:
         name, ctrl = "custom", controller
-    dist = disturbance or Disturbance.draw(spec.disturbances, n, seed)
-    mass = MassSchedule.build(spec.mass_changes, scenario.formation.drone_ids)
+    else:
+        raise ValueError("a built controller flies one seed; pass a registry name")
+    if disturbance is not None and copies == 1:
+        dist = disturbance
+    else:
+        draws = [Disturbance.draw(spec.disturbances, n, seed) for seed in seeds]
+        dist = Disturbance(
+            SineSignals.stack([d.force_n for d in draws]),
+            SineSignals.stack([d.torque_n_m for d in draws]),
+        )
+    one = MassSchedule.build(spec.mass_changes, scenario.formation.drone_ids)
+    mass = dataclasses.replace(one, masks=np.tile(one.masks, (1, copies)))
     limits = mapping_limits(scenario)
-    rows = ConsensusRows.of(graph)
+    rows = ConsensusRows.of(swarm.formation.graph)
     drag_over_m = vehicle.drag_trans_n_s_m / vehicle.mass_kg
-    yaw_sp = np.zeros(n)
+    yaw_sp = np.zeros(total)
 
-    out = {k: np.zeros((steps, n, 3)) for k in ("e", "f", "pos", "ref", "u", "z3", "dtrue", "dinj")}
-    gains = np.zeros((steps, n, 9))
+    out = {
+        k: np.zeros((steps, total, 3)) for k in ("e", "f", "pos", "ref", "u", "z3", "dtrue", "dinj")
+    }
+    gains = np.zeros((steps, total, 9))
     t_s = np.arange(steps, dtype=np.float64) * dt
 
-    x = initial_state(scenario, seed)
+    x = np.concatenate([initial_state(scenario, seed) for seed in seeds])
     ctrl.translational.reset(x[:, POS], x[:, VEL])
-    u_prev = np.zeros((n, 3))
-    z3_pub = np.zeros((n, 3))
+    u_prev = np.zeros((total, 3))
+    z3_pub = np.zeros((total, 3))
     rho_d_prev: Array | None = None
-    diverged = False
+    stopped = np.full(copies, -1)  # the step each copy diverged at, -1 while it flies
     started = time.perf_counter()
     for k in range(steps):
         t = k * dt
-        ref = reference_at(scenario, t)
+        ref = reference_at(swarm, t)
         pos, vel = x[:, POS].copy(), x[:, VEL].copy()
         nb = NeighbourStates(
             pos, vel, u_prev, z3_pub, ref.offset_pos, ref.offset_vel, ref.offset_acc
@@ -181,7 +235,7 @@ def simulate(
 
         inputs = PlantInputs(
             thrust_n=thrust,
-            torque_n_m=np.zeros((n, 3)),
+            torque_n_m=np.zeros((total, 3)),
             force_dist_n=dist.force_n.position(t),
             torque_dist_n_m=dist.torque_n_m.position(t),
             mass_delta_kg=mass.at(t),
@@ -205,30 +259,58 @@ def simulate(
         out["u"][k] = cmd.u
         out["z3"][k] = cmd.z3
         g = cmd.gains
-        gains[k] = np.concatenate([np.broadcast_to(a, (n, 3)) for a in (g.k1, g.k2, g.k4)], axis=1)
-        if not np.all(np.isfinite(x)) or np.abs(x[:, POS]).max() > DIVERGENCE_LIMIT_M:
-            diverged = True
-            for key in out:
-                out[key][k + 1 :] = np.nan
-            gains[k + 1 :] = np.nan
+        gains[k] = np.concatenate(
+            [np.broadcast_to(a, (total, 3)) for a in (g.k1, g.k2, g.k4)], axis=1
+        )
+        lost = _diverged(x, u_prev, z3_pub, copies) & (stopped < 0)
+        stopped[lost] = k
+        if (stopped >= 0).all():
             break
+        if (stopped >= 0).any():
+            # A copy that diverged must not reach the others through the graph's matrix
+            # products (0 · NaN is NaN): from then on it hovers at the origin, silent.
+            gone = np.repeat(stopped >= 0, n)
+            x[gone] = hover_state(np.zeros((int(gone.sum()), 3)))
+            u_prev, z3_pub = u_prev.copy(), z3_pub.copy()
+            u_prev[gone] = z3_pub[gone] = 0.0
     wall = time.perf_counter() - started
-    return SimResult(
-        scenario=scenario.name,
-        controller=name,
-        seed=seed,
-        dt_s=dt,
-        duration_s=spec.duration_s,
-        t_s=t_s,
-        consensus_error=out["e"],
-        formation_error=out["f"],
-        pos=out["pos"],
-        ref_pos=out["ref"],
-        u=out["u"],
-        z3=out["z3"],
-        disturbance_true=out["dtrue"],
-        disturbance_injected=out["dinj"],
-        gains=gains,
-        diverged=diverged,
-        wall_s=wall,
-    )
+    results = []
+    for c, seed in enumerate(seeds):
+        block = slice(c * n, (c + 1) * n)
+        series = {key: a[:, block].copy() for key, a in out.items()}
+        g_c = gains[:, block].copy()
+        if stopped[c] >= 0:
+            for a in (*series.values(), g_c):
+                a[stopped[c] + 1 :] = np.nan
+        results.append(
+            SimResult(
+                scenario=scenario.name,
+                controller=name,
+                seed=seed,
+                dt_s=dt,
+                duration_s=spec.duration_s,
+                t_s=t_s,
+                consensus_error=series["e"],
+                formation_error=series["f"],
+                pos=series["pos"],
+                ref_pos=series["ref"],
+                u=series["u"],
+                z3=series["z3"],
+                disturbance_true=series["dtrue"],
+                disturbance_injected=series["dinj"],
+                gains=g_c,
+                diverged=bool(stopped[c] >= 0),
+                wall_s=wall / copies,
+            )
+        )
+    return results
+
+
+def _diverged(x: Array, u: Array, z3: Array, copies: int) -> NDArray[np.bool_]:
+    """Per copy: a state, command or estimate that is not finite, or a drone beyond
+    ``DIVERGENCE_LIMIT_M``."""
+    bad = ~np.isfinite(x).all(axis=1) | ~np.isfinite(u).all(axis=1)
+    bad |= ~np.isfinite(z3).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        bad |= np.abs(x[:, POS]).max(axis=1) > DIVERGENCE_LIMIT_M
+    return np.asarray(bad.reshape(copies, -1).any(axis=1))
