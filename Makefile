@@ -4,6 +4,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
+# Python caches compiled modules in __pycache__ (git ignores it) even where the environment
+# says not to: every process of a rehearsal and every test process otherwise compiles the
+# project anew, about 1 s of CPU per flight app (docs/performance.md).
+unexport PYTHONDONTWRITEBYTECODE
+
 .PHONY: demo compare test check lint typecheck unit fast bench results clean
 
 $(STAMP): pyproject.toml
