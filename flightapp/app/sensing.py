@@ -10,6 +10,7 @@ latest mocap attitude.
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from dataclasses import dataclass
 
@@ -54,14 +55,23 @@ class ClockMap:
 
 
 def _rotation(omega: Array, dt_s: float) -> Array:
-    """``exp([ω]× dt)`` by Rodrigues' formula."""
-    angle = float(np.linalg.norm(omega)) * dt_s
+    """``exp([ω]× dt)`` by Rodrigues' formula, ``I + sin θ K + (1 − cos θ) K²`` with
+    ``K = [k]×``, written out on floats: it runs for every IMU sample and every replayed
+    one (some 600 times a second), where a 3-vector's numpy calls cost 8× as much."""
+    wx, wy, wz = omega.tolist()
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+    angle = rate * dt_s
     if angle < 1e-12:
         return np.eye(3)
-    k = omega / np.linalg.norm(omega)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    out: Array = np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
-    return out
+    kx, ky, kz = wx / rate, wy / rate, wz / rate
+    s, c = math.sin(angle), 1.0 - math.cos(angle)
+    return np.array(
+        [
+            [1.0 - c * (ky * ky + kz * kz), c * kx * ky - s * kz, c * kx * kz + s * ky],
+            [c * kx * ky + s * kz, 1.0 - c * (kx * kx + kz * kz), c * ky * kz - s * kx],
+            [c * kx * kz - s * ky, c * ky * kz + s * kx, 1.0 - c * (kx * kx + ky * ky)],
+        ]
+    )
 
 
 class AttitudeTracker:
