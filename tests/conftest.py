@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -54,3 +55,14 @@ def scenario_with_policy(tmp_path: Path) -> Callable[[str, float], Scenario]:
         return Scenario(base.path, spec, base.formation, base.vehicle)
 
     return make
+
+
+@pytest.fixture(scope="session")
+def p1_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    """The deployed p1 rehearsal with a 32 s formation, with its report's figures: flown
+    once for the suite and shared by the issue-6 acceptance (``test_rehearsal.py``) and
+    the lockstep checks that compare another flight with it
+    (``test_rehearsal_lockstep.py``)."""
+    from tests.rehearsing import fly
+
+    return fly(tmp_path_factory.mktemp("p1"), 32.0, figures=True)

@@ -3,13 +3,18 @@ as the README runs it (``flightapp-rehearse``), and readers for what it leaves b
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
-from flightapp.flightlog import read_flight
+import numpy as np
+
+from flightapp.flightlog import Flight, read_flight
+from flightapp.report.logs import load_logdir
+from flightapp.report.metrics import tracking_error
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -48,15 +53,16 @@ QUICK_LAND = ("land_after_s: 5.0", "land_after_s: 2.0")
 
 
 def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | None = None,
-        graph: str | None = None, **extra: object) -> tuple[dict[str, Any], Path]:  # fmt: skip
-    """Fly it (no figures: no test here looks at them); the rehearsal's JSON and its log
+        graph: str | None = None, figures: bool = False,
+        **extra: object) -> tuple[dict[str, Any], Path]:  # fmt: skip
+    """Fly it (with the report's figures only if asked); the rehearsal's JSON and its log
     folder."""
     spec = tmp_path / "rehearsal.yaml"
     spec.write_text(rehearsal_text(duration_s, faults, geofence, graph, **extra))
     out = tmp_path / "logs"
     proc = subprocess.run(
         [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q",
-         "--no-figures"],
+         *([] if figures else ["--no-figures"])],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     (tmp_path / "rehearsal.err").write_text(proc.stderr)  # the clock's lines, for a failure
@@ -64,9 +70,28 @@ def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | Non
     return json.loads(proc.stdout), out
 
 
+@functools.cache
+def flight_log(path: Path) -> Flight:
+    """:func:`read_flight`, once per file for the session: the flight tests read the same
+    logs many times, and a 32 s flight's logs take seconds to decode. Read only."""
+    return read_flight(path)
+
+
+@functools.cache
+def window_rms(out: Path, lo_s: float, hi_s: float) -> float:
+    """The formation's tracking RMS (the report's, on the mocks' true states) over mission
+    times ``lo_s <= t < hi_s``, every drone together."""
+    errors = []
+    for drone in load_logdir(out):
+        t, err = tracking_error(drone)
+        errors.append(err[(t >= lo_s) & (t < hi_s)])
+    both = np.concatenate(errors)
+    return float(np.sqrt(np.mean(np.sum(both**2, axis=1))))
+
+
 def safety(out: Path, drone: int) -> list[dict[str, Any]]:
-    return read_flight(out / f"drone{drone}.mcap").topics.get("/safety", [])
+    return flight_log(out / f"drone{drone}.mcap").topics.get("/safety", [])
 
 
 def phases(out: Path, drone: int) -> list[str]:
-    return [r["phase"] for r in read_flight(out / f"drone{drone}.mcap").topics["/lifecycle"]]
+    return [r["phase"] for r in flight_log(out / f"drone{drone}.mcap").topics["/lifecycle"]]

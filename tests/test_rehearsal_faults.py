@@ -24,8 +24,7 @@ import numpy as np
 import pytest
 
 from flightapp.config import load_geofence
-from flightapp.flightlog import read_flight
-from tests.rehearsing import QUICK_LAND, fence_file, fly, phases, safety
+from tests.rehearsing import QUICK_LAND, fence_file, flight_log, fly, phases, safety
 
 pytestmark = [pytest.mark.slow, pytest.mark.flight]  # real processes: not in make check
 
@@ -40,8 +39,8 @@ def test_mocap_blackout_lands_the_drone_and_its_neighbours_follow(tmp_path: Path
     kinds = [e["kind"] for e in safety(out, 1)]
     assert kinds[:1] == ["neighbour_stale"] and "neighbour_gone" in kinds  # hold, then land
     # While the filter coasted, the estimate stayed near the truth.
-    log = read_flight(out / "drone4.mcap")
-    truth = read_flight(out / "truth4.mcap").topics["/truth"]
+    log = flight_log(out / "drone4.mcap")
+    truth = flight_log(out / "truth4.mcap").topics["/truth"]
     tt = np.array([r["t"] for r in truth])
     tp = np.array([r["pos"] for r in truth])
     est = [r for r in log.topics["/estimate"] if t_fault < r["t"] < t_fault + 0.45]
@@ -66,7 +65,7 @@ def test_a_killed_app_is_noticed_within_half_a_second(tmp_path: Path) -> None:
     # With its companion dead, drone 3's PX4 lost both the offboard stream and the mocap the
     # app forwarded: its vision-loss failsafe landed it. (Blind, it may drift: the app's
     # fence no longer guards it, only PX4's own; see docs/hardware.md.)
-    truth = read_flight(out / "truth3.mcap").topics["/truth"]
+    truth = flight_log(out / "truth3.mcap").topics["/truth"]
     after = [r for r in truth if r["t"] > t_kill]
     assert after[-1]["pos"][2] == 0.0
     # A blind descent (the mock's estimate coasts on the IMU), not a free fall (6 m/s).
@@ -88,7 +87,7 @@ def test_a_setpoint_that_would_cross_the_ceiling_brakes_and_holds(tmp_path: Path
     for d in (1, 3):  # and each climber stopped: held, or landed when the swarm did not resume
         assert {"hold", "land"} & {e["action"] for e in safety(out, d)}, safety(out, d)
     for d in (1, 2, 3, 4):
-        truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
+        truth = flight_log(out / f"truth{d}.mcap").topics["/truth"]
         assert max(r["pos"][2] for r in truth) < 2.5  # never above the ceiling
         assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9
     assert set(result["exit_codes"].values()) == {0}
@@ -112,9 +111,9 @@ def test_a_px4_link_outage_is_logged_and_px4s_failsafe_is_left_in_charge(
     assert phases(out, 2)[-2:] == ["land", "done"]
     fence = load_geofence(fence_path).fence
     for d in (1, 2, 3, 4):
-        truth = read_flight(out / f"truth{d}.mcap").topics["/truth"]
+        truth = flight_log(out / f"truth{d}.mcap").topics["/truth"]
         assert min(fence.clearance(np.array(r["pos"])) for r in truth) >= -1e-9, d
-    assert read_flight(out / "truth2.mcap").topics["/truth"][-1]["pos"][2] == 0.0
+    assert flight_log(out / "truth2.mcap").topics["/truth"][-1]["pos"][2] == 0.0
     # Drone 2 published FAILSAFE while its link was down: drone 1 held for it, and drones 3
     # and 4 held with drone 1 (a swarm hold) instead of circling it; all landed in the end.
     assert "neighbour_stale" in [e["kind"] for e in safety(out, 1)], safety(out, 1)
@@ -138,9 +137,9 @@ def test_sigint_to_an_airborne_app_lands_disarms_and_exits_0(tmp_path: Path) -> 
     assert result["exit_codes"] == {"app1": 0}
     assert result["faults"][0]["kind"] == "interrupt_app"
     assert phases(out, 1)[-4:] == ["formation", "stopping", "land", "done"], phases(out, 1)
-    truth = read_flight(out / "truth1.mcap").topics["/truth"]
+    truth = flight_log(out / "truth1.mcap").topics["/truth"]
     t_int = result["faults"][0]["t"]
     assert max(r["pos"][2] for r in truth if r["t"] <= t_int) > 1.0  # it was flying
     assert truth[-1]["pos"][2] == 0.0
-    armed = [r for r in read_flight(out / "drone1.mcap").topics["/lifecycle"]]
+    armed = [r for r in flight_log(out / "drone1.mcap").topics["/lifecycle"]]
     assert armed[-1]["detail"] == "stopped on request"
