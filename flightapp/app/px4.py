@@ -49,7 +49,12 @@ OFFBOARD_START_TRIES = 3  # start() answered NO_SETPOINT_SET: the setpoint again
 
 
 class Px4Error(RuntimeError):
-    """A PX4 connection or command failure, with a one-line message."""
+    """A PX4 connection or command failure, with a one-line message; ``cause`` is what
+    MAVSDK raised, if anything (kept off the traceback, for the caller to inspect)."""
+
+    def __init__(self, message: str, cause: Exception | None = None) -> None:
+        super().__init__(message)
+        self.cause = cause
 
 
 class ConnectStoppedError(Px4Error):
@@ -144,7 +149,7 @@ class Px4:
         # second) buys nothing. Commands, which wait for PX4's answer, keep the executor.
         self._offboard_now = self.offboard._plugin
         self._mocap_now = self.mocap._plugin
-        self._last_setpoint: tuple[SetpointKind, Quad, Callable[[], object]] | None
+        self._last_setpoint: tuple[SetpointKind, Quad, Callable[[Any], object], Any] | None
         self._last_setpoint = None
         self.state = Px4State(connected=True)
         self.sent = Sent()
@@ -233,9 +238,7 @@ class Px4:
         thrust = min(max(thrust_frac, 0.0), 1.0)
         values = (float(roll), float(pitch), float(yaw), float(np.float32(thrust)))
         command = Attitude(*values[:3], thrust)
-        self._setpoint(
-            SetpointKind.ATTITUDE, values, lambda: self._offboard_now.set_attitude(command)
-        )
+        self._setpoint(SetpointKind.ATTITUDE, values, self._offboard_now.set_attitude, command)
 
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None:
         """Offboard position setpoint (PX4's own position controller flies to it)."""
@@ -243,14 +246,14 @@ class Px4:
         yaw_ned_deg = math.degrees(math.pi / 2 - yaw_enu_rad)
         command = PositionNedYaw(n, e, d, yaw_ned_deg)
         values = (n, e, d, yaw_ned_deg)
-        self._setpoint(
-            SetpointKind.POSITION, values, lambda: self._offboard_now.set_position_ned(command)
-        )
+        self._setpoint(SetpointKind.POSITION, values, self._offboard_now.set_position_ned, command)
 
-    def _setpoint(self, kind: SetpointKind, values: Quad, send: Callable[[], object]) -> None:
+    def _setpoint(
+        self, kind: SetpointKind, values: Quad, send: Callable[[Any], object], command: Any
+    ) -> None:
         self.sent.mark(kind, values)
-        send()
-        self._last_setpoint = (kind, values, send)
+        send(command)
+        self._last_setpoint = (kind, values, send, command)
 
     async def arm(self) -> None:
         await self.command("arm", self.action.arm)
@@ -277,16 +280,15 @@ class Px4:
             if self._last_setpoint is not None:
                 self._setpoint(*self._last_setpoint)
             try:
-                await asyncio.wait_for(self.offboard.start(), 5.0)
-            except TimeoutError:
-                raise Px4Error("offboard start: no answer from PX4 within 5 s") from None
-            except OffboardError as exc:
-                if exc.result != OffboardResult.NO_SETPOINT_SET or attempt == OFFBOARD_START_TRIES:
-                    raise Px4Error(f"offboard start: {exc}") from None
-            except Exception as exc:
-                raise Px4Error(f"offboard start: {exc}") from None
-            else:
+                await self.command("offboard start", self.offboard.start)
                 return
+            except Px4Error as exc:
+                dropped = (
+                    isinstance(exc.cause, OffboardError)
+                    and exc.cause.result == OffboardResult.NO_SETPOINT_SET
+                )
+                if not dropped or attempt == OFFBOARD_START_TRIES:
+                    raise
             log.warning("offboard start: MAVSDK had dropped the setpoint (a heartbeat came "
                         "between); sending it again (try %d/%d)", attempt + 1,
                         OFFBOARD_START_TRIES)  # fmt: skip
@@ -304,4 +306,4 @@ class Px4:
         except TimeoutError:
             raise Px4Error(f"{what}: no answer from PX4 within {timeout_s:.0f} s") from None
         except Exception as exc:
-            raise Px4Error(f"{what}: {exc}") from None
+            raise Px4Error(f"{what}: {exc}", cause=exc) from None
