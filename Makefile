@@ -32,7 +32,7 @@ check: lint typecheck fast
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check flightapp/control mock_px4/dynamics.py mock_px4/sensors.py comms estimation
+	$(BIN)/ruff format --check flightapp/control flightapp/model mock_px4/sensors.py comms estimation
 
 typecheck: $(STAMP)
 	$(BIN)/mypy flightapp mock_px4 comms estimation

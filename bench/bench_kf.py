@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from estimation import ImuSample, KalmanConfig, MocapImuFilter, MocapPose, Verdict
 from estimation.config import PredictBackend
-from mock_px4 import dynamics, frames
+from flightapp.model import dynamics, frames
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import summary_us

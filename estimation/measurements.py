@@ -1,6 +1,6 @@
 """Typed, timestamped inputs of the mocap + IMU filter.
 
-Conventions are those of :mod:`mock_px4.frames`: world ENU-like with z up, body FLU,
+Conventions are those of :mod:`flightapp.model.frames`: world ENU-like with z up, body FLU,
 quaternions ``[w, x, y, z]`` rotating body → world. Every time is in seconds on the caller's
 clock, one clock for IMU and mocap; nothing here reads a clock.
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mock_px4.frames import quat_wxyz_to_matrix
+from flightapp.model.frames import quat_wxyz_to_matrix
 
 Array = NDArray[np.float64]
 
@@ -109,7 +109,7 @@ class MocapPose:
 def yaw_of_quat_wxyz(q: Array) -> float:
     """Euler ZYX yaw ψ = atan2(R₁₀, R₀₀) of the rotation of ``q`` (any non-zero scale).
 
-    The same angle as ``mock_px4.frames.matrix_to_euler(quat_wxyz_to_matrix(q))[2]``, in
+    The same angle as ``flightapp.model.frames.matrix_to_euler(quat_wxyz_to_matrix(q))[2]``, in
     plain floats because it runs once per mocap pose.
     """
     w, x, y, z = q.tolist()

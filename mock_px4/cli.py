@@ -31,8 +31,8 @@ from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
 from flightapp.flightlog import FlightLog
+from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from flightapp.sim.disturbance import Disturbance, MassSchedule
-from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.endpoint import MockPx4, sitl_ports
 from mock_px4.mocap_out import MocapPublisher
 from mock_px4.sensors import MocapEmulator, MocapModel

@@ -3,7 +3,7 @@
 Wiring: :class:`~mock_px4.autopilot.FlightLogic` decides, :class:`~mock_px4.vehicle.MockVehicle`
 flies, and this module speaks MAVLink (pymavlink) over UDP on loopback by the PX4 SITL
 convention (vehicle N sends from ``14580 + N`` to ``14540 + N``). It converts frames only
-here (ENU/FLU inside, NED/FRD on the wire; :mod:`mock_px4.frames`).
+here (ENU/FLU inside, NED/FRD on the wire; :mod:`flightapp.model.frames`).
 
 What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
 
@@ -54,8 +54,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from comms.lockstep import us_to_s
 from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDone
 from flightapp.config.schema import Fault
+from flightapp.model import frames
+from flightapp.model.disturbances import FanField, SuspendedMass
 from flightapp.sim.disturbance import Disturbance
-from mock_px4 import failure, frames
+from mock_px4 import failure
 from mock_px4.autopilot import (
     SETPOINT_STREAM_MIN,
     FlightLogic,
@@ -65,7 +67,6 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
-from mock_px4.disturbances import FanField, SuspendedMass
 from mock_px4.sensors import Imu, ImuModel, ImuSample, MocapEmulator, MocapFrame
 from mock_px4.vehicle import MockVehicle
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from mock_px4 import frames
+from flightapp.model import frames
 
 Array = NDArray[np.float64]
 

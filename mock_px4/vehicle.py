@@ -1,7 +1,7 @@
 """The mock autopilot's vehicle: the plant of docs/equations.md §2 with PX4-style inner
 loops (pure).
 
-One :class:`MockVehicle` integrates :func:`mock_px4.dynamics.rk4_step` (the very plant
+One :class:`MockVehicle` integrates :func:`flightapp.model.dynamics.rk4_step` (the very plant
 of the offline simulator) at ``physics_hz``, runs an inner attitude loop at
 ``attitude_hz`` (the rotational FNTSMC + FTDO of docs/equations.md §6, or a PX4-style
 attitude/rate PID), and for the AUTO modes a PX4-style position/velocity PID on the
@@ -26,8 +26,8 @@ from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import AttitudeLaw, AttitudeSmcLoop, ConstantGains, PidAttitudeLoop
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
+from flightapp.model.dynamics import OMEGA, POS, RHO, VEL, PlantInputs, VehicleParams, rk4_step
 from mock_px4.autopilot import Guidance, GuidanceKind
-from mock_px4.dynamics import OMEGA, POS, RHO, VEL, PlantInputs, VehicleParams, rk4_step
 
 Array = NDArray[np.float64]
 

@@ -62,7 +62,7 @@ from flightapp.app.px4 import (
     Sent,
 )
 from flightapp.config import Scenario
-from mock_px4 import frames
+from flightapp.model import frames
 from mock_px4.autopilot import FlightLogic, GuidanceKind, MavResult, Mode, OffboardSetpoint
 from mock_px4.autopilot import LandedState as MockLanded
 from mock_px4.sensors import Imu, ImuModel

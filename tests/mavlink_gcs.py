@@ -10,7 +10,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from mock_px4 import frames
+from flightapp.model import frames
 from mock_px4.endpoint import MockPx4
 
 

@@ -33,7 +33,7 @@ from flightapp.control.graph import GraphError, make_graph
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.sig import abs_pow, clip_norm, sig, smooth_sign
 from flightapp.control.trajectory import SineSignals
-from mock_px4.dynamics import (
+from flightapp.model.dynamics import (
     OMEGA,
     RHO,
     VEL,
@@ -929,7 +929,7 @@ def test_sine_signals_derivatives_match_finite_differences() -> None:
 
 def test_component_euler_maps_match_matrix_forms() -> None:
     """The hot-path component forms equal W ω, W⁻¹ v and Ẇ ω built as matrices."""
-    from mock_px4.dynamics import (
+    from flightapp.model.dynamics import (
         EulerTrig,
         body_rates,
         euler_rate_dot_times,

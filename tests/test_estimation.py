@@ -1,6 +1,6 @@
 """Mocap + IMU Kalman filter against simulated truth (acceptance criteria of issue 5).
 
-Truth comes from the project's plant (``mock_px4.dynamics.rk4_step`` at 1 kHz) flown by the
+Truth comes from the project's plant (``flightapp.model.dynamics.rk4_step`` at 1 kHz) flown by the
 PX4-style PID baseline along seeded sine references, so the drone moves tens of cm with real
 accelerations and tilt. The IMU's specific force is the plant's own: ``f = Rᵀ (a − g_vec)``
 with ``a`` the plant derivative at the sample. The 60 s covariance run uses a closed-form
@@ -39,7 +39,7 @@ from estimation.measurements import yaw_of_quat_wxyz
 from flightapp.control.fntsmc import wrap_angle
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
-from mock_px4 import dynamics, frames
+from flightapp.model import dynamics, frames
 
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
-from mock_px4 import frames
-from mock_px4.dynamics import thrust_direction
+from flightapp.model import frames
+from flightapp.model.dynamics import thrust_direction
 
 RNG = np.random.default_rng(0)
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from mock_px4.cli import build, build_parser
-from mock_px4.disturbances import Fan, FanField, SuspendedMass
 from tests.support import run_simulated
 from tests.test_mock_ground_station import _take_off, mock_and_gcs
 

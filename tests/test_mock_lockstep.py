@@ -16,7 +16,7 @@ import pytest
 
 from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDrone
 from flightapp.config import load_scenario
-from mock_px4 import frames
+from flightapp.model import frames
 from mock_px4.autopilot import Mode
 from mock_px4.endpoint import MockPx4
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law

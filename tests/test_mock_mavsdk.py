@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 from flightapp.config import load_scenario  # noqa: E402
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel  # noqa: E402
 from flightapp.control.pid import PositionPid, PositionPidGains  # noqa: E402
-from mock_px4 import frames  # noqa: E402
+from flightapp.model import frames  # noqa: E402
 from mock_px4.endpoint import MockPx4  # noqa: E402
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noqa: E402
 from tests.support import free_udp_port, wait_until  # noqa: E402

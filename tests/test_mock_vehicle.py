@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from flightapp.config import Scenario, load_scenario
+from flightapp.model.dynamics import PlantInputs
 from flightapp.sim.runner import fly_period
 from mock_px4.autopilot import Guidance, GuidanceKind
-from mock_px4.dynamics import PlantInputs
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 
 ROOT = Path(__file__).resolve().parents[1]

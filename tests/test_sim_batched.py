@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from flightapp.config import Scenario, load_scenario
+from flightapp.model.dynamics import OMEGA
 from flightapp.sim import runner
 from flightapp.sim.runner import replicate, simulate, simulate_seeds
-from mock_px4.dynamics import OMEGA
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -30,7 +30,7 @@ from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.policy import PolicyGainSource
-from mock_px4.dynamics import VehicleParams
+from flightapp.model.dynamics import VehicleParams
 
 Array = NDArray[np.float64]
 MAX_EXTRAPOLATION_S = 0.1

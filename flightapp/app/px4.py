@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from comms.payloads import Px4Flags, SetpointKind, SetpointMark
 from flightapp.app.aio import unless_stopped
-from mock_px4 import frames
+from flightapp.model import frames
 
 Array = NDArray[np.float64]
 Quad = tuple[float, float, float, float]

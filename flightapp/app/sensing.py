@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from comms.payloads import MocapPose as WirePose
 from estimation import ImuSample, KalmanConfig, MocapImuFilter, MocapPose, Verdict
-from mock_px4 import frames
+from flightapp.model import frames
 
 Array = NDArray[np.float64]
 FRD_TO_FLU = np.diag(frames.FLU_TO_FRD)  # element-wise: a NaN stays on its axis

@@ -15,8 +15,8 @@ from flightapp.control.fntsmc import SmcGains
 from flightapp.control.ftdo import FtdoParams
 from flightapp.control.graph import Graph, GraphError, make_graph
 from flightapp.control.trajectory import SineSignals
+from flightapp.model.dynamics import VehicleParams
 from flightapp.safety.geofence import Fence, FenceError
-from mock_px4.dynamics import VehicleParams
 
 
 @dataclass(frozen=True)

@@ -197,7 +197,7 @@ class Fault(StrictModel):
 
 
 class FanSpec(StrictModel):
-    """A lab fan for the mock autopilot (see ``mock_px4.disturbances.FanField``)."""
+    """A lab fan for the mock autopilot (see ``flightapp.model.disturbances.FanField``)."""
 
     position_m: tuple[float, float, float]
     direction: tuple[float, float]

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.control.sig import abs_pow, sig, smooth_sign
-from mock_px4.dynamics import (
+from flightapp.model.dynamics import (
     EulerTrig,
     body_rates,
     cross,

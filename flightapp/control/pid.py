@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.control.fntsmc import wrap_angle
-from mock_px4.dynamics import EulerTrig, body_rates, cross
+from flightapp.model.dynamics import EulerTrig, body_rates, cross
 
 Array = NDArray[np.float64]
 

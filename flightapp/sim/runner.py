@@ -23,10 +23,7 @@ from flightapp.control.graph import Graph
 from flightapp.control.loops import AttitudeLaw, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.trajectory import SineSignals
-from flightapp.sim import controllers
-from flightapp.sim.controllers import Controller
-from flightapp.sim.disturbance import Disturbance, MassSchedule
-from mock_px4.dynamics import (
+from flightapp.model.dynamics import (
     OMEGA,
     POS,
     RHO,
@@ -37,6 +34,9 @@ from mock_px4.dynamics import (
     rk4_step,
     saturate_inputs,
 )
+from flightapp.sim import controllers
+from flightapp.sim.controllers import Controller
+from flightapp.sim.disturbance import Disturbance, MassSchedule
 
 Array = NDArray[np.float64]
 

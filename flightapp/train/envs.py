@@ -42,9 +42,18 @@ from flightapp.control.loops import (
 )
 from flightapp.control.mapping import attitude_thrust_from_accel
 from flightapp.control.trajectory import SineSignals
+from flightapp.model.dynamics import (
+    OMEGA,
+    POS,
+    RHO,
+    STATE_SIZE,
+    VEL,
+    EulerTrig,
+    PlantInputs,
+    euler_rates,
+)
 from flightapp.sim.runner import fly_period, mapping_limits
 from flightapp.train.env_api import StepResult
-from mock_px4.dynamics import OMEGA, POS, RHO, STATE_SIZE, VEL, EulerTrig, PlantInputs, euler_rates
 
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
