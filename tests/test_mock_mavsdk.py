@@ -61,11 +61,15 @@ async def feed_mocap(mocap: MocapAsync, mock: MockPx4, stop: asyncio.Event) -> N
         await asyncio.sleep(0.02)
 
 
-def attitude_command(pid: PositionPid, mock: MockPx4, target: np.ndarray, t_max: float) -> Attitude:
-    """A hover loop on the mock's truth: PX4-style PID → eq. (6) → NED Euler for MAVSDK."""
+def attitude_command(
+    pid: PositionPid, mock: MockPx4, target: np.ndarray, t_max: float, dt_s: float
+) -> Attitude:
+    """A hover loop on the mock's truth: PX4-style PID → eq. (6) → NED Euler for MAVSDK.
+    ``dt_s`` is the time since the last command as this loop saw it: on a loaded machine
+    the 50 Hz loop runs late, and a PID told 20 ms when 80 went by winds up wrong."""
     v = mock.vehicle
     accel = pid.step(
-        v.pos[None], v.vel[None], target[None], np.zeros((1, 3)), np.zeros((1, 3)), 0.02
+        v.pos[None], v.vel[None], target[None], np.zeros((1, 3)), np.zeros((1, 3)), dt_s
     )
     rho, thrust = attitude_thrust_from_accel(
         accel, np.zeros(1), v.params.mass_kg, 9.8, MappingLimits(0.5, t_max)
@@ -120,8 +124,16 @@ async def fly() -> None:
                 # PX4 takes OFFBOARD only while a setpoint stream (> 2 Hz) is live: stream
                 # first, as its offboard guide says, rather than trust MAVSDK's resend to
                 # have gone out before the mode command.
+                last = time.monotonic()
+
+                def command() -> Attitude:
+                    nonlocal last
+                    now = time.monotonic()
+                    dt, last = min(max(now - last, 1e-3), 0.2), now
+                    return attitude_command(pid, mock, target, t_max, dt)
+
                 for _ in range(10):
-                    await offboard.set_attitude(attitude_command(pid, mock, target, t_max))
+                    await offboard.set_attitude(command())
                     await asyncio.sleep(0.02)
                 await offboard.start()
                 assert (
@@ -130,7 +142,7 @@ async def fly() -> None:
                 )
                 worst = 0.0
                 for _ in range(250):  # 5 s at 50 Hz
-                    await offboard.set_attitude(attitude_command(pid, mock, target, t_max))
+                    await offboard.set_attitude(command())
                     worst = max(worst, float(np.linalg.norm(truth.pos - target)))
                     await asyncio.sleep(0.02)
                 assert mock.logic.mode.name == "OFFBOARD"
