@@ -15,6 +15,7 @@ import numpy as np
 from flightapp.flightlog import Flight, read_flight
 from flightapp.report.logs import load_logdir
 from flightapp.report.metrics import tracking_error
+from flightapp.sim.metrics import rms
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -85,8 +86,7 @@ def window_rms(out: Path, lo_s: float, hi_s: float) -> float:
     for drone in load_logdir(out):
         t, err = tracking_error(drone)
         errors.append(err[(t >= lo_s) & (t < hi_s)])
-    both = np.concatenate(errors)
-    return float(np.sqrt(np.mean(np.sum(both**2, axis=1))))
+    return rms(np.concatenate(errors)[:, None, :])
 
 
 def safety(out: Path, drone: int) -> list[dict[str, Any]]:
