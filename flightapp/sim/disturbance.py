@@ -41,6 +41,14 @@ class Disturbance:
             torque_n_m=draw_sines(rng, spec.torque_n_m, n_drones),
         )
 
+    @staticmethod
+    def stack(parts: list[Disturbance]) -> Disturbance:
+        """The drones of every part, one after the other (a batch of formations)."""
+        return Disturbance(
+            SineSignals.stack([p.force_n for p in parts]),
+            SineSignals.stack([p.torque_n_m for p in parts]),
+        )
+
 
 @dataclass(frozen=True)
 class MassSchedule:

@@ -191,11 +191,7 @@ def _simulate(
     if disturbance is not None and copies == 1:
         dist = disturbance
     else:
-        draws = [Disturbance.draw(spec.disturbances, n, seed) for seed in seeds]
-        dist = Disturbance(
-            SineSignals.stack([d.force_n for d in draws]),
-            SineSignals.stack([d.torque_n_m for d in draws]),
-        )
+        dist = Disturbance.stack([Disturbance.draw(spec.disturbances, n, s) for s in seeds])
     one = MassSchedule.build(spec.mass_changes, scenario.formation.drone_ids)
     mass = dataclasses.replace(one, masks=np.tile(one.masks, (1, copies)))
     limits = mapping_limits(scenario)
