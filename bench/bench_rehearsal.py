@@ -2,10 +2,11 @@
 
     .venv/bin/python bench/bench_rehearsal.py [--seconds 60] [--sweep 1,2,3]
 
-1. The p1 rehearsal (four mock-px4 with the mocap emulator and four flightapp, each its own
-   process) flying the formation for ``--seconds``: deadline misses, period jitter p99
-   (|period − 10 ms|), compute per cycle p99 (wall time of the cycle's own work, what the
-   deadline sees, and this thread's CPU time), neighbour-state age p99, formation RMS.
+1. The p1 rehearsal (one mock-px4 world of four vehicles with the mocap emulator and four
+   flightapp, each its own process) flying the formation for ``--seconds``: deadline
+   misses, period jitter p99 (|period − 10 ms|), compute per cycle p99 (wall time of the
+   cycle's own work, what the deadline sees, and this thread's CPU time), neighbour-state
+   age p99, formation RMS.
 2. The same for star swarms of each size in ``--sweep`` (drones 1..N of p1's formation,
    beyond four p1's circle shared evenly; 20 s of formation): the largest with no deadline
    miss, p1 included as the four-drone star.

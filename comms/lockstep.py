@@ -358,6 +358,10 @@ class StepMember:
     """A participant's end of the contract: its liveliness token, the STEP subscription,
     its DONE publisher, and (optionally) the DONEs of other members it must read.
 
+    One process may speak for several members (``member`` a tuple: a world of several
+    vehicles): one STEP subscription, and a token and a DONE publisher per member, so the
+    clock still counts each vehicle, and all of them go if the process dies.
+
     ``on_clock_lost`` is called (in the event loop) if the clock's liveliness token, once
     seen, disappears: the simulation is gone and nothing will move time again."""
 
@@ -365,32 +369,37 @@ class StepMember:
         self,
         session: zenoh.Session,
         swarm: str,
-        member: Member,
+        member: Member | tuple[Member, ...],
         on_step: Callable[[Step], None],
         watch: dict[Member, Callable[[StepDone], None]] | None = None,
         on_clock_lost: Callable[[], None] | None = None,
     ) -> None:
         self.session = session
         self.swarm = keys.check_swarm(swarm)
-        self.member = member
+        self.members = member if isinstance(member, tuple) else (member,)
+        if not self.members:
+            raise ValueError("a StepMember speaks for at least one member")
         self.on_step = on_step
         self.watch = watch or {}
         self.on_clock_lost = on_clock_lost
         self.clock_seen = False
         self.counters: Counter[str] = Counter()
         self._declared: list[Any] = []
-        self._publisher: Any = None
+        self._publishers: dict[Member, Any] = {}
         self._seq = 0
 
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         steps = ThreadBridge(loop, self._on_step, time.monotonic, maxlen=64)
-        self._publisher = self.session.declare_publisher(
-            keys.clock_done_key(self.swarm, self.member.name),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            express=True,
-        )
+        self._publishers = {
+            m: self.session.declare_publisher(
+                keys.clock_done_key(self.swarm, m.name),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+            for m in self.members
+        }
         self._declared = [
-            self._publisher,
+            *self._publishers.values(),
             self.session.declare_subscriber(keys.clock_step_key(self.swarm), steps),
         ]
         for other in self.watch:
@@ -406,22 +415,24 @@ class StepMember:
         self._declared.append(
             self.session.liveliness().declare_subscriber(clock_key, clock_sample, history=True)
         )
-        # Last, so that the clock sees this member only once it can hear the steps.
-        token_key = keys.clock_member_key(self.swarm, self.member.name)
-        self._declared.append(self.session.liveliness().declare_token(token_key))
+        # Last, so that the clock sees a member only once it can hear the steps.
+        for m in self.members:
+            token_key = keys.clock_member_key(self.swarm, m.name)
+            self._declared.append(self.session.liveliness().declare_token(token_key))
 
     def stop(self) -> None:
         for entity in reversed(self._declared):
             entity.undeclare()
         self._declared.clear()
-        self._publisher = None
+        self._publishers = {}
 
     def done(self, done: StepDone) -> None:
-        if self._publisher is None:
+        publisher = self._publishers.get(Member(done.role, done.drone))
+        if publisher is None:  # not started, stopped, or not one of ours
             return
         data = payloads.encode(done, done.drone, self._seq, us_to_s(done.t_us))
         self._seq = (self._seq + 1) & 0xFFFFFFFF
-        self._publisher.put(data)
+        publisher.put(data)
         self.counters["done"] += 1
 
     def _decode(self, data: bytes) -> payloads.Body | None:

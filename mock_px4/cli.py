@@ -1,13 +1,20 @@
-"""``mock-px4 --id N``: one PX4-like vehicle on loopback, in wall-clock real time.
+"""``mock-px4 --id N`` / ``--ids 1-8``: PX4-like vehicles on loopback, in one world.
 
     mock-px4 --id 2                                  # sends 14582 -> 14542 (PX4 SITL)
+    mock-px4 --ids 1-8                               # eight vehicles, one world, SITL ports
     mock-px4 --id 2 --scenario deploy/scenarios/p1.yaml --seed 3 --attitude-law pid
     mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
     mock-px4 --id 2 --sim-time --zenoh-listen 7502 --zenoh-connect 7400   # on the swarm clock
 
 The scenario supplies the attitude-loop gains and the seeded disturbance; the vehicle file
-(default: the scenario's) the airframe. Several run side by side on distinct ids or ports.
-Bad input prints one line and exits with status 2.
+(default: the scenario's) the airframe. With ``--ids`` one process flies every vehicle in
+one :class:`~mock_px4.world.World` (one batched integration per tick), each with its own
+MAVLink endpoint, mocap stream and draws: ``--local-port``, ``--remote-port`` and
+``--seed`` then take one value per vehicle (comma-separated; a single seed S gives
+vehicle k of the list S + k), ``--start`` is given once per vehicle, and ``--truth-log``
+names a file per vehicle with ``{id}``. Processes run side by side on distinct ids or
+ports. Bad input prints one line and exits with status 2; a failure of the physics stops
+every vehicle with one line and exit status 1.
 """
 
 from __future__ import annotations
@@ -20,13 +27,13 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from comms.lockstep import Member, StepMember
+from comms.lockstep import Member, StepMember, us_to_s
 from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, load_scenario, load_vehicle
@@ -36,7 +43,8 @@ from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.endpoint import MockPx4, sitl_ports
 from mock_px4.mocap_out import MocapPublisher
 from mock_px4.sensors import MocapEmulator, MocapModel
-from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
+from mock_px4.swarm import Physics
+from mock_px4.vehicle import InnerLoops, MockVehicle, MockVehicleConfig, attitude_law
 
 ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("mock_px4")
@@ -49,16 +57,22 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mock-px4", description=__doc__.splitlines()[0])
-    p.add_argument("--id", type=int, required=True, help="MAVLink system id (1..250)")
+    ids = p.add_mutually_exclusive_group(required=True)
+    ids.add_argument("--id", type=int, help="MAVLink system id (1..250)")
+    ids.add_argument("--ids", help="several vehicles in one world: 1-8, 1,3,5 or 1-3,7")
     p.add_argument("--scenario", type=Path, default=ROOT / "deploy/scenarios/p1.yaml")
     p.add_argument("--vehicle", type=Path, help="vehicle file (default: the scenario's)")
     p.add_argument("--attitude-law", choices=("fntsmc", "pid"), default="fntsmc")
     p.add_argument("--physics-hz", type=int, default=500)
     p.add_argument("--attitude-hz", type=int, default=250)
-    p.add_argument("--local-port", type=int, help="UDP port to send from (default 14580+id)")
-    p.add_argument("--remote-port", type=int, help="UDP port to send to (default 14540+id)")
-    p.add_argument("--start", default="0,0,0", help="start position x,y,z in m (ENU, from home)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance draw")
+    p.add_argument("--local-port", help="UDP port(s) to send from (default 14580+id)")
+    p.add_argument("--remote-port", help="UDP port(s) to send to (default 14540+id)")
+    p.add_argument(
+        "--start",
+        action="append",
+        help="start position x,y,z in m (ENU, from home); once per vehicle (default 0,0,0)",
+    )
+    p.add_argument("--seed", default="0", help="seed(s) of the disturbance draws")
     p.add_argument(
         "--internal-mocap-hz",
         type=float,
@@ -81,7 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     mocap.add_argument(
         "--mocap-dropout", type=float, default=0.0, help="probability of losing each frame"
     )
-    p.add_argument("--truth-log", type=Path, help="record the true state (50 Hz) to this MCAP file")
+    p.add_argument(
+        "--truth-log",
+        help="record the true state (50 Hz) to this MCAP file ({id} in it: one per vehicle)",
+    )
     p.add_argument(
         "--duration",
         type=float,
@@ -107,13 +124,76 @@ def _start(text: str) -> np.ndarray:
     return values
 
 
-def build(args: argparse.Namespace) -> MockPx4:
-    if not 1 <= args.id <= 250:
-        raise ValueError("argument --id: must be 1..250")
-    for name in ("local_port", "remote_port"):
-        port = getattr(args, name)
+def parse_ids(text: str) -> list[int]:
+    """``1-4`` / ``1,3,5`` / ``1-3,7``: distinct MAVLink system ids, in the order given."""
+    ids: list[int] = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            span = range(int(first), int(last) + 1) if dash else range(int(first), int(first) + 1)
+        except ValueError:
+            raise ValueError(f"argument --ids: '{text}' is not a list like 1-4 or 1,3,5") from None
+        ids.extend(span)
+    if not ids or len(set(ids)) != len(ids):
+        raise ValueError(f"argument --ids: '{text}' names no vehicle or one twice")
+    if not all(1 <= i <= 250 for i in ids):
+        raise ValueError("argument --ids: ids must be 1..250")
+    return ids
+
+
+def _per_vehicle(name: str, text: str | None, n: int) -> list[int | None]:
+    """One integer per vehicle from a comma list (``None``: the default of each)."""
+    if text is None:
+        return [None] * n
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"argument --{name}: '{text}' is not a list of integers") from None
+    if len(values) != n:
+        raise ValueError(f"argument --{name}: {len(values)} values for {n} vehicles")
+    return list(values)
+
+
+def _udp_ports(name: str, text: str | None, n: int) -> list[int | None]:
+    ports = _per_vehicle(name, text, n)
+    for port in ports:
         if port is not None and not 1024 <= port <= 65535:
-            raise ValueError(f"argument --{name.replace('_', '-')}: must be 1024..65535")
+            raise ValueError(f"argument --{name}: must be 1024..65535")
+    return ports
+
+
+def _seeds(text: str, n: int) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"argument --seed: '{text}' is not a list of integers") from None
+    if len(values) == 1:
+        return [values[0] + k for k in range(n)]
+    if len(values) != n:
+        raise ValueError(f"argument --seed: {len(values)} seeds for {n} vehicles")
+    return values
+
+
+def build(
+    args: argparse.Namespace, clock: Callable[[], float] = time.monotonic
+) -> tuple[Physics, list[MockPx4]]:
+    """The world and one endpoint per vehicle, from the command line (``clock``: the real
+    time of the physics, unless ``--sim-time``)."""
+    if args.ids is not None:
+        ids = parse_ids(args.ids)
+    elif not 1 <= args.id <= 250:
+        raise ValueError("argument --id: must be 1..250")
+    else:
+        ids = [args.id]
+    n = len(ids)
+    locals_ = _udp_ports("local-port", args.local_port, n)
+    remotes = _udp_ports("remote-port", args.remote_port, n)
+    seeds = _seeds(args.seed, n)
+    starts = [_start(t) for t in (args.start or ["0,0,0"] * n)]
+    if len(starts) != n:
+        raise ValueError(f"argument --start: {len(starts)} given for {n} vehicles")
+    if n > 1 and args.truth_log is not None and "{id}" not in args.truth_log:
+        raise ValueError("argument --truth-log: with several vehicles, name the file with {id}")
     scenario = load_scenario(args.scenario)
     params = load_vehicle(args.vehicle) if args.vehicle else scenario.vehicle
     config = MockVehicleConfig(
@@ -122,48 +202,63 @@ def build(args: argparse.Namespace) -> MockPx4:
         attitude_law=args.attitude_law,
         motor_time_constant_s=params.motor_time_constant_s,
     )
-    vehicle = MockVehicle(params, attitude_law(scenario, args.attitude_law), config)
-    vehicle.x[0, 0:3] = _start(args.start)
-    local, remote = sitl_ports(args.id)
-    mock = MockPx4(
-        args.id,
-        vehicle,
-        local_port=args.local_port or local,
-        remote_port=args.remote_port or remote,
-        rng=np.random.default_rng(args.seed),
-        lockstep=args.sim_time,
+    if not 0.0 <= args.internal_mocap_hz <= 1000.0:
+        raise ValueError("argument --internal-mocap-hz: must be 0..1000")
+    if args.sim_time and args.zenoh_listen is None:
+        raise ValueError("argument --sim-time: needs --zenoh-listen PORT")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise ValueError("argument --duration: must be a finite number >= 0")
+    inner = InnerLoops(
+        attitude_law(scenario, args.attitude_law, n), config.world(params, n), config
     )
-    mock.disturbance = Disturbance.draw(scenario.spec.disturbances, 1, args.seed)
-    mock.faults = [f for f in scenario.spec.faults if f.drone == args.id]
-    spec = scenario.spec
+    physics = Physics(inner, lockstep=args.sim_time, clock=clock)
+    mocks = []
+    for k, drone in enumerate(ids):
+        vehicle = MockVehicle(params, inner, config, index=k)
+        vehicle.x[0, 0:3] = starts[k]
+        local, remote = sitl_ports(drone)
+        mock = MockPx4(
+            drone,
+            vehicle,
+            local_port=locals_[k] or local,
+            remote_port=remotes[k] or remote,
+            rng=np.random.default_rng(seeds[k]),
+            lockstep=args.sim_time,
+            physics=physics,
+        )
+        _place_in_scenario(mock, scenario, args, seeds[k])
+        mocks.append(mock)
+    return physics, mocks
+
+
+def _place_in_scenario(mock: MockPx4, scenario: Any, args: argparse.Namespace, seed: int) -> None:
+    """The scenario's disturbances, faults and mocap for this vehicle."""
+    drone, spec = mock.system_id, scenario.spec
+    mock.disturbance = Disturbance.draw(spec.disturbances, 1, seed)
+    mock.faults = [f for f in spec.faults if f.drone == drone]
     if spec.fans:
         mock.fans = FanField(
             tuple(
                 Fan(f.position_m, f.direction, f.force_n, f.width_m, f.reach_m) for f in spec.fans
             ),
             turbulence=spec.fan_turbulence,
-            seed=args.seed,
+            seed=seed,
         )
     drone_ids = scenario.formation.drone_ids
-    if spec.mass_changes and args.id in drone_ids:
+    if spec.mass_changes and drone in drone_ids:
         schedule = MassSchedule.build(spec.mass_changes, drone_ids)
-        column = drone_ids.index(args.id)
+        column = drone_ids.index(drone)
         mock.mass_schedule = lambda t: float(schedule.at(t)[column])
     mock.suspended = [
-        SuspendedMass(w.mass_kg, w.start_s, w.stiffness_hz, w.damping, params.gravity_m_s2)
+        SuspendedMass(
+            w.mass_kg, w.start_s, w.stiffness_hz, w.damping, mock.vehicle.params.gravity_m_s2
+        )
         for w in spec.suspended_masses
-        if w.drone == args.id
+        if w.drone == drone
     ]
-    if not 0.0 <= args.internal_mocap_hz <= 1000.0:
-        raise ValueError("argument --internal-mocap-hz: must be 0..1000")
     mock.internal_mocap_hz = args.internal_mocap_hz
     if args.mocap_zenoh:
-        mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([args.seed, args.id]))
-    if args.sim_time and args.zenoh_listen is None:
-        raise ValueError("argument --sim-time: needs --zenoh-listen PORT")
-    if not (math.isfinite(args.duration) and args.duration >= 0):
-        raise ValueError("argument --duration: must be a finite number >= 0")
-    return mock
+        mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([seed, drone]))
 
 
 def _mocap_model(args: argparse.Namespace) -> MocapModel:
@@ -185,24 +280,33 @@ def _ports(text: str) -> list[int]:
         raise ValueError(f"argument --zenoh-connect: '{text}' is not a list of ports") from None
 
 
-def open_zenoh(mock: MockPx4, args: argparse.Namespace) -> Any:
-    """The Zenoh session of the mocap output and the swarm clock (None if neither)."""
-    if mock.mocap is None and not mock.lockstep:
+def open_zenoh(mocks: list[MockPx4], args: argparse.Namespace) -> Any:
+    """The one Zenoh session of the mocap outputs and the swarm clock (None if neither)."""
+    if not args.mocap_zenoh and not args.sim_time:
         return None
     endpoints = loopback(args.zenoh_listen, _ports(args.zenoh_connect))
     session = open_session(endpoints, args.zenoh_config)
-    if mock.mocap is not None:
-        wall = mock.clock if mock.lockstep else time.time
-        mock.mocap_sink = MocapPublisher(
-            session, args.swarm, mock.system_id, lambda: mock.now, wall
-        )
+    for mock in mocks:
+        if mock.mocap is not None:
+            wall = mock.clock if mock.lockstep else time.time
+            mock.mocap_sink = MocapPublisher(
+                session, args.swarm, mock.system_id, _now_of(mock), wall
+            )
     return session
 
 
-def open_truth_log(mock: MockPx4, path: Path | None) -> FlightLog | None:
-    """The true state as ``/truth`` records (wall-clock stamped) for ``flightapp-report``."""
-    if path is None:
-        return None
+def _now_of(mock: MockPx4) -> Callable[[], float]:
+    return lambda: mock.now
+
+
+def open_truth_logs(mocks: list[MockPx4], pattern: str | None) -> list[FlightLog]:
+    """The true states as ``/truth`` records (wall-clock stamped) for ``flightapp-report``."""
+    if pattern is None:
+        return []
+    return [_truth_log(m, Path(pattern.replace("{id}", str(m.system_id)))) for m in mocks]
+
+
+def _truth_log(mock: MockPx4, path: Path) -> FlightLog:
     truth = FlightLog(path, {"source": "mock-px4", "drone_id": str(mock.system_id)})
 
     def write(x: np.ndarray, t_state: float) -> None:
@@ -214,45 +318,77 @@ def open_truth_log(mock: MockPx4, path: Path | None) -> FlightLog | None:
     return truth
 
 
-async def serve(mock: MockPx4, duration_s: float, session: Any = None, swarm: str = "lab") -> None:
+class PhysicsError(Exception):
+    """The world's physics raised: every vehicle stops (one line, exit status 1)."""
+
+
+async def serve(
+    physics: Physics, mocks: list[MockPx4], duration_s: float, session: Any = None,
+    swarm: str = "lab",
+) -> None:  # fmt: skip
+    """Run the world and its endpoints until signalled, ``duration_s`` or a failure."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError):
             loop.add_signal_handler(sig, stop.set)
-    await mock.start()
-    log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
-             " (lockstep)" if mock.lockstep else "")  # fmt: skip
+    started: list[MockPx4] = []
     try:
-        if mock.lockstep:
-            await _serve_steps(mock, session, swarm, duration_s, stop)
-        elif duration_s > 0:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), duration_s)
+        for mock in mocks:
+            await mock.start()
+            started.append(mock)
+            log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
+                     " (lockstep)" if mock.lockstep else "")  # fmt: skip
+        if physics.lockstep:
+            await _serve_steps(physics, mocks, session, swarm, duration_s, stop)
         else:
-            await stop.wait()
+            physics.start()
+            await _serve_realtime(physics, duration_s, stop)
     finally:
-        await mock.stop()
+        for mock in started:
+            await mock.stop()
         if session is not None:
             session.close()
 
 
+async def _serve_realtime(physics: Physics, duration_s: float, stop: asyncio.Event) -> None:
+    ticking = asyncio.create_task(physics.run(), name="mock-physics")
+    stopping = asyncio.create_task(stop.wait())
+    try:
+        done, _ = await asyncio.wait(
+            {ticking, stopping}, timeout=duration_s or None, return_when=asyncio.FIRST_COMPLETED
+        )
+        if ticking in done:
+            exc = ticking.exception()
+            raise PhysicsError(_failure(physics, exc)) from exc
+    finally:
+        for task in (ticking, stopping):
+            task.cancel()
+        await asyncio.gather(ticking, stopping, return_exceptions=True)
+
+
+def _failure(physics: Physics, exc: BaseException | None) -> str:
+    return (f"the physics failed at t = {physics.now:.3f} s ({type(exc).__name__}: {exc}); "
+            f"every vehicle of this world stops")  # fmt: skip
+
+
 async def _serve_steps(
-    mock: MockPx4, session: Any, swarm: str, duration_s: float, stop: asyncio.Event
-) -> None:
-    """Lockstep: run each step the swarm clock grants, in order, and report it done."""
+    physics: Physics, mocks: list[MockPx4], session: Any, swarm: str, duration_s: float,
+    stop: asyncio.Event,
+) -> None:  # fmt: skip
+    """Lockstep: run each step the swarm clock grants, in order, and report it done for
+    every vehicle of the world."""
     steps: asyncio.Queue[Step] = asyncio.Queue()
+    names = ", ".join(str(m.system_id) for m in mocks)
 
     def clock_lost() -> None:
-        log.error("mock-px4 %d: the swarm clock is gone; stopping", mock.system_id)
+        log.error("mock-px4 %s: the swarm clock is gone; stopping", names)
         stop.set()
 
-    member = StepMember(
-        session, swarm, Member(Role.WORLD, mock.system_id), steps.put_nowait,
-        on_clock_lost=clock_lost,
-    )  # fmt: skip
+    members = tuple(Member(Role.WORLD, m.system_id) for m in mocks)
+    member = StepMember(session, swarm, members, steps.put_nowait, on_clock_lost=clock_lost)
     member.start(asyncio.get_running_loop())
-    last: StepDone | None = None
+    last: list[StepDone] = []
     stopping = asyncio.ensure_future(stop.wait())
     try:
         while not stop.is_set():
@@ -262,18 +398,27 @@ async def _serve_steps(
                 getter.cancel()
                 break
             step = getter.result()
-            mine = step.drone(mock.system_id)
-            if mine is not None and mine.world_gone:
-                log.error("mock-px4 %d: the swarm clock went on without this vehicle (it was "
-                          "late); stopping", mock.system_id)  # fmt: skip
+            dropped = [
+                m.system_id for m in mocks if (d := step.drone(m.system_id)) and d.world_gone
+            ]
+            if dropped:
+                log.error("mock-px4 %s: the swarm clock went on without vehicle %s (it was "
+                          "late); stopping", names, dropped[0])  # fmt: skip
                 break
-            if last is not None and step.t_us <= last.t_us:
-                if step.t_us == last.t_us:  # the clock asked again: it lost our answer
-                    member.done(last)
+            if last and step.t_us <= last[0].t_us:
+                if step.t_us == last[0].t_us:  # the clock asked again: it lost our answers
+                    for done in last:
+                        member.done(done)
                 continue
-            last = await mock.world_step(step)
-            member.done(last)
-            if duration_s > 0 and mock.now >= duration_s:
+            await asyncio.gather(*(m.take_step_inputs(step) for m in mocks))
+            try:
+                physics.advance_to(us_to_s(step.t_us))
+            except Exception as exc:
+                raise PhysicsError(_failure(physics, exc)) from exc
+            last = [m.step_done(step) for m in mocks]
+            for done in last:
+                member.done(done)
+            if duration_s > 0 and physics.now >= duration_s:
                 break
     finally:
         stopping.cancel()
@@ -284,24 +429,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         args = build_parser().parse_args(argv)
-        mock = build(args)
-        session = open_zenoh(mock, args)
-        truth = open_truth_log(mock, args.truth_log)
+        physics, mocks = build(args)
+        session = open_zenoh(mocks, args)
+        truths = open_truth_logs(mocks, args.truth_log)
     except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(serve(mock, args.duration, session, args.swarm))
+        asyncio.run(serve(physics, mocks, args.duration, session, args.swarm))
+    except PhysicsError as exc:
+        print(f"mock-px4: error: {exc}", file=sys.stderr)
+        return 1
     except OSError as exc:
-        print(
-            f"mock-px4: error: cannot open UDP {mock.local[0]}:{mock.local[1]} ({exc.strerror})",
-            file=sys.stderr,
-        )
+        print(f"mock-px4: error: cannot open UDP ({exc.strerror}): {_ports_of(mocks)}",
+              file=sys.stderr)  # fmt: skip
         return 2
     finally:
-        if truth is not None:
+        for truth in truths:
             truth.close()
     return 0
+
+
+def _ports_of(mocks: list[MockPx4]) -> str:
+    return ", ".join(f"{m.local[0]}:{m.local[1]}" for m in mocks)
 
 
 if __name__ == "__main__":

@@ -68,6 +68,7 @@ from mock_px4.autopilot import (
     OffboardSetpoint,
 )
 from mock_px4.sensors import Imu, ImuModel, ImuSample, MocapEmulator, MocapFrame
+from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
 log = logging.getLogger(__name__)
@@ -80,7 +81,6 @@ SENSOR_BITS = (
 VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 VISION_GATE_M = 0.5
-WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
 VISION_RESET_AFTER = 25
 VISION_MIN_DT_S = 0.002
 VISION_POS_GAIN = 0.3
@@ -93,7 +93,7 @@ LANDED = {
 }
 
 
-SETPOINT_MATCH_TOL = 1e-4  # rotation-matrix entries / metres: float32 on the wire
+SETPOINT_MATCH_TOL = 1e-4  # rad / metres / thrust: float32 on the wire
 STEP_INPUT_WAIT_S = 1.0  # wall seconds a step waits for its app's setpoints and vision
 MAVSDK_RESEND_S = 0.05  # MAVSDK re-sends the last offboard setpoint at 20 Hz
 
@@ -115,16 +115,6 @@ class Announced:
         f |= Px4Flags.OFFBOARD if self.custom_mode == offboard_mode else Px4Flags.NONE
         f |= Px4Flags.LOCAL_POSITION if self.local_position_ok else Px4Flags.NONE
         return f | (Px4Flags.ARMABLE if self.armable else Px4Flags.NONE)
-
-
-class SteppedClock:
-    """A clock that reads what it was last set to (the lockstep mock's simulated time)."""
-
-    def __init__(self, t_s: float = 0.0) -> None:
-        self.t_s = t_s
-
-    def __call__(self) -> float:
-        return self.t_s
 
 
 def sitl_ports(system_id: int) -> tuple[int, int]:
@@ -165,7 +155,11 @@ class _Sink:
 
 
 class MockPx4(asyncio.DatagramProtocol):
-    """One vehicle: ``await start()``, then it runs until ``await stop()``."""
+    """One vehicle's endpoint: ``await start()``, then it runs until ``await stop()``.
+
+    Alone (no ``physics``), it flies a world of its own and runs that world's physics. In a
+    world of several vehicles, one :class:`~mock_px4.swarm.Physics` ticks them all and
+    each endpoint only takes part in its ticks (``mock-px4 --ids``)."""
 
     def __init__(
         self,
@@ -177,6 +171,7 @@ class MockPx4(asyncio.DatagramProtocol):
         clock: Callable[[], float] = time.monotonic,
         rng: np.random.Generator | None = None,
         lockstep: bool = False,
+        physics: Physics | None = None,
     ) -> None:
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
@@ -187,8 +182,12 @@ class MockPx4(asyncio.DatagramProtocol):
         self.local = ("127.0.0.1", local_port or default_local)
         self.remote = ("127.0.0.1", remote_port or default_remote)
         self.lockstep = lockstep
-        self.stepped = SteppedClock()
-        self.clock = self.stepped if lockstep else clock
+        self.owns_physics = physics is None
+        self.physics = physics if physics is not None else Physics(vehicle.inner, lockstep, clock)
+        if self.physics.world is not vehicle.world or self.physics.lockstep != lockstep:
+            raise ValueError("the vehicle flies another world, or on another clock")
+        self.physics.vehicles.append(self)
+        self.clock = self.physics.clock
         self.rng = rng or np.random.default_rng(system_id)
         self.sink = _Sink()
         self.sink.peers.add(self.remote)
@@ -203,7 +202,6 @@ class MockPx4(asyncio.DatagramProtocol):
         self._vision_rejects = 0
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
-        self._t0 = 0.0
         self._announced: Announced | None = None  # the last HEARTBEAT's
         self._mavsdk_health = (False, False)  # local position ok, armable: as MAVSDK derives
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
@@ -235,7 +233,6 @@ class MockPx4(asyncio.DatagramProtocol):
         self._latest_setpoint: tuple[OffboardSetpoint, SetpointMark] | None = None
         self._taken: OffboardSetpoint | None = None  # the app's setpoint in force (lockstep)
         self._inputs = asyncio.Event()
-        self._ticks = 0
         self._late_logged = False
 
     # --- life cycle -----------------------------------------------------------------------
@@ -244,8 +241,13 @@ class MockPx4(asyncio.DatagramProtocol):
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=self.local)
         self.sink.transport = transport
-        self._t0 = self.clock()
-        run = self._run_heartbeat if self.lockstep else self._run_physics
+        if self.lockstep:
+            run = self._run_heartbeat
+        elif self.owns_physics:
+            self.physics.start()
+            run = self.physics.run
+        else:
+            return  # real time in a world of several: its Physics runs the ticks
         self._tasks = [asyncio.create_task(run(), name=f"mock{self.system_id}-{run.__name__}")]
 
     async def stop(self) -> None:
@@ -261,7 +263,7 @@ class MockPx4(asyncio.DatagramProtocol):
 
     @property
     def now(self) -> float:
-        return self.clock() - self._t0
+        return self.physics.now
 
     def wall_of(self, t_mock_s: float) -> float:
         """The swarm-clock instant of mock time ``t_mock_s`` (lockstep: the same)."""
@@ -385,15 +387,17 @@ class MockPx4(asyncio.DatagramProtocol):
     def _on_set_attitude_target(self, msg: Any) -> None:
         if not self._for_me(msg):
             return
-        q = np.array(msg.q, dtype=np.float64)
-        if not (np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5 and 0.0 <= msg.thrust <= 1.0):
+        w, x, y, z = (float(v) for v in msg.q)
+        norm = math.sqrt(w * w + x * x + y * y + z * z)  # nan if any is
+        if not (norm > 0.5 and math.isfinite(norm) and 0.0 <= msg.thrust <= 1.0):
             self.counters["rejected_setpoint"] += 1
             return
-        rho = frames.quat_ned_to_euler_enu(q)
+        ned = frames.quat_wxyz_to_euler(w, x, y, z)  # rad, NED/FRD
+        rho = np.array(frames.euler_ned_frd_to_enu_flu(*ned))
         sp = OffboardSetpoint(self.now, GuidanceKind.ATTITUDE, rho, float(msg.thrust))
         if self.lockstep:  # taken at the next step, if the app's report says it is new
-            roll, pitch, yaw = np.degrees(frames.matrix_to_euler(frames.quat_wxyz_to_matrix(q)))
-            values = (float(roll), float(pitch), float(yaw), float(msg.thrust))
+            roll, pitch, yaw = (math.degrees(a) for a in ned)
+            values = (roll, pitch, yaw, float(msg.thrust))
             mark = SetpointMark(0, SetpointKind.ATTITUDE, values)
             self._latest_setpoint = (sp, mark)
             self._inputs.set()
@@ -513,26 +517,23 @@ class MockPx4(asyncio.DatagramProtocol):
     def _pos_or_zero(self) -> np.ndarray:
         return self.est_pos if np.all(np.isfinite(self.est_pos)) else np.zeros(3)
 
-    async def _run_physics(self) -> None:
-        """Step the vehicle in real time (catching up on late wake-ups) and stream."""
-        h = self.vehicle.h
-        ticks = 0
-        while True:
-            due = int(self.now / h)
-            for _ in range(min(due - ticks, 50)):  # at most 0.1 s of catch-up per wake-up
-                self._tick(ticks * h, h)
-                ticks += 1
-                self._sample_sensors(ticks * h)
-            ticks = max(ticks, due - 50)
-            self._after_physics(ticks * h)
-            await asyncio.sleep(WAKE_PERIOD_S)
-
     async def world_step(self, step: Step) -> StepDone:
-        """One granted lockstep step: the app's inputs, then physics and streams to its end."""
+        """One granted lockstep step of a vehicle alone in its world: the app's inputs, then
+        physics and streams to its end."""
+        if not self.owns_physics:
+            raise RuntimeError("in a world of several vehicles, the world steps them all")
+        await self.take_step_inputs(step)
+        self.physics.advance_to(us_to_s(step.t_us))
+        return self.step_done(step)
+
+    async def take_step_inputs(self, step: Step) -> None:
+        """Lockstep: what this vehicle's app sent before the step, in force for the step."""
         mine = step.drone(self.system_id)
         if mine is not None and not mine.app_gone:
             await self._take_app_inputs(mine.setpoint, mine.vision_count)
-        self._advance_to(us_to_s(step.t_us))
+
+    def step_done(self, step: Step) -> StepDone:
+        """This vehicle's report of a step its physics has run."""
         return StepDone(
             Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.last_mocap_capture_s,
             px4_flags=self.px4_flags,
@@ -596,29 +597,21 @@ class MockPx4(asyncio.DatagramProtocol):
         got = self._latest_setpoint[1]
         if got.kind is not sent.kind:
             return False
-        if sent.kind is SetpointKind.ATTITUDE:
-            want = frames.euler_to_matrix(np.radians(np.array(sent.values[:3])))
-            have = frames.euler_to_matrix(np.radians(np.array(got.values[:3])))
-            return bool(
-                np.max(np.abs(want - have)) < SETPOINT_MATCH_TOL
+        if sent.kind is SetpointKind.ATTITUDE:  # angles in degrees, yaw may wrap
+            turns = (
+                frames.wrap_angle(math.radians(g - w))
+                for g, w in zip(got.values[:3], sent.values[:3], strict=True)
+            )
+            return (
+                max(abs(a) for a in turns) < SETPOINT_MATCH_TOL
                 and abs(got.values[3] - sent.values[3]) < SETPOINT_MATCH_TOL
             )
-        return bool(
-            np.max(np.abs(np.subtract(got.values[:3], sent.values[:3]))) < SETPOINT_MATCH_TOL
+        return (
+            max(abs(g - w) for g, w in zip(got.values[:3], sent.values[:3], strict=True))
+            < SETPOINT_MATCH_TOL
         )
 
-    def _advance_to(self, t_end: float) -> None:
-        h = self.vehicle.h
-        end = round(t_end / h)
-        while self._ticks < end:
-            self.stepped.t_s = self._ticks * h
-            self._tick(self._ticks * h, h)
-            self._ticks += 1
-            self._sample_sensors(self._ticks * h)
-        self.stepped.t_s = t_end
-        self._after_physics(self._ticks * h)
-
-    def _after_physics(self, t_state: float) -> None:
+    def after_physics(self, t_state: float) -> None:
         """What follows the physics at each wake-up: vision from truth, mocap frames due,
         the truth record, telemetry."""
         if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
@@ -643,18 +636,22 @@ class MockPx4(asyncio.DatagramProtocol):
                 self._announce(self._announced or self._to_announce())
             await asyncio.sleep(1.0 / hz if hz > 0 else 1.0)
 
-    def _tick(self, t: float, h: float) -> None:
-        """One physics period at mock time ``t``: commander, inner loops, plant."""
+    def before_tick(self, t: float) -> None:
+        """The physics tick at mock time ``t``, before the world moves: disturbances and
+        motor faults into the world, commander, inner loops and mixer."""
         self._apply_disturbances(t)
         self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
         efficiency = np.ones(4)
         for loss in self.faults_active("thrust_loss"):  # several motors may be weak at once
             efficiency[loss.motor - 1] *= 1.0 - loss.magnitude
         self.vehicle.motor_efficiency = efficiency
-        vel_before = self.vehicle.vel
-        self.vehicle.step(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
-        self._accel = (self.vehicle.vel - vel_before) / h
-        self._propagate_estimate(self._accel, h)
+        self.vehicle.command(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
+
+    def after_tick(self, t_next: float) -> None:
+        """The tick's end at mock time ``t_next``: the estimator and the sensors."""
+        self._accel = self.vehicle.accel.copy()
+        self._propagate_estimate(self._accel, self.vehicle.h)
+        self._sample_sensors(t_next)
 
     def _sample_sensors(self, t: float) -> None:
         """IMU samples at the HIGHRES_IMU rate and mocap frames, at physics instants, so a
@@ -772,16 +769,14 @@ class MockPx4(asyncio.DatagramProtocol):
         self._mavsdk_health = (bool(healthy & VISION_BIT), bool(healthy & PREARM_BIT))
 
     def _send_attitude(self) -> None:
-        rho_ned = frames.matrix_to_euler(
-            frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(self.vehicle.x[0, 6:9]))
-        )
-        rates = frames.flu_to_frd(self.vehicle.x[0, 9:12])
-        self.tx.attitude_send(self._boot_ms(), *map(float, rho_ned), *map(float, rates))
+        roll, pitch, yaw, p, q, r = self.vehicle.x[0, 6:12].tolist()
+        rho_ned = frames.euler_enu_flu_to_ned_frd(roll, pitch, yaw)
+        self.tx.attitude_send(self._boot_ms(), *rho_ned, p, -q, -r)  # rates FLU -> FRD
 
     def _send_attitude_quaternion(self) -> None:
-        q = frames.euler_enu_to_quat_ned(self.vehicle.x[0, 6:9])
-        rates = frames.flu_to_frd(self.vehicle.x[0, 9:12])
-        self.tx.attitude_quaternion_send(self._boot_ms(), *map(float, q), *map(float, rates))
+        roll, pitch, yaw, p, q, r = self.vehicle.x[0, 6:12].tolist()
+        quat = frames.euler_to_quat_wxyz(*frames.euler_enu_flu_to_ned_frd(roll, pitch, yaw))
+        self.tx.attitude_quaternion_send(self._boot_ms(), *quat, p, -q, -r)  # FLU -> FRD
 
     def _send_local_position_ned(self) -> None:
         p, v = frames.enu_to_ned(self._pos_or_zero()), frames.enu_to_ned(self.est_vel)

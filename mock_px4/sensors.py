@@ -133,8 +133,7 @@ class MocapEmulator:
             return
         noisy_pos = pos + m.position_noise_m * self.rng.standard_normal(3)
         noisy_rho = rho + m.attitude_noise_rad * self.rng.standard_normal(3)
-        r = frames.euler_to_matrix(noisy_rho)
-        quat = frames.matrix_to_quat_wxyz(r)
+        quat = np.array(frames.euler_to_quat_wxyz(*noisy_rho.tolist()))
         delay = m.latency_s + m.latency_jitter_s * (2.0 * self.rng.random() - 1.0)
         heapq.heappush(self._pending, MocapFrame(t_s + delay, t_s, noisy_pos, quat))
         self.captured += 1

@@ -1,15 +1,19 @@
-"""The mock autopilot's vehicle: the plant of docs/equations.md §2 with PX4-style inner
-loops (pure).
+"""The mock autopilot's firmware for one vehicle: PX4-style inner loops and a quad-X
+mixer, flying a row of a :class:`~mock_px4.world.World` (pure).
 
-One :class:`MockVehicle` integrates :func:`flightapp.model.dynamics.rk4_step` (the very plant
-of the offline simulator) at ``physics_hz``, runs an inner attitude loop at
-``attitude_hz`` (the rotational FNTSMC + FTDO of docs/equations.md §6, or a PX4-style
-attitude/rate PID), and for the AUTO modes a PX4-style position/velocity PID on the
-autopilot's own position estimate. Motor lag (first order), thrust and torque saturation and a floor
-with ground contact sit between the commands and the plant.
+A :class:`MockVehicle` runs, at ``attitude_hz``, the outer part of a PX4-style firmware:
+for the AUTO modes a position/velocity PID on the autopilot's own position estimate, and
+the attitude and thrust setpoints of every mode. :class:`InnerLoops` then runs the inner
+attitude loop (the rotational FNTSMC + FTDO of docs/equations.md §6, or a PX4-style
+attitude/rate PID) and the quad-X mixer (:meth:`flightapp.model.airframe.QuadX.commands`)
+of every vehicle of the world in one batched call, as the simulator runs its attitude
+loops: the same per-vehicle arithmetic for a fraction of the cost. Four motor commands in
+[0, 1] per vehicle are all the firmware hands the world, as PX4 hands its simulator
+HIL_ACTUATOR_CONTROLS; the world's motor model, plant (the offline simulator's) and floor
+do the rest.
 
-It has no clock and no I/O: the caller steps it and passes what
-:meth:`mock_px4.autopilot.FlightLogic.guidance` says to fly.
+It has no clock and no I/O: the caller passes what
+:meth:`mock_px4.autopilot.FlightLogic.guidance` says to fly, then steps the world.
 """
 
 from __future__ import annotations
@@ -23,11 +27,18 @@ from numpy.typing import NDArray
 from flightapp.config import Scenario, ftdo_params, smc_gains
 from flightapp.control.fntsmc import SmcExponents
 from flightapp.control.ftdo import FixedTimeObserver
-from flightapp.control.loops import AttitudeLaw, AttitudeSmcLoop, ConstantGains, PidAttitudeLoop
+from flightapp.control.loops import (
+    AttitudeSmcLoop,
+    ConstantGains,
+    PidAttitudeLoop,
+    RowAttitudeLaw,
+)
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
-from flightapp.model.dynamics import OMEGA, POS, RHO, VEL, PlantInputs, VehicleParams, rk4_step
+from flightapp.model.airframe import QuadX
+from flightapp.model.dynamics import OMEGA, POS, RHO, VEL, VehicleParams
 from mock_px4.autopilot import Guidance, GuidanceKind
+from mock_px4.world import World
 
 Array = NDArray[np.float64]
 
@@ -39,8 +50,6 @@ class MockVehicleConfig:
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     motor_time_constant_s: float = 0.02
     ground_friction: float = 0.9  # fraction of horizontal velocity lost per tick on the floor
-    arm_length_m: float = 0.15  # quad-X, centre to motor
-    yaw_moment_per_thrust_m: float = 0.016  # rotor drag torque / thrust
 
     def __post_init__(self) -> None:
         if self.physics_hz % self.attitude_hz != 0:
@@ -48,77 +57,160 @@ class MockVehicleConfig:
         if self.motor_time_constant_s < 0:
             raise ValueError("motor_time_constant_s must be >= 0")
 
+    def world(self, params: VehicleParams, n: int) -> World:
+        """A world of ``n`` vehicles with this physics rate, motor lag and floor."""
+        return World(params, n, self.physics_hz, self.motor_time_constant_s, self.ground_friction)
 
-def attitude_law(scenario: Scenario, kind: str) -> AttitudeLaw:
-    """The inner attitude loop of the mock, from a scenario's gains (one drone)."""
+
+def attitude_law(scenario: Scenario, kind: str, n: int = 1) -> RowAttitudeLaw:
+    """The inner attitude loop of the mock for ``n`` vehicles, from a scenario's gains."""
     c, v = scenario.spec.control, scenario.vehicle
     if kind == "pid":
         a = c.pid.attitude
         gains = AttitudePidGains(att_p=a.att_p, rate_p=a.rate_p, rate_i=a.rate_i, rate_d=a.rate_d)
-        return PidAttitudeLoop(AttitudePid(gains, 1), v.inertia, v.torque_max)
+        return PidAttitudeLoop(AttitudePid(gains, n), v.inertia, v.torque_max)
     return AttitudeSmcLoop(
         gains=ConstantGains(smc_gains(c.attitude)),
         exponents=SmcExponents(),
-        observer=FixedTimeObserver(ftdo_params(c.attitude_ftdo), 1),
+        observer=FixedTimeObserver(ftdo_params(c.attitude_ftdo), n),
         inertia=v.inertia,
         drag_rot=v.drag_rot_n_m_s,
         torque_max=v.torque_max,
     )
 
 
-def quad_x_mix(arm_length_m: float, yaw_moment_per_thrust_m: float) -> Array:
-    """``[T, τx, τy, τz] = M f`` for PX4's quad-X motors 1..4 (front-right, rear-left,
-    front-left, rear-right; 1 and 2 spin counter-clockwise), body FLU."""
-    a = arm_length_m / np.sqrt(2.0)
-    k = yaw_moment_per_thrust_m
-    xy = np.array([[a, -a], [-a, a], [a, a], [-a, -a]])  # motor positions (x fwd, y left)
-    spin = np.array([-1.0, -1.0, 1.0, 1.0])  # CCW props push the body clockwise (−z)
-    return np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], k * spin])
+class InnerLoops:
+    """The attitude loops and mixers of every vehicle of one world, run together once per
+    attitude period (:meth:`run`, just before the world steps). Each vehicle's firmware
+    hands its row a setpoint (:meth:`fly`) or switches its motors off (:meth:`off`)."""
 
+    def __init__(self, law: RowAttitudeLaw, world: World, config: MockVehicleConfig) -> None:
+        n = world.n
+        self.law = law
+        self.world = world
+        self.airframe = QuadX.of(world.params)
+        self.ticks_per_attitude = config.physics_hz // config.attitude_hz
+        self.dt_s = 1.0 / config.attitude_hz
+        self.rho_d = np.zeros((n, 3))
+        self.rho_d_dot = np.zeros((n, 3))
+        self.thrust_n = np.zeros(n)
+        self.flying = np.zeros(n, dtype=bool)
+        self.restart = np.zeros(n, dtype=bool)  # rows whose law starts afresh this period
+        self._tick = 0
 
-def with_motor_efficiency(
-    mix: Array, efficiency: Array, thrust_n: Array, torque_n_m: Array
-) -> tuple[Array, Array]:
-    """What the airframe delivers when motor i gives ``efficiency[i]`` of its command."""
-    wrench = np.concatenate([thrust_n, torque_n_m[0]])
-    motors = np.linalg.solve(mix, wrench) * efficiency
-    out = mix @ motors
-    return out[:1], out[1:].reshape(1, 3)
+    @property
+    def due(self) -> bool:
+        """Whether the coming physics tick starts an attitude period."""
+        return self._tick % self.ticks_per_attitude == 0
+
+    def fly(self, row: int, rho_d: Array, rho_d_dot: Array, thrust_n: Array, restart: bool) -> None:
+        self.rho_d[row], self.rho_d_dot[row], self.thrust_n[row] = (
+            rho_d[0],
+            rho_d_dot[0],
+            thrust_n[0],
+        )
+        self.flying[row] = True
+        self.restart[row] = restart
+
+    def off(self, row: int) -> None:
+        self.flying[row] = False
+
+    def run(self) -> None:
+        """The coming physics tick: on an attitude period, every row's torques and motor
+        commands into the world (held in between)."""
+        if self.due:
+            x = self.world.x
+            rho, omega = x[:, RHO], x[:, OMEGA]
+            if self.restart.any():
+                self.law.reset_rows(self.restart, rho, omega, self.rho_d)
+                self.restart[:] = False
+            torque = self.law.step(rho, omega, self.rho_d, self.rho_d_dot, self.dt_s)
+            commands = self.airframe.commands(self.thrust_n, torque)
+            commands[~self.flying] = 0.0
+            self.world.commands[:] = commands
+        self._tick += 1
 
 
 class MockVehicle:
-    """One simulated quadrotor stepped at ``physics_hz``."""
+    """The firmware of one vehicle: ``index`` of ``inner``'s world, or given an attitude law,
+    a vehicle alone in a world of its own."""
 
     def __init__(
         self,
         params: VehicleParams,
-        attitude: AttitudeLaw,
+        inner: RowAttitudeLaw | InnerLoops,
         config: MockVehicleConfig,
         tilt_max_rad: float = float(np.pi / 4),
+        index: int = 0,
     ) -> None:
         self.params = params
-        self.attitude = attitude
         self.config = config
-        self.h = 1.0 / config.physics_hz
-        self.ticks_per_attitude = config.physics_hz // config.attitude_hz
+        if not isinstance(inner, InnerLoops):
+            inner = InnerLoops(inner, config.world(params, 1), config)
+        self.inner = inner
+        self.world = inner.world
+        if self.world.h != 1.0 / config.physics_hz:
+            raise ValueError("the world's physics rate is not this vehicle's")
+        self.index = index
+        self.h = self.world.h
         self.position_pid = PositionPid(PositionPidGains(speed_max_m_s=3.0), 1)
         self.limits = MappingLimits(tilt_max_rad=tilt_max_rad, thrust_max_n=params.thrust_max_n)
-        self.x = np.zeros((1, 12))
-        self.thrust_n = np.zeros(1)  # after motor lag
-        self.torque_n_m = np.zeros((1, 3))
-        self.force_dist_n = np.zeros((1, 3))
-        self.torque_dist_n_m = np.zeros((1, 3))
-        self.mass_delta_kg = np.zeros(1)
-        self.motor_efficiency = np.ones(4)  # < 1: a weak or failed motor (fault injection)
-        self.mix = quad_x_mix(config.arm_length_m, config.yaw_moment_per_thrust_m)
-        self._tick = 0
-        self._cmd_thrust = np.zeros(1)
-        self._cmd_torque = np.zeros((1, 3))
+        self._row = slice(index, index + 1)
         self._rho_d_prev: Array | None = None
         self._rho_d_dot = np.zeros((1, 3))
         self._since_change_s = 0.0
         self._update_interval_s = 0.0
-        self.attitude.reset(self.x[:, RHO], self.x[:, OMEGA], np.zeros((1, 3)))
+
+    # --- this vehicle's row of the world ------------------------------------------------
+
+    @property
+    def x(self) -> Array:
+        """The true state, (1, 12): a view of the world's row (writes go through)."""
+        row: Array = self.world.x[self._row]
+        return row
+
+    @property
+    def thrust_n(self) -> Array:
+        row: Array = self.world.thrust_n[self._row]
+        return row
+
+    @property
+    def motor_efficiency(self) -> Array:
+        row: Array = self.world.motor_efficiency[self.index]
+        return row
+
+    @motor_efficiency.setter
+    def motor_efficiency(self, value: Array) -> None:
+        self.world.motor_efficiency[self.index] = value
+
+    @property
+    def force_dist_n(self) -> Array:
+        row: Array = self.world.force_dist_n[self._row]
+        return row
+
+    @force_dist_n.setter
+    def force_dist_n(self, value: Array) -> None:
+        self.world.force_dist_n[self._row] = value
+
+    @property
+    def torque_dist_n_m(self) -> Array:
+        row: Array = self.world.torque_dist_n_m[self._row]
+        return row
+
+    @torque_dist_n_m.setter
+    def torque_dist_n_m(self, value: Array) -> None:
+        self.world.torque_dist_n_m[self._row] = value
+
+    @property
+    def mass_delta_kg(self) -> Array:
+        row: Array = self.world.mass_delta_kg[self._row]
+        return row
+
+    @property
+    def accel(self) -> Array:
+        """The true mean acceleration over the last tick, (3,)."""
+        row: Array = self.world.accel[self.index]
+        return row
 
     @property
     def on_ground(self) -> bool:
@@ -154,30 +246,36 @@ class MockVehicle:
             accel, np.zeros(1), p.mass_kg, p.gravity_m_s2, self.limits
         )
 
+    def command(self, g: Guidance, est_pos: Array, est_vel: Array) -> None:
+        """This vehicle's setpoint for the inner loops under guidance ``g``, on the ticks
+        that start an attitude period; ``est_*`` is the autopilot's position estimate
+        (from vision), used only by the AUTO-mode position loop."""
+        if not self.inner.due:
+            return
+        if g.kind is GuidanceKind.MOTORS_OFF:
+            self._rho_d_prev = None
+            self.inner.off(self.index)
+            return
+        dt_att = 1.0 / self.config.attitude_hz
+        rho_d, thrust = self._outer(g, est_pos, est_vel)
+        restart = self._rho_d_prev is None
+        if restart:
+            self._rho_d_prev = rho_d
+            self._rho_d_dot = np.zeros_like(rho_d)
+            self._since_change_s, self._update_interval_s = 0.0, dt_att
+            rho_d_dot = self._rho_d_dot
+        else:
+            rho_d_dot = self._setpoint_rate(rho_d, dt_att)
+        self.inner.fly(self.index, rho_d, rho_d_dot, thrust, restart)
+
     def step(self, g: Guidance, est_pos: Array, est_vel: Array) -> None:
-        """Advance one physics tick under guidance ``g``; ``est_*`` is the autopilot's
-        position estimate (from vision), used only by the AUTO-mode position loop."""
-        if self._tick % self.ticks_per_attitude == 0:
-            dt_att = 1.0 / self.config.attitude_hz
-            if g.kind is GuidanceKind.MOTORS_OFF:
-                self._cmd_thrust, self._cmd_torque = np.zeros(1), np.zeros((1, 3))
-                self._rho_d_prev = None
-            else:
-                rho_d, thrust = self._outer(g, est_pos, est_vel)
-                if self._rho_d_prev is None:
-                    self.attitude.reset(self.x[:, RHO], self.x[:, OMEGA], rho_d)
-                    self._rho_d_prev = rho_d
-                    self._rho_d_dot = np.zeros_like(rho_d)
-                    self._since_change_s, self._update_interval_s = 0.0, dt_att
-                    rho_d_dot = self._rho_d_dot
-                else:
-                    rho_d_dot = self._setpoint_rate(rho_d, dt_att)
-                self._cmd_torque = self.attitude.step(
-                    self.x[:, RHO], self.x[:, OMEGA], rho_d, rho_d_dot, dt_att
-                )
-                self._cmd_thrust = thrust
-        self._tick += 1
-        self._integrate()
+        """:meth:`command`, the inner loops, then one tick of a world that holds only this
+        vehicle."""
+        if self.world.n != 1:
+            raise RuntimeError("step() flies a world of one; a Physics ticks a world of several")
+        self.command(g, est_pos, est_vel)
+        self.inner.run()
+        self.world.step()
 
     def _setpoint_rate(self, rho_d: Array, dt_att: float) -> Array:
         """ρ̇_d for the attitude law. An offboard setpoint arrives at 100 Hz while the loop
@@ -195,42 +293,6 @@ class MockVehicle:
         self._update_interval_s = self._since_change_s
         self._rho_d_prev, self._since_change_s = rho_d, 0.0
         return self._rho_d_dot
-
-    def _integrate(self) -> None:
-        p, h, tau = self.params, self.h, self.config.motor_time_constant_s
-        target_thrust, target_torque = self._cmd_thrust, self._cmd_torque
-        if np.any(self.motor_efficiency != 1.0):
-            target_thrust, target_torque = with_motor_efficiency(
-                self.mix, self.motor_efficiency, target_thrust, target_torque
-            )
-        if tau == 0.0:
-            self.thrust_n, self.torque_n_m = target_thrust, target_torque
-        else:
-            alpha = min(1.0, h / tau)
-            self.thrust_n = self.thrust_n + alpha * (target_thrust - self.thrust_n)
-            self.torque_n_m = self.torque_n_m + alpha * (target_torque - self.torque_n_m)
-        thrust = np.clip(self.thrust_n, 0.0, p.thrust_max_n)
-        torque = np.clip(self.torque_n_m, -p.torque_max, p.torque_max)
-        inputs = PlantInputs(
-            thrust, torque, self.force_dist_n, self.torque_dist_n_m, self.mass_delta_kg
-        )
-        self.x = rk4_step(p, self.x, inputs, h)
-        self._ground_contact()
-
-    def _ground_contact(self) -> None:
-        """The floor at z = 0 pushes back: no sinking, friction, and a drone pressed onto
-        it sits level and still."""
-        if self.x[0, 2] > 0.0:
-            return
-        self.x[0, 2] = 0.0
-        if self.x[0, 5] < 0.0:
-            self.x[0, 5] = 0.0
-        weight = (self.params.mass_kg + self.mass_delta_kg[0]) * self.params.gravity_m_s2
-        if self.thrust_n[0] < weight:
-            self.x[0, VEL] *= 1.0 - self.config.ground_friction
-            self.x[0, 5] = 0.0
-            self.x[0, RHO.start : RHO.start + 2] = 0.0
-            self.x[0, OMEGA] = 0.0
 
     @property
     def pos(self) -> Array:

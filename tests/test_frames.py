@@ -83,3 +83,33 @@ def test_single_matrix_fast_path_matches_the_batched_one() -> None:
     ):
         q = frames.matrix_to_quat_wxyz(rot)
         np.testing.assert_allclose(frames.quat_wxyz_to_matrix(q), rot, atol=1e-12)
+
+
+def test_the_float_path_of_one_attitude_matches_the_array_path() -> None:
+    """The mock decodes each SET_ATTITUDE_TARGET with plain floats: the same Euler angles
+    (ENU/FLU, modulo 2π) as the matrix path, for any quaternion, unnormalised too."""
+    rng = np.random.default_rng(3)
+    for q in rng.normal(size=(500, 4)):
+        want = frames.quat_ned_to_euler_enu(q)
+        got = np.array(frames.euler_ned_frd_to_enu_flu(*frames.quat_wxyz_to_euler(*q)))
+        np.testing.assert_allclose(np.angle(np.exp(1j * (got - want))), 0.0, atol=1e-12)
+        assert -np.pi < got[2] <= np.pi
+    assert frames.wrap_angle(np.pi) == np.pi and frames.wrap_angle(-np.pi) == np.pi
+
+
+def test_the_float_path_to_a_quaternion_matches_the_array_path() -> None:
+    """The mock encodes attitudes (telemetry, mocap) with plain floats: the same NED/FRD
+    Euler angles and the same quaternion (w >= 0) as the matrix path."""
+    rng = np.random.default_rng(4)
+    limits = np.array([np.pi, 1.5, np.pi])
+    for rho in rng.uniform(-limits, limits, (500, 3)):
+        want_ned = frames.matrix_to_euler(
+            frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(rho))
+        )
+        got_ned = np.array(frames.euler_enu_flu_to_ned_frd(*rho))
+        np.testing.assert_allclose(np.angle(np.exp(1j * (got_ned - want_ned))), 0.0, atol=1e-12)
+        np.testing.assert_allclose(frames.euler_to_quat_wxyz(*rho),
+                                   frames.matrix_to_quat_wxyz(frames.euler_to_matrix(rho)),
+                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(frames.euler_to_quat_wxyz(*got_ned),
+                                   frames.euler_enu_to_quat_ned(rho), atol=1e-12)  # fmt: skip

@@ -72,12 +72,12 @@ def test_scenario_mass_changes_reach_the_mock_vehicle() -> None:
     args = build_parser().parse_args(
         ["--id", "2", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
     )
-    mock = build(args)
+    _, (mock,) = build(args)
     assert mock.mass_schedule is not None
     for t, expected in ((5.0, -0.2), (15.0, 0.2), (25.0, 0.0)):
         mock._apply_disturbances(t)
         assert mock.vehicle.mass_delta_kg[0] == pytest.approx(expected)
-    other = build(
+    _, (other,) = build(
         build_parser().parse_args(
             ["--id", "9", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
         )

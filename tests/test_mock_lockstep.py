@@ -78,9 +78,9 @@ def test_time_moves_only_with_the_steps_and_stamps_are_simulated() -> None:
     async def main() -> None:
         async with lockstep_mock() as (mock, gcs):
             await asyncio.sleep(0.3)  # wall time passes: the mock does not move
-            assert mock.now == 0.0 and mock._ticks == 0
+            assert mock.now == 0.0 and mock.physics.ticks == 0
             await Stepper(mock).steps(50)
-            assert mock.now == pytest.approx(0.5) and mock._ticks == 250  # 500 Hz
+            assert mock.now == pytest.approx(0.5) and mock.physics.ticks == 250  # 500 Hz
             await asyncio.sleep(0.05)
             imu = gcs.inbox["HIGHRES_IMU"]
             stamps = np.array([m.time_usec for m in imu])

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapModel
-from mock_px4.vehicle import quad_x_mix, with_motor_efficiency
 
 G = 9.8
 QUIET = ImuModel(0.0, 0.0, 0.0, 0.0)
@@ -91,17 +90,3 @@ def test_mocap_dropouts_random_and_scheduled() -> None:
 def test_mocap_model_rejects_bad_values(kwargs: dict[str, float], word: str) -> None:
     with pytest.raises(ValueError, match=word):
         MocapModel(**kwargs)
-
-
-def test_quad_x_mix_and_a_weak_motor() -> None:
-    mix = quad_x_mix(0.15, 0.016)
-    thrust, torque = np.array([8.0]), np.zeros((1, 3))
-    same = with_motor_efficiency(mix, np.ones(4), thrust, torque)
-    np.testing.assert_allclose(same[0], thrust)
-    np.testing.assert_allclose(same[1], torque, atol=1e-12)
-    # Motor 1 (front-right, counter-clockwise) at 40 %: lift drops by 0.6 × 2 N, the right
-    # side drops (τx > 0 in FLU), the nose drops (τy > 0) and the body yaws left (τz > 0).
-    t2, tau2 = with_motor_efficiency(mix, np.array([0.4, 1, 1, 1]), thrust, torque)
-    assert t2[0] == pytest.approx(8.0 - 0.6 * 2.0)
-    a = 0.15 / np.sqrt(2)
-    np.testing.assert_allclose(tau2[0], [1.2 * a, 1.2 * a, 1.2 * 0.016], atol=1e-12)

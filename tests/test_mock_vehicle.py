@@ -65,28 +65,74 @@ def test_motor_lag_delays_thrust(scenario: Scenario) -> None:
     assert 0.0 < v.thrust_n[0] < 0.5 * scenario.vehicle.thrust_max_n * 0.05
 
 
+def _attitude_commands(k: int, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    rho_d = 0.2 * np.sin(0.05 * k + rng.uniform(0, 0.1, 3)).reshape(1, 3)
+    return rho_d, 0.42 + 0.02 * np.sin(0.1 * k)
+
+
 def test_same_plant_as_the_simulator(scenario: Scenario) -> None:
-    """Without motor lag and off the floor, the mock's tick is the simulator's period: the
-    same attitude law and RK4 give identical trajectories for the same commands."""
+    """Off the floor, a world tick is the simulator's period: for the same thrust and torque
+    commands the same RK4 gives the same trajectory, to the last bit."""
     hz = 100
-    v = _vehicle(scenario, physics_hz=hz, attitude_hz=hz, motor_time_constant_s=0.0)
-    v.x[0, 2] = 5.0
-    other = attitude_law(scenario, "fntsmc")
-    x = v.x.copy()
+    world = MockVehicleConfig(physics_hz=hz, attitude_hz=hz).world(scenario.vehicle, 1)
+    world.x[0, 2] = 5.0
+    x = world.x.copy()
+    law = attitude_law(scenario, "fntsmc")
     rng = np.random.default_rng(0)
     rho_prev = None
     for k in range(300):
-        rho_d = 0.2 * np.sin(0.05 * k + rng.uniform(0, 0.1, 3)).reshape(1, 3)
-        frac = 0.42 + 0.02 * np.sin(0.1 * k)
-        v.step(Guidance(GuidanceKind.ATTITUDE, attitude_rho=rho_d, thrust_frac=frac), v.pos, v.vel)
+        rho_d, frac = _attitude_commands(k, rng)
         if rho_prev is None:
-            other.reset(x[:, 6:9], x[:, 9:12], rho_d)
+            law.reset(x[:, 6:9], x[:, 9:12], rho_d)
             rho_prev = rho_d
-        rho_dot = (rho_d - rho_prev) / (1.0 / hz)
+        rho_dot = (rho_d - rho_prev) * hz
         rho_prev = rho_d
         thrust = np.array([frac * scenario.vehicle.thrust_max_n])
+        torque = law.step(world.x[:, 6:9], world.x[:, 9:12], rho_d, rho_dot, 1.0 / hz)
+        world.integrate(thrust, torque)
         inputs = PlantInputs(
             thrust, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1)
         )
-        x = fly_period(scenario.vehicle, x, other, rho_d, rho_dot, thrust, inputs, 1.0 / hz, 1)
-        np.testing.assert_array_equal(v.x, x)
+        x = fly_period(scenario.vehicle, x, _Replay(torque), rho_d, rho_dot, thrust, inputs,
+                       1.0 / hz, 1)  # fmt: skip
+        np.testing.assert_array_equal(world.x, x)
+
+
+class _Replay:
+    """An attitude law that returns the torque it was given (the simulator's side of the
+    comparison above flies exactly the torque the world flew)."""
+
+    def __init__(self, torque: np.ndarray) -> None:
+        self.torque = torque
+
+    def reset(self, *_: object) -> None:
+        """Nothing to reset: it holds no state but the torque."""
+
+    def step(self, *_: object) -> np.ndarray:
+        return self.torque
+
+
+def test_the_mixer_and_motors_hand_the_plant_the_attitude_laws_wrench(scenario: Scenario) -> None:
+    """Without motor lag and within every motor's range, the firmware's mixer and the world's
+    motor model give the plant exactly the thrust and torques the attitude law asked for
+    (to rounding: the firmware divides by the time between setpoints where the twin
+    multiplies by the rate), tick by tick over 3 s of smooth attitude commands. (With the same
+    wrench the plant is the simulator's, bit for bit: the test above.)"""
+    hz = 250
+    v = _vehicle(scenario, physics_hz=hz, attitude_hz=hz, motor_time_constant_s=0.0)
+    v.x[0, 2] = 5.0
+    twin = attitude_law(scenario, "fntsmc")  # the same law, fed the same states
+    rho_prev = None
+    for k in range(3 * hz):
+        t = k / hz
+        rho_d = (0.15 * np.sin(2.0 * t) * np.array([1.0, -0.6, 0.8])).reshape(1, 3)
+        frac = 0.42 + 0.02 * np.sin(3.0 * t)
+        if rho_prev is None:
+            twin.reset(v.x[:, 6:9], v.x[:, 9:12], rho_d)
+            rho_prev = rho_d
+        torque = twin.step(v.x[:, 6:9], v.x[:, 9:12], rho_d, (rho_d - rho_prev) * hz, 1.0 / hz)
+        rho_prev = rho_d
+        v.step(Guidance(GuidanceKind.ATTITUDE, attitude_rho=rho_d, thrust_frac=frac), v.pos, v.vel)
+        assert v.world.commands.min() > 0.0 and v.world.commands.max() < 1.0  # none saturated
+        assert v.world.thrust_n[0] == pytest.approx(frac * scenario.vehicle.thrust_max_n, abs=1e-12)
+        np.testing.assert_allclose(v.world.torque_n_m, torque, rtol=0.0, atol=1e-9)

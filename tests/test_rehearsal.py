@@ -1,5 +1,6 @@
 """Issue 6 acceptance, end to end: p1 with four drones, every part its own OS process
-(four mock-px4 with the mocap emulator, four flightapp), flown by flightapp-rehearse.
+(one mock-px4 world of four vehicles with the mocap emulator, four flightapp), flown by
+flightapp-rehearse.
 
 All take off, converge, fly the formation for at least 30 s, land and disarm; the
 formation error over the last 10 s is at most 0.10 m on the mocks' true states; no

@@ -9,3 +9,7 @@ gravity_m_s2: 9.8
 thrust_max_n: 20.0
 torque_max_n_m: [0.5, 0.5, 0.1]
 motor_time_constant_s: 0.02  # first-order motor lag, applied by mock_px4
+# Quad-X geometry and rotors (the mock's motor model): 250 mm motor to motor on the diagonal.
+arm_length_m: 0.125
+yaw_moment_per_thrust_m: 0.016  # rotor drag torque / rotor thrust
+thrust_curve: 0.0  # PX4 THR_MDL_FAC: 0 = thrust linear in the motor command

@@ -123,6 +123,9 @@ def load_vehicle(path: Path) -> VehicleParams:
         thrust_max_n=v.thrust_max_n,
         torque_max_n_m=(t[0], t[1], t[2]),
         motor_time_constant_s=v.motor_time_constant_s,
+        arm_length_m=v.arm_length_m,
+        yaw_moment_per_thrust_m=v.yaw_moment_per_thrust_m,
+        thrust_curve=v.thrust_curve,
     )
 
 

@@ -65,6 +65,9 @@ class VehicleFile(StrictModel):
     thrust_max_n: Positive
     torque_max_n_m: Vec3Positive
     motor_time_constant_s: Annotated[float, Field(ge=0.0, le=0.5)] = 0.02
+    arm_length_m: Annotated[float, Field(gt=0.0, le=2.0)] = 0.15  # quad-X, centre to motor
+    yaw_moment_per_thrust_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.016
+    thrust_curve: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0  # PX4 THR_MDL_FAC
 
     @model_validator(mode="after")
     def _can_hover(self) -> VehicleFile:

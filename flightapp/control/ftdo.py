@@ -59,6 +59,12 @@ class FixedTimeObserver:
         self.z2 = np.zeros_like(self.z1) if y_dot is None else np.array(y_dot, dtype=np.float64)
         self.z3 = np.zeros_like(self.z1)
 
+    def reset_rows(self, rows: NDArray[np.bool_], y: Array) -> None:
+        """:meth:`reset` (at rest) of the drones in ``rows`` alone, the others' state kept."""
+        self.z1[rows] = y[rows]
+        self.z2[rows] = 0.0
+        self.z3[rows] = 0.0
+
     def update(self, y: Array, f: Array, dt_s: float) -> Array:
         """Advance one period; returns the new ``z3`` (shape (N, 3))."""
         m1, m2, m3 = self.params.coefficients

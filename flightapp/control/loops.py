@@ -101,6 +101,14 @@ class AttitudeLaw(Protocol):
     ) -> Array: ...
 
 
+class RowAttitudeLaw(AttitudeLaw, Protocol):
+    """An attitude law over several vehicles that can restart some of them alone."""
+
+    def reset_rows(
+        self, rows: NDArray[np.bool_], rho: Array, omega: Array, rho_d: Array
+    ) -> None: ...
+
+
 class ConsensusSmcLoop:
     """Distributed translational loop (docs/equations.md §4, §5 (29), §7) for the drones in
     ``rows``."""
@@ -190,6 +198,11 @@ class AttitudeSmcLoop:
         if self.observer is not None:
             self.observer.reset(rho - rho_d, np.zeros_like(rho))
 
+    def reset_rows(self, rows: NDArray[np.bool_], rho: Array, omega: Array, rho_d: Array) -> None:
+        """:meth:`reset` of the drones in ``rows`` alone, the others' state kept."""
+        if self.observer is not None:
+            self.observer.reset_rows(rows, rho - rho_d)
+
     def step(self, rho: Array, omega: Array, rho_d: Array, rho_d_dot: Array, dt_s: float) -> Array:
         terms = rotational_terms(rho, omega, rho_d, rho_d_dot, self.inertia, self.drag_rot)
         z3 = np.zeros_like(rho) if self.observer is None else self.observer.z3
@@ -249,6 +262,13 @@ class PidAttitudeLoop:
     def reset(self, rho: Array, omega: Array, rho_d: Array) -> None:
         self.pid.integral[:] = 0.0
         self.pid.prev_omega = None
+
+    def reset_rows(self, rows: NDArray[np.bool_], rho: Array, omega: Array, rho_d: Array) -> None:
+        """:meth:`reset` of the drones in ``rows`` alone: no integral, no rate derivative
+        on their next step; the others' state kept."""
+        self.pid.integral[rows] = 0.0
+        if self.pid.prev_omega is not None:
+            self.pid.prev_omega[rows] = omega[rows]
 
     def step(self, rho: Array, omega: Array, rho_d: Array, rho_d_dot: Array, dt_s: float) -> Array:
         torque = self.pid.step(rho, omega, rho_d, rho_d_dot, self.inertia, dt_s)

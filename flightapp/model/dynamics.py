@@ -35,6 +35,10 @@ class VehicleParams:
     thrust_max_n: float = 20.0
     torque_max_n_m: tuple[float, float, float] = (0.5, 0.5, 0.1)
     motor_time_constant_s: float = 0.0  # first-order motor lag; the mock applies it
+    # The quad-X airframe of :mod:`flightapp.model.airframe` (the mock's motor model).
+    arm_length_m: float = 0.15  # centre to motor
+    yaw_moment_per_thrust_m: float = 0.016  # rotor drag torque over rotor thrust
+    thrust_curve: float = 0.0  # PX4 THR_MDL_FAC: rotor thrust / max = (1 - k) u + k u²
 
     @property
     def inertia(self) -> Array:

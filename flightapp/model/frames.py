@@ -187,3 +187,49 @@ def euler_enu_to_quat_ned(rho_enu: Array) -> Array:
 def quat_ned_to_euler_enu(q_ned_wxyz: Array) -> Array:
     """MAVLink quaternion ``[w, x, y, z]`` (NED/FRD) → Euler ZYX in the plant's ENU/FLU."""
     return matrix_to_euler(attitude_ned_frd_to_enu_flu(quat_wxyz_to_matrix(q_ned_wxyz)))
+
+
+# --- one attitude as plain floats (the mock's per-message path) ----------------------------
+
+
+def quat_wxyz_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Euler ZYX ``(roll, pitch, yaw)`` in rad of one quaternion (normalised here), in the
+    quaternion's own frames; pitch in [−π/2, π/2]. The float form of
+    ``matrix_to_euler(quat_wxyz_to_matrix(q))``."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, -2.0 * (x * z - w * y))))
+    yaw = math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_ned_frd_to_enu_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """Euler ZYX of one attitude (world NED, body FRD) → (world ENU, body FLU): roll kept,
+    pitch negated, heading measured from east counter-clockwise (yaw in (−π, π])."""
+    return roll, -pitch, wrap_angle(0.5 * math.pi - yaw)
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` in (−π, π]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def euler_enu_flu_to_ned_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """The inverse of :func:`euler_ned_frd_to_enu_flu` (the same map: it is an involution)."""
+    return euler_ned_frd_to_enu_flu(roll, pitch, yaw)
+
+
+def euler_to_quat_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """The quaternion ``[w, x, y, z]`` (w ≥ 0) of Euler ZYX angles, in their own frames: the
+    float form of ``matrix_to_quat_wxyz(euler_to_matrix(rho))``."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    if w < 0.0:
+        return -w, -x, -y, -z
+    return w, x, y, z

@@ -1,5 +1,6 @@
-"""Fly a rehearsal: one ``mock-px4`` (with its mocap emulator) and one ``flightapp`` per
-drone, each its own OS process on loopback, then collect the logs and write the report.
+"""Fly a rehearsal: one ``mock-px4`` for the whole swarm (every vehicle in one world, each
+with its own MAVLink endpoint and mocap stream) and one ``flightapp`` per drone, each its
+own OS process on loopback, then collect the logs and write the report.
 
 Ports are all free ones picked at start (MAVLink UDP per drone, a Zenoh TCP listener per
 process); multicast scouting is off, every process connects explicitly. The rehearsal
@@ -8,10 +9,11 @@ at their mission times, and waits for every app to land and exit.
 
 Two clocks (``time:`` in the file):
 
-* **lockstep** (default): this process is the swarm clock (:mod:`comms.lockstep`). Every
-  mock and app runs on its simulated time and the next 10 ms step is granted only when all
-  have finished the last, so the result does not depend on the machine's speed or load.
-  START, faults and timeouts happen between steps, at exact simulated times.
+* **lockstep** (default): this process is the swarm clock (:mod:`comms.lockstep`). The
+  world (one member per vehicle) and every app run on its simulated time, and the next
+  10 ms step is granted only when all have finished the last, so the result does not
+  depend on the machine's speed or load. START, faults and timeouts happen between
+  steps, at exact simulated times.
 * **realtime**: everyone on the wall clock, as in flight (and as hardware in the loop
   needs). A machine without spare CPU shows here; the rehearsal then says so in one line.
 """
@@ -55,7 +57,6 @@ class DronePorts:
     mock_udp: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))
     app_udp: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))
     app_zenoh: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
-    mock_zenoh: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
 
 
 class Swarm:
@@ -101,27 +102,38 @@ def _bin(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def mock_argv(
-    r: Rehearsal, drone: int, p: DronePorts, swarm: str, logdir: Path, clock_port: int | None
+def world_argv(
+    r: Rehearsal,
+    ports: dict[int, DronePorts],
+    world_zenoh: int,
+    swarm: str,
+    logdir: Path,
+    clock_port: int | None,
 ) -> list[str]:
-    start = r.formation.place(drone, 0.0)
+    """One ``mock-px4`` for the whole swarm: every vehicle in one world, each with its own
+    MAVLink ports, start point, draws and mocap stream, reaching every app over Zenoh."""
+    drones = list(ports)
     m = r.spec.mocap
-    connect = [p.app_zenoh] + ([clock_port] if clock_port is not None else [])
+    connect = [p.app_zenoh for p in ports.values()] + ([clock_port] if clock_port else [])
     argv = [
-        _bin("mock-px4"), "--id", str(drone), "--scenario", str(r.scenario_path),
-        "--attitude-law", r.spec.attitude_law, "--seed", str(r.spec.seed + drone),
-        f"--start={start[0]:.4f},{start[1]:.4f},0",
-        "--local-port", str(p.mock_udp), "--remote-port", str(p.app_udp),
-        "--mocap-zenoh", "--swarm", swarm, "--zenoh-listen", str(p.mock_zenoh),
+        _bin("mock-px4"), "--ids", ",".join(map(str, drones)), "--scenario", str(r.scenario_path),
+        "--attitude-law", r.spec.attitude_law,
+        "--seed", ",".join(str(r.spec.seed + d) for d in drones),
+        "--local-port", ",".join(str(ports[d].mock_udp) for d in drones),
+        "--remote-port", ",".join(str(ports[d].app_udp) for d in drones),
+        "--mocap-zenoh", "--swarm", swarm, "--zenoh-listen", str(world_zenoh),
         "--zenoh-connect", ",".join(map(str, connect)), "--mocap-hz", str(m.rate_hz),
         "--mocap-noise-mm", str(m.noise_mm), "--mocap-latency-ms", str(m.latency_ms),
         "--mocap-jitter-ms", str(m.jitter_ms), "--mocap-dropout", str(m.dropout),
-        "--truth-log", str(logdir / f"truth{drone}.mcap"),
+        "--truth-log", str(logdir / "truth{id}.mcap"),
     ]  # fmt: skip
+    for d in drones:
+        start = r.formation.place(d, 0.0)
+        argv.append(f"--start={start[0]:.4f},{start[1]:.4f},0")
     if clock_port is not None:
         argv.append("--sim-time")
-    if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every mock
-        prof = ["-m", "cProfile", "-o", str(logdir / f"mock{drone}.prof"), "-m", "mock_px4.cli"]
+    if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile the world
+        prof = ["-m", "cProfile", "-o", str(logdir / "world.prof"), "-m", "mock_px4.cli"]
         argv = [sys.executable, *prof, *argv[1:]]
     return argv
 
@@ -240,7 +252,10 @@ async def fly(r: Rehearsal, logdir: Path, show_progress: bool = True) -> dict[st
             else:
                 for d in drones:
                     procs.start(f"app{d}", app_argv(r, d, ports, swarm_name, logdir, None))
-                    procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm_name, logdir, None))
+                world = world_argv(
+                    r, ports, free_port(socket.SOCK_STREAM), swarm_name, logdir, None
+                )
+                procs.start("world", world)
                 await _fly_realtime(r, session, ports, procs, seen, started, progress)
     finally:
         progress.close()
@@ -343,7 +358,8 @@ async def _fly_lockstep(
     try:
         for d in drones:
             procs.start(f"app{d}", app_argv(r, d, ports, swarm, logdir, own_port))
-            procs.start(f"mock{d}", mock_argv(r, d, ports[d], swarm, logdir, own_port))
+        world = world_argv(r, ports, free_port(socket.SOCK_STREAM), swarm, logdir, own_port)
+        procs.start("world", world)
         why = await _join(server, procs, logdir)
         if why is not None:
             log.error("rehearse: %s", why)

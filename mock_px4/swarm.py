@@ -1,0 +1,111 @@
+"""The physics scheduler of one ``mock-px4`` process: one world, the firmware and endpoint of
+each of its vehicles, one clock.
+
+Each physics tick is the same sequence for every vehicle, with the world's one batched
+integration in the middle (:meth:`Physics.tick`):
+
+1. every vehicle's ``before_tick``: disturbances of the tick into its world row, the
+   commander and the outer loops (each vehicle's attitude and thrust setpoint);
+2. ``InnerLoops.run``: every vehicle's attitude loop and mixer at once (motor commands);
+3. ``World.step``: motor model and plant for all vehicles at once;
+4. every vehicle's ``after_tick``: its estimator and sensors from its new true state.
+
+In real time :meth:`Physics.run` catches the ticks up with the wall clock every few
+milliseconds; in lockstep :meth:`Physics.advance_to` runs exactly the ticks of a granted
+step on a :class:`SteppedClock`. After either, every vehicle's ``after_physics`` sends
+what is due (telemetry, mocap frames, the truth record).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+from mock_px4.vehicle import InnerLoops
+
+WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
+MAX_CATCH_UP_TICKS = 50  # at most 0.1 s (500 Hz) of catch-up per wake-up
+
+
+class SteppedClock:
+    """A clock that reads what it was last set to (the lockstep mock's simulated time)."""
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+class Vehicle(Protocol):
+    """What the scheduler needs of one vehicle's firmware and endpoint."""
+
+    def before_tick(self, t: float) -> None: ...
+
+    def after_tick(self, t_next: float) -> None: ...
+
+    def after_physics(self, t_state: float) -> None: ...
+
+
+class Physics:
+    """Ticks one world, its vehicles' inner loops and its vehicles on one clock (see the
+    module doc)."""
+
+    def __init__(
+        self, inner: InnerLoops, lockstep: bool, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.inner = inner
+        self.world = inner.world
+        self.lockstep = lockstep
+        self.stepped = SteppedClock()
+        self.clock: Callable[[], float] = self.stepped if lockstep else clock
+        self.vehicles: list[Vehicle] = []
+        self.ticks = 0
+        self.t0 = 0.0
+
+    @property
+    def now(self) -> float:
+        """Mock time: seconds since :meth:`start` (lockstep: the simulated time)."""
+        return self.clock() - self.t0
+
+    def start(self) -> None:
+        self.t0 = self.clock()
+
+    def tick(self) -> None:
+        h = self.world.h
+        t = self.ticks * h
+        for v in self.vehicles:
+            v.before_tick(t)
+        self.inner.run()
+        self.world.step()
+        self.ticks += 1
+        for v in self.vehicles:
+            v.after_tick(self.ticks * h)
+
+    def after_physics(self) -> None:
+        t_state = self.ticks * self.world.h
+        for v in self.vehicles:
+            v.after_physics(t_state)
+
+    def advance_to(self, t_end: float) -> None:
+        """Lockstep: the ticks up to simulated time ``t_end``, each at its own instant."""
+        h = self.world.h
+        end = round(t_end / h)
+        while self.ticks < end:
+            self.stepped.t_s = self.ticks * h
+            self.tick()
+        self.stepped.t_s = t_end
+        self.after_physics()
+
+    async def run(self) -> None:
+        """Real time: catch up with the wall clock (late wake-ups tick several times)."""
+        h = self.world.h
+        while True:
+            due = int(self.now / h)
+            for _ in range(min(due - self.ticks, MAX_CATCH_UP_TICKS)):
+                self.tick()
+            self.ticks = max(self.ticks, due - MAX_CATCH_UP_TICKS)
+            self.after_physics()
+            await asyncio.sleep(WAKE_PERIOD_S)

@@ -1,0 +1,214 @@
+"""The world (N vehicles, one batched RK4 per tick) and the airframe seam between firmware
+and world: PX4's quad-X motor numbering, the mixer, the thrust curve, a weak motor."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightapp.config import load_scenario, load_vehicle
+from flightapp.model import frames
+from flightapp.model.airframe import QuadX
+from flightapp.model.dynamics import VehicleParams
+from mock_px4.autopilot import Guidance, GuidanceKind
+from mock_px4.vehicle import InnerLoops, MockVehicle, MockVehicleConfig, attitude_law
+from mock_px4.world import World
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = load_vehicle(ROOT / "deploy/vehicles/exp_0p722kg.yaml")
+
+# PX4's quad-X (docs: airframe reference "Quadrotor x"): motor -> (roll, pitch, yaw) rate
+# signs in FRD. 1 front-right and 2 rear-left spin counter-clockwise, 3 and 4 clockwise.
+QUAD_X_SIGNS = {1: (-1, 1, 1), 2: (1, -1, 1), 3: (1, 1, -1), 4: (-1, -1, -1)}
+
+
+@pytest.mark.parametrize("motor", [1, 2, 3, 4])
+def test_each_motor_alone_turns_the_body_as_px4_numbers_it(motor: int) -> None:
+    world = World(PARAMS, 1, motor_time_constant_s=0.0)
+    world.x[0, 2] = 5.0
+    world.commands[0, motor - 1] = 0.5
+    for _ in range(5):
+        world.step()
+    rates_frd = frames.flu_to_frd(world.x[0, 9:12])
+    assert tuple(np.sign(rates_frd).astype(int)) == QUAD_X_SIGNS[motor]
+
+
+@pytest.mark.parametrize("curve", [0.0, 0.3])
+def test_hover_at_the_motor_command_the_vehicle_file_predicts(curve: float) -> None:
+    """Every motor at the predicted hover command (weight over maximum thrust, through the
+    thrust curve) holds a level vehicle still; 2 % above, it climbs."""
+    params = dataclasses.replace(PARAMS, thrust_curve=curve)
+    airframe = QuadX.of(params)
+    u = airframe.hover_command(params)
+    share = params.hover_thrust_n / params.thrust_max_n
+    assert (1 - curve) * u + curve * u * u == pytest.approx(share, rel=1e-12)
+    world = World(params, 2, motor_time_constant_s=0.02)
+    world.x[:, 2] = 2.0
+    world.rotor_thrust_n[:] = params.hover_thrust_n / 4
+    world.commands[0] = u
+    world.commands[1] = 1.02 * u
+    for _ in range(500):
+        world.step()
+    assert np.abs(world.x[0, 3:6]).max() < 1e-9 and world.x[0, 2] == pytest.approx(2.0, abs=1e-9)
+    assert world.x[1, 5] > 0.1
+
+
+def test_firmware_hovers_near_the_predicted_command() -> None:
+    config = MockVehicleConfig()
+    law = attitude_law(load_scenario(ROOT / "deploy/scenarios/p1.yaml"), "pid")
+    v = MockVehicle(PARAMS, law, config)
+    v.x[0, 2] = 1.5
+    target = np.array([0.0, 0.0, 1.5])
+    commands = []
+    for _ in range(5 * config.physics_hz):
+        v.step(Guidance(GuidanceKind.HOLD, target_pos=target), v.pos, v.vel)
+        commands.append(v.world.commands[0].copy())
+    mean = np.array(commands[-config.physics_hz :]).mean()
+    assert mean == pytest.approx(QuadX.of(PARAMS).hover_command(PARAMS), rel=0.01)
+
+
+def test_the_mixer_gives_the_wrench_back_and_yaw_gives_way_first() -> None:
+    airframe = QuadX.of(PARAMS)
+    thrust, torque = np.array([8.0, 8.0]), np.array([[0.05, -0.03, 0.02], [0.3, -0.1, 0.1]])
+    rotor = airframe.thrust_of(airframe.commands(thrust, torque))
+    back_thrust, back_torque = airframe.wrench(rotor)
+    np.testing.assert_allclose(back_thrust[0], 8.0)
+    np.testing.assert_allclose(back_torque[0], torque[0], atol=1e-12)
+    # Row 2 asks for more yaw than the rotors can give beside its roll and pitch: roll,
+    # pitch and thrust stay, yaw is cut to what fits.
+    assert 0.0 < back_torque[1, 2] < 0.1
+    np.testing.assert_allclose(back_torque[1, :2], torque[1, :2], atol=1e-12)
+    assert back_thrust[1] == pytest.approx(8.0)
+
+
+def test_a_weak_motor_loses_lift_and_turns_the_body() -> None:
+    """Motor 1 (front-right, counter-clockwise) at 40 %: lift drops by 0.6 of its share,
+    the right side drops (τx > 0 in FLU), the nose drops (τy > 0), the body yaws left."""
+    airframe = QuadX.of(PARAMS)
+    world = World(PARAMS, 1, motor_time_constant_s=0.0)
+    world.x[0, 2] = 5.0
+    world.commands[:] = airframe.commands(np.array([8.0]), np.zeros((1, 3)))
+    world.motor_efficiency[0] = [0.4, 1.0, 1.0, 1.0]
+    world.step()
+    assert world.thrust_n[0] == pytest.approx(8.0 - 0.6 * 2.0)
+    a = PARAMS.arm_length_m / np.sqrt(2)
+    k = PARAMS.yaw_moment_per_thrust_m
+    np.testing.assert_allclose(world.torque_n_m[0], [1.2 * a, 1.2 * a, 1.2 * k], atol=1e-12)
+
+
+def test_a_world_of_n_is_n_worlds_of_one() -> None:
+    """Rows never mix: five vehicles under their own commands, disturbances, mass changes
+    and weak motors, one of them on the floor, fly in one world as in five."""
+    n, ticks = 5, 600
+    rng = np.random.default_rng(7)
+    big = World(PARAMS, n)
+    small = [World(PARAMS, 1) for _ in range(n)]
+    big.x[:, 0:3] = rng.uniform(-1, 1, (n, 3))
+    big.x[:, 2] = [1.0, 2.0, 0.0, 1.5, 3.0]  # vehicle 3 starts on the floor
+    big.x[:, 6:9] = rng.uniform(-0.1, 0.1, (n, 3))
+    for i, w in enumerate(small):
+        w.x[:] = big.x[i]
+    big.motor_efficiency[1] = [1.0, 0.5, 1.0, 1.0]
+    small[1].motor_efficiency[0] = [1.0, 0.5, 1.0, 1.0]
+    for _ in range(ticks):
+        commands = np.clip(0.39 + 0.05 * rng.standard_normal((n, 4)), 0, 1)
+        commands[2] = 0.1  # too little to lift off
+        force, torque = rng.normal(0, 0.3, (n, 3)), rng.normal(0, 0.01, (n, 3))
+        mass = rng.uniform(0, 0.05, n)
+        big.commands[:], big.force_dist_n[:], big.torque_dist_n_m[:] = commands, force, torque
+        big.mass_delta_kg[:] = mass
+        big.step()
+        for i, w in enumerate(small):
+            w.commands[:], w.force_dist_n[:], w.torque_dist_n_m[:] = (
+                commands[i],
+                force[i],
+                torque[i],
+            )
+            w.mass_delta_kg[:] = mass[i]
+            w.step()
+    together = np.vstack([w.x for w in small])
+    np.testing.assert_allclose(big.x, together, rtol=0.0, atol=1e-12)
+    assert big.x[2, 2] == 0.0 and big.x[[0, 3, 4], 2].min() > 0.0  # one held down, three up
+    assert np.ptp(big.x[:, 2]) > 0.1  # they did fly apart: the comparison compared something
+
+
+def test_a_world_needs_a_vehicle_and_a_lag_that_is_not_negative() -> None:
+    with pytest.raises(ValueError, match="at least one vehicle"):
+        World(VehicleParams(), 0)
+    with pytest.raises(ValueError, match="motor_time_constant_s"):
+        World(VehicleParams(), 1, motor_time_constant_s=-0.1)
+
+
+def _fly_firmware(
+    vehicles: list[MockVehicle], step: Callable[[], None], ticks: int, off_until_s: float
+) -> None:
+    """Three vehicles: one with its motors off until ``off_until_s`` (its law restarts
+    then), one holding a position, one on attitude setpoints. ``step()`` ticks the world."""
+    hold = Guidance(GuidanceKind.HOLD, target_pos=np.array([1.0, 0.5, 1.2]))
+    for k in range(ticks):
+        t = k / 500
+        rho = np.array([0.1 * np.sin(3 * t), 0.05, 0.2 * t])
+        guidance = [
+            Guidance(GuidanceKind.MOTORS_OFF) if t < off_until_s else hold,
+            hold,
+            Guidance(GuidanceKind.ATTITUDE, attitude_rho=rho, thrust_frac=0.36),
+        ]
+        for v, g in zip(vehicles, guidance, strict=True):
+            v.command(g, v.pos, v.vel)
+        step()
+
+
+def _world_of(n: int) -> tuple[InnerLoops, list[MockVehicle]]:
+    scenario = load_scenario(ROOT / "deploy/scenarios/p1.yaml")
+    config = MockVehicleConfig()
+    inner = InnerLoops(attitude_law(scenario, "fntsmc", n), config.world(PARAMS, n), config)
+    vehicles = [MockVehicle(PARAMS, inner, config, index=i) for i in range(n)]
+    for i, v in enumerate(vehicles):
+        v.x[0, 0:3] = [float(i), 0.0, 1.0]
+    return inner, vehicles
+
+
+def _tick(inner: InnerLoops) -> Callable[[], None]:
+    def step() -> None:
+        inner.run()
+        inner.world.step()
+
+    return step
+
+
+def test_firmware_of_a_world_of_n_flies_as_n_alone() -> None:
+    """The batched inner loops compute each vehicle's law on its own row: in one world
+    the three fly as each flies alone (to 1e-12 over 0.4 s: numpy's vector sin/cos may
+    round the last bit by array length, and the sliding mode's switching grows such a
+    bit by orders of magnitude per second)."""
+    inner, together = _world_of(3)
+    scenario = load_scenario(ROOT / "deploy/scenarios/p1.yaml")
+    config = MockVehicleConfig()
+    alone = [MockVehicle(PARAMS, attitude_law(scenario, "fntsmc"), config) for _ in range(3)]
+    for v, w in zip(alone, together, strict=True):
+        v.x[:] = w.x
+    _fly_firmware(together, _tick(inner), 200, off_until_s=0.2)
+
+    def step_each() -> None:
+        for v in alone:
+            v.inner.run()
+            v.world.step()
+
+    _fly_firmware(alone, step_each, 200, off_until_s=0.2)
+    np.testing.assert_allclose(inner.world.x, np.vstack([v.x for v in alone]), rtol=0, atol=1e-12)
+    assert together[0].pos[2] > 0.0 and np.ptp(inner.world.x[:, 2]) > 0.05
+
+
+def test_one_vehicles_firmware_never_moves_anothers_bits() -> None:
+    """Two worlds of three, alike but for vehicle 1's motors (off for 0.2 s in one, for
+    1 s in the other): vehicles 2 and 3 fly the same to the last bit for 2 s."""
+    first, one = _world_of(3)
+    second, other = _world_of(3)
+    _fly_firmware(one, _tick(first), 1000, off_until_s=0.2)
+    _fly_firmware(other, _tick(second), 1000, off_until_s=1.0)
+    np.testing.assert_array_equal(first.world.x[1:], second.world.x[1:])
+    assert np.abs(first.world.x[0] - second.world.x[0]).max() > 0.01  # vehicle 1 differs
