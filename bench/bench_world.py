@@ -1,15 +1,18 @@
-"""CPU of one ``mock-px4 --ids 1-N`` world per hovering vehicle, N = 1, 4, 8, 16 (not a test).
+"""CPU of one ``mock-px4`` world per hovering vehicle, N = 1, 4, 8, 16 (not a test).
 
     .venv/bin/python bench/bench_world.py [--sizes 1,4,8,16] [--seconds 10]
 
-For each N: starts one ``mock-px4`` process flying N vehicles in one world (500 Hz physics,
-250 Hz attitude loop, each vehicle with its 200 Hz internal mocap and its own MAVLink
-endpoint streaming PX4's default telemetry), arms every vehicle and takes it off to
-1.5 m over MAVLink (pymavlink ground stations), then measures the process's CPU time
-(user + system, from /proc) over ``--seconds`` of hover. Reports the share of one core
-per vehicle, that share scaled to the reference machine (``py_loop_ns`` = 100), the
-physics ticks reached over wall time (1.0: real time kept) and the altitudes held.
-Prints JSON with the machine's speed probe before and after.
+For each N: the world of ``mock-px4 --ids 1-N`` (built by its own CLI code: 500 Hz physics,
+250 Hz FNTSMC + FTDO attitude loop, each vehicle with its 200 Hz internal mocap, its own
+MAVLink endpoint on loopback UDP streaming PX4's default telemetry and 200 Hz HIGHRES_IMU),
+run on a fake clock as fast as this process goes: every vehicle armed and taken off to
+1.5 m through its commander, then ``--seconds`` of hover measured. The physics scheduler
+wakes every 4 ms of simulated time as in real time. Reports the CPU (this process, user +
+system) per simulated second per vehicle, i.e. the share of one core a vehicle needs in
+real time, on this machine and scaled to the reference machine (``py_loop_ns`` = 100),
+and the altitudes held. A fake clock makes the figure independent of whether this
+machine could keep up in real time. Prints JSON with the machine's speed probe before
+and after.
 """
 
 from __future__ import annotations
@@ -17,8 +20,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import math
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,64 +28,63 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from bench_mock import cpu_seconds  # noqa: E402
 from speed import probe  # noqa: E402
 
-from mock_px4.endpoint import mavlink  # noqa: E402
-from tests.mavlink_gcs import Gcs  # noqa: E402
+from mock_px4.cli import build, build_parser  # noqa: E402
+from mock_px4.swarm import WAKE_PERIOD_S  # noqa: E402
 from tests.support import free_udp_port  # noqa: E402
 
 
-async def _take_off(gcs: Gcs, drone: int) -> None:
-    await gcs.wait_for("HEARTBEAT", 30.0)
-    for _ in range(20):  # until the internal mocap has given it a position
-        ok = await gcs.command(drone, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        if ok == mavlink.MAV_RESULT_ACCEPTED:
-            break
-        await asyncio.sleep(0.5)
-    result = await gcs.command(drone, mavlink.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 6), 1.5)
-    assert result == mavlink.MAV_RESULT_ACCEPTED, f"vehicle {drone}: takeoff refused"
+class FakeClock:
+    def __init__(self) -> None:
+        self.t_s = 0.0
+
+    def __call__(self) -> float:
+        return self.t_s
 
 
 async def world(n: int, seconds: float) -> dict[str, Any]:
-    ids = list(range(1, n + 1))
-    gcs_ports = [free_udp_port() for _ in ids]
-    mock_ports = [free_udp_port() for _ in ids]
     argv = [
-        sys.executable, "-m", "mock_px4.cli", "--ids", f"1-{n}",
-        "--local-port", ",".join(map(str, mock_ports)),
-        "--remote-port", ",".join(map(str, gcs_ports)),
+        "--ids", f"1-{n}",
+        "--local-port", ",".join(str(free_udp_port()) for _ in range(n)),
+        "--remote-port", ",".join(str(free_udp_port()) for _ in range(n)),  # nobody listens
         "--internal-mocap-hz", "200",
         *[f"--start={2.0 * (i % 4)},{2.0 * (i // 4)},0" for i in range(n)],
     ]  # fmt: skip
-    proc = subprocess.Popen(argv, cwd=ROOT, stderr=subprocess.DEVNULL)
-    stations = [Gcs(g, m) for g, m in zip(gcs_ports, mock_ports, strict=True)]
+    clock = FakeClock()
+    physics, mocks = build(build_parser().parse_args(argv), clock)
+    for mock in mocks:
+        await mock.start()
+    h, wake = physics.world.h, round(WAKE_PERIOD_S / physics.world.h)
+
+    async def run_for(sim_s: float) -> None:
+        for k in range(round(sim_s / h)):
+            clock.t_s += h
+            physics.tick()
+            if k % wake == wake - 1:
+                physics.after_physics()
+                await asyncio.sleep(0)  # let the transports flush
+
     try:
-        for gcs in stations:
-            await gcs.start()
-        await asyncio.gather(*(_take_off(g, d) for g, d in zip(stations, ids, strict=True)))
-        await asyncio.sleep(6.0)
-        for gcs in stations:
-            gcs.inbox.clear()
-        c0, t0 = cpu_seconds(proc.pid), time.monotonic()
-        await asyncio.sleep(seconds)
-        c1, t1 = cpu_seconds(proc.pid), time.monotonic()
-        imu = [len(g.inbox["HIGHRES_IMU"]) / (t1 - t0) for g in stations]
-        heights = [-float(g.inbox["LOCAL_POSITION_NED"][-1].z) for g in stations]
-        share = (c1 - c0) / (t1 - t0)
+        await run_for(1.0)  # vision in, estimate valid
+        for m in mocks:
+            assert m.logic.command_arm(m.now, True).name == "ACCEPTED", m.system_id
+            assert m.logic.command_takeoff(m.now, m.est_pos, 1.5).name == "ACCEPTED"
+        await run_for(6.0)
+        c0 = time.process_time()
+        await run_for(seconds)
+        cpu = time.process_time() - c0
+        z = physics.world.x[:, 2]
         return {
             "vehicles": n,
-            "cpu_share_of_one_core": share,
-            "cpu_share_per_vehicle": share / n,
-            "highres_imu_hz_min": min(imu),
-            "altitude_m_min": min(heights),
-            "altitude_m_max": max(heights),
+            "cpu_s_per_sim_s": cpu / seconds,
+            "cpu_share_per_vehicle": cpu / seconds / n,
+            "altitude_m_min": float(z.min()),
+            "altitude_m_max": float(z.max()),
         }
     finally:
-        for gcs in stations:
-            gcs.close()
-        proc.terminate()
-        proc.wait(timeout=20)
+        for mock in mocks:
+            await mock.stop()
 
 
 def main() -> None:

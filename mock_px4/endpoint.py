@@ -197,6 +197,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.rates = StreamRates()
         self.counters: Counter[str] = Counter()
         self.est_pos = np.full(3, np.nan)
+        self._estimating = False  # est_pos holds an estimate (the first vision sample came)
         self.est_vel = np.zeros(3)
         self._last_vision_s = -math.inf
         self._vision_rejects = 0
@@ -452,9 +453,10 @@ class MockPx4(asyncio.DatagramProtocol):
             self.counters["rejected_vision"] += 1
             return
         now = self.now
-        fresh = self.logic.position_valid(now) and np.all(np.isfinite(self.est_pos))
+        fresh = self.logic.position_valid(now) and self._estimating
         if not fresh or self._vision_rejects >= VISION_RESET_AFTER:
             self.est_pos, self.est_vel = pos.copy(), np.zeros(3)
+            self._estimating = True
         else:
             innovation = pos - self.est_pos
             if np.linalg.norm(innovation) > VISION_GATE_M:
@@ -471,7 +473,7 @@ class MockPx4(asyncio.DatagramProtocol):
     def _propagate_estimate(self, accel: np.ndarray, h: float) -> None:
         """Between vision samples the estimate runs on the IMU (the plant's true
         acceleration), as PX4's EKF2 predicts with the IMU."""
-        if np.all(np.isfinite(self.est_pos)):
+        if self._estimating:
             self.est_vel = self.est_vel + accel * h
             self.est_pos = self.est_pos + self.est_vel * h
 
@@ -515,7 +517,7 @@ class MockPx4(asyncio.DatagramProtocol):
     # --- flying and streaming ---------------------------------------------------------
 
     def _pos_or_zero(self) -> np.ndarray:
-        return self.est_pos if np.all(np.isfinite(self.est_pos)) else np.zeros(3)
+        return self.est_pos if self._estimating else np.zeros(3)
 
     async def world_step(self, step: Step) -> StepDone:
         """One granted lockstep step of a vehicle alone in its world: the app's inputs, then
