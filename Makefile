@@ -33,6 +33,7 @@ check: lint typecheck fast
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check flightapp/control flightapp/model mock_px4/sensors.py comms estimation
+	$(BIN)/lint-imports --no-cache
 
 typecheck: $(STAMP)
 	$(BIN)/mypy flightapp mock_px4 comms estimation
@@ -51,7 +52,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py
 
 results: $(STAMP)
-	$(BIN)/python -m flightapp.sim.results --seeds 0-9 --jobs 2 --out docs/results.md
+	$(BIN)/python -m flightapp.report.results --seeds 0-9 --jobs 2 --out docs/results.md
 
 clean:
 	rm -rf $(VENV) results .mypy_cache .ruff_cache .pytest_cache

@@ -47,9 +47,10 @@ from flightapp.app.lockstep import AppLockstep, AppReport, StepInputs
 from flightapp.app.px4 import Autopilot, Connect, ConnectStoppedError, ImuReading, Px4, Px4Error
 from flightapp.app.sensing import Sensing
 from flightapp.app.simloop import SimTimeLoop
-from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
+from flightapp.config.build import FormationConfig, Scenario
 from flightapp.control.policy import PolicyGainSource
 from flightapp.flightlog import FlightLog
+from flightapp.safety.limits import SafetyConfig
 from flightapp.safety.monitor import Action, SafetyMonitor
 
 log = logging.getLogger(__name__)

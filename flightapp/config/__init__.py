@@ -6,7 +6,6 @@ key and the rule; the CLIs print it and exit with status 2.
 
 from flightapp.config.build import (
     FormationConfig,
-    SafetyConfig,
     Scenario,
     ftdo_params,
     load_formation,
@@ -16,6 +15,7 @@ from flightapp.config.build import (
     smc_gains,
 )
 from flightapp.config.errors import ConfigError
+from flightapp.safety.limits import SafetyConfig  # built here from deploy/geofence.yaml
 
 __all__ = [
     "ConfigError",

@@ -17,6 +17,7 @@ from flightapp.control.graph import Graph, GraphError, make_graph
 from flightapp.control.trajectory import SineSignals
 from flightapp.model.dynamics import VehicleParams
 from flightapp.safety.geofence import Fence, FenceError
+from flightapp.safety.limits import SafetyConfig
 
 
 @dataclass(frozen=True)
@@ -127,23 +128,6 @@ def load_vehicle(path: Path) -> VehicleParams:
         yaw_moment_per_thrust_m=v.yaw_moment_per_thrust_m,
         thrust_curve=v.thrust_curve,
     )
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    """``deploy/geofence.yaml`` resolved: the fence and every safety threshold."""
-
-    path: Path
-    name: str
-    fence: Fence
-    brake_accel_m_s2: float
-    action: str  # "hold" | "land"
-    speed_max_m_s: float
-    accel_max_m_s2: float
-    tilt_max_rad: float
-    mocap_timeout_s: float
-    neighbour_stale_after_s: float
-    neighbour_land_after_s: float
 
 
 def load_geofence(path: Path) -> SafetyConfig:

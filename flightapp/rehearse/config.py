@@ -10,8 +10,9 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
-from flightapp.config.build import FormationConfig, SafetyConfig, Scenario
+from flightapp.config.build import FormationConfig, Scenario
 from flightapp.config.loader import StrictModel, load
+from flightapp.safety.limits import SafetyConfig
 
 NonNegative = Annotated[float, Field(ge=0.0)]
 Positive = Annotated[float, Field(gt=0.0)]

@@ -2,7 +2,7 @@
 0–9 (Tables 3/4), the paired DRL verdict, cost surfaces (Fig. 3b/4b) and gains over time
 (Fig. 18), with figures under ``docs/figures/``.
 
-    .venv/bin/python -m flightapp.sim.results [--seeds 0-9] [--jobs 2] [--out docs/results.md]
+    .venv/bin/python -m flightapp.report.results [--seeds 0-9] [--jobs 2] [--out docs/results.md]
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def build(seeds: list[int], jobs: int) -> str:
     sections = [
         "# Simulation results",
         "",
-        "Regenerate with `.venv/bin/python -m flightapp.sim.results` (or `make results`).",
+        "Regenerate with `.venv/bin/python -m flightapp.report.results` (or `make results`).",
         "Every controller runs on the same seeded disturbance draws (one sine per drone and",
         "axis: force amplitude U(0, 1) N, torque U(0, 0.01) N·m, period U(2, 4) s, random",
         "phase) and the same mass-change schedule (docs/equations.md §11). Gains are those",

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.config.build import SafetyConfig
 from flightapp.control.sig import clip_norm
 from flightapp.safety.geofence import braking_accel, check_setpoint
+from flightapp.safety.limits import SafetyConfig
 
 Array = NDArray[np.float64]
 STOPPED_M_S = 0.3  # slow enough to hand over to the position hold
