@@ -697,10 +697,10 @@ class MockPx4(asyncio.DatagramProtocol):
 
     def _apply_disturbances(self, t: float) -> None:
         """Sum the force terms acting on the vehicle at mock time ``t``."""
-        force = np.zeros(3)
-        if self.disturbance is not None:
-            force += self.disturbance.force_n.position(t)[0]
-            self.vehicle.torque_dist_n_m = self.disturbance.torque_n_m.position(t)
+        sine_force, sine_torque = self.physics.sines_at(t)  # the world's, all rows at once
+        row = self.vehicle.index
+        force = sine_force[row].copy()
+        self.vehicle.torque_dist_n_m = sine_torque[row]
         if self.fans is not None:
             force += self.fans.force(self.vehicle.pos, t)
         for weight in self.suspended:

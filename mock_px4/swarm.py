@@ -23,7 +23,14 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
+import numpy as np
+from numpy.typing import NDArray
+
+from flightapp.control.trajectory import SineSignals
+from flightapp.sim.disturbance import Disturbance
 from mock_px4.vehicle import InnerLoops
+
+Array = NDArray[np.float64]
 
 WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
 MAX_CATCH_UP_TICKS = 50  # at most 0.1 s (500 Hz) of catch-up per wake-up
@@ -41,6 +48,8 @@ class SteppedClock:
 
 class Vehicle(Protocol):
     """What the scheduler needs of one vehicle's firmware and endpoint."""
+
+    disturbance: Disturbance | None  # its seeded sines, evaluated for all at once
 
     def before_tick(self, t: float) -> None: ...
 
@@ -64,6 +73,8 @@ class Physics:
         self.vehicles: list[Vehicle] = []
         self.ticks = 0
         self.t0 = 0.0
+        self._sines: tuple[tuple[int, ...], Disturbance] | None = None
+        self._sines_at: tuple[float, Array, Array] | None = None
 
     @property
     def now(self) -> float:
@@ -72,6 +83,22 @@ class Physics:
 
     def start(self) -> None:
         self.t0 = self.clock()
+
+    def sines_at(self, t: float) -> tuple[Array, Array]:
+        """Every vehicle's seeded sine force (N) and torque (N·m) at mock time ``t``, rows
+        in world order, evaluated once for the whole world (a vehicle without a
+        disturbance gets zeros)."""
+        if self._sines_at is not None and self._sines_at[0] == t:
+            return self._sines_at[1], self._sines_at[2]
+        drawn = tuple(id(v.disturbance) for v in self.vehicles)
+        if self._sines is None or self._sines[0] != drawn:
+            quiet = Disturbance(SineSignals.zeros(1), SineSignals.zeros(1))
+            parts = [v.disturbance or quiet for v in self.vehicles]
+            self._sines = (drawn, Disturbance.stack(parts))
+        sines = self._sines[1]
+        force, torque = sines.force_n.position(t), sines.torque_n_m.position(t)
+        self._sines_at = (t, force, torque)
+        return force, torque
 
     def tick(self) -> None:
         h = self.world.h

@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flightapp.config import load_scenario
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
+from flightapp.sim.disturbance import Disturbance
 from mock_px4.cli import build, build_parser
 from tests.support import run_simulated
 from tests.test_mock_ground_station import _take_off, mock_and_gcs
@@ -83,3 +85,22 @@ def test_scenario_mass_changes_reach_the_mock_vehicle() -> None:
         )
     )
     assert other.mass_schedule is None  # drone 9 is not in s1's graph
+
+
+def test_a_worlds_sines_are_each_vehicles_own() -> None:
+    """The world evaluates every vehicle's seeded sines at once; each vehicle still gets
+    the force and torque of its own draw, and one without a disturbance gets none."""
+    args = build_parser().parse_args(["--ids", "1-3", "--seed", "5"])
+    physics, mocks = build(args)
+    mocks[1].disturbance = None
+    for t in (0.0, 1.234, 7.5):
+        for mock in mocks:
+            mock._apply_disturbances(t)
+        spec = load_scenario(ROOT / "deploy/scenarios/p1.yaml").spec.disturbances
+        for i in range(3):
+            own = Disturbance.draw(spec, 1, 5 + i)
+            want_f = own.force_n.position(t)[0] if i != 1 else np.zeros(3)
+            want_t = own.torque_n_m.position(t)[0] if i != 1 else np.zeros(3)
+            np.testing.assert_allclose(physics.world.force_dist_n[i], want_f, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(physics.world.torque_dist_n_m[i], want_t, rtol=0, atol=1e-12)
+        assert np.abs(physics.world.force_dist_n[[0, 2]]).min() > 0.0
