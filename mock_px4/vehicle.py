@@ -131,6 +131,22 @@ class InnerLoops:
         self._tick += 1
 
 
+class _Row:
+    """A vehicle's row of one of its world's arrays, as a view (writes go through): shape
+    (1, …) like the batched control code takes, or ``flat``, the row alone."""
+
+    def __init__(self, name: str, flat: bool = False) -> None:
+        self.name, self.flat = name, flat
+
+    def __get__(self, vehicle: MockVehicle, owner: type | None = None) -> Array:
+        rows: Array = getattr(vehicle.world, self.name)
+        out: Array = rows[vehicle.index] if self.flat else rows[vehicle.index : vehicle.index + 1]
+        return out
+
+    def __set__(self, vehicle: MockVehicle, value: Array) -> None:
+        self.__get__(vehicle)[...] = value
+
+
 class MockVehicle:
     """The firmware of one vehicle: ``index`` of ``inner``'s world, or given an attitude law,
     a vehicle alone in a world of its own."""
@@ -155,62 +171,20 @@ class MockVehicle:
         self.h = self.world.h
         self.position_pid = PositionPid(PositionPidGains(speed_max_m_s=3.0), 1)
         self.limits = MappingLimits(tilt_max_rad=tilt_max_rad, thrust_max_n=params.thrust_max_n)
-        self._row = slice(index, index + 1)
         self._rho_d_prev: Array | None = None
         self._rho_d_dot = np.zeros((1, 3))
         self._since_change_s = 0.0
         self._update_interval_s = 0.0
 
-    # --- this vehicle's row of the world ------------------------------------------------
+    # --- this vehicle's row of the world (views: writes go through) ------------------
 
-    @property
-    def x(self) -> Array:
-        """The true state, (1, 12): a view of the world's row (writes go through)."""
-        row: Array = self.world.x[self._row]
-        return row
-
-    @property
-    def thrust_n(self) -> Array:
-        row: Array = self.world.thrust_n[self._row]
-        return row
-
-    @property
-    def motor_efficiency(self) -> Array:
-        row: Array = self.world.motor_efficiency[self.index]
-        return row
-
-    @motor_efficiency.setter
-    def motor_efficiency(self, value: Array) -> None:
-        self.world.motor_efficiency[self.index] = value
-
-    @property
-    def force_dist_n(self) -> Array:
-        row: Array = self.world.force_dist_n[self._row]
-        return row
-
-    @force_dist_n.setter
-    def force_dist_n(self, value: Array) -> None:
-        self.world.force_dist_n[self._row] = value
-
-    @property
-    def torque_dist_n_m(self) -> Array:
-        row: Array = self.world.torque_dist_n_m[self._row]
-        return row
-
-    @torque_dist_n_m.setter
-    def torque_dist_n_m(self, value: Array) -> None:
-        self.world.torque_dist_n_m[self._row] = value
-
-    @property
-    def mass_delta_kg(self) -> Array:
-        row: Array = self.world.mass_delta_kg[self._row]
-        return row
-
-    @property
-    def accel(self) -> Array:
-        """The true mean acceleration over the last tick, (3,)."""
-        row: Array = self.world.accel[self.index]
-        return row
+    x = _Row("x")  # the true state, (1, 12)
+    thrust_n = _Row("thrust_n")  # what the plant got in the last tick, (1,)
+    motor_efficiency = _Row("motor_efficiency", flat=True)  # (4,)
+    force_dist_n = _Row("force_dist_n")  # (1, 3)
+    torque_dist_n_m = _Row("torque_dist_n_m")  # (1, 3)
+    mass_delta_kg = _Row("mass_delta_kg")  # (1,)
+    accel = _Row("accel", flat=True)  # the true mean acceleration over the last tick, (3,)
 
     @property
     def on_ground(self) -> bool:
