@@ -19,7 +19,7 @@ It has no clock and no I/O: the caller passes what
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,7 +138,15 @@ class _Row:
     def __init__(self, name: str, flat: bool = False) -> None:
         self.name, self.flat = name, flat
 
-    def __get__(self, vehicle: MockVehicle, owner: type | None = None) -> Array:
+    @overload
+    def __get__(self, vehicle: None, owner: type | None = None) -> _Row: ...
+
+    @overload
+    def __get__(self, vehicle: MockVehicle, owner: type | None = None) -> Array: ...
+
+    def __get__(self, vehicle: MockVehicle | None, owner: type | None = None) -> Array | _Row:
+        if vehicle is None:  # looked up on the class (help(), introspection)
+            return self
         rows: Array = getattr(vehicle.world, self.name)
         out: Array = rows[vehicle.index] if self.flat else rows[vehicle.index : vehicle.index + 1]
         return out

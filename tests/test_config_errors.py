@@ -208,12 +208,22 @@ def _missing_mass(d: Data) -> None:
     del d["mass_kg"]
 
 
+def _no_arm(d: Data) -> None:
+    d["arm_length_m"] = 0.0
+
+
+def _curve_above_one(d: Data) -> None:
+    d["thrust_curve"] = 1.5
+
+
 VEHICLE_CASES = [
     pytest.param(_negative_mass, "mass_kg", ("greater than 0",), id="negative-mass"),
     pytest.param(_thrust_below_hover, "thrust_max_n", ("hover",), id="thrust-below-hover"),
     pytest.param(_inertia_short, "inertia_kg_m2", ("3 entries",), id="inertia-length"),
     pytest.param(_vehicle_unknown, "arms", ("unknown key",), id="unknown-key"),
     pytest.param(_missing_mass, "mass_kg", ("required",), id="missing-key"),
+    pytest.param(_no_arm, "arm_length_m", ("greater than 0",), id="zero-arm"),
+    pytest.param(_curve_above_one, "thrust_curve", ("less than or equal to 1",), id="curve"),
 ]
 
 
