@@ -27,7 +27,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -318,8 +318,12 @@ def _truth_log(mock: MockPx4, path: Path) -> FlightLog:
     return truth
 
 
-class PhysicsError(Exception):
-    """The world's physics raised: every vehicle stops (one line, exit status 1)."""
+class WorldError(Exception):
+    """A task of the world process failed: every vehicle stops (one line, exit status 1)."""
+
+
+class PhysicsError(WorldError):
+    """The world's physics raised."""
 
 
 async def serve(
@@ -340,15 +344,48 @@ async def serve(
             log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
                      " (lockstep)" if mock.lockstep else "")  # fmt: skip
         if physics.lockstep:
-            await _serve_steps(physics, mocks, session, swarm, duration_s, stop)
+            running = _serve_steps(physics, mocks, session, swarm, duration_s, stop)
         else:
             physics.start()
-            await _serve_realtime(physics, duration_s, stop)
+            running = _serve_realtime(physics, duration_s, stop)
+        await _unless_a_task_fails(running, [t for m in mocks for t in m.tasks])
     finally:
         for mock in started:
-            await mock.stop()
+            try:
+                await mock.stop()
+            except Exception:  # a task's failure, already reported as the WorldError
+                if not any(t.done() and not t.cancelled() for t in mock.tasks):
+                    raise
         if session is not None:
             session.close()
+
+
+async def _unless_a_task_fails(
+    running: Coroutine[Any, Any, None], tasks: list[asyncio.Task[None]]
+) -> None:
+    """Run ``running`` while watching the endpoints' own tasks (the lockstep heartbeat):
+    the first that raises stops the world with one line."""
+    main = asyncio.ensure_future(running)
+    guard = (
+        asyncio.ensure_future(asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION))
+        if tasks
+        else None
+    )
+    try:
+        await asyncio.wait(
+            {main} | ({guard} if guard else set()), return_when=asyncio.FIRST_COMPLETED
+        )
+        failed = [t for t in tasks if t.done() and not t.cancelled() and t.exception() is not None]
+        if failed:
+            exc = failed[0].exception()
+            raise WorldError(f"{failed[0].get_name()} failed ({type(exc).__name__}: {exc}); "
+                             "every vehicle of this world stops") from exc  # fmt: skip
+        await main
+    finally:
+        for future in (main, guard):
+            if future is not None and not future.done():
+                future.cancel()
+        await asyncio.gather(main, *([guard] if guard else []), return_exceptions=True)
 
 
 async def _serve_realtime(physics: Physics, duration_s: float, stop: asyncio.Event) -> None:
@@ -437,7 +474,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         asyncio.run(serve(physics, mocks, args.duration, session, args.swarm))
-    except PhysicsError as exc:
+    except WorldError as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:

@@ -251,16 +251,23 @@ class MockPx4(asyncio.DatagramProtocol):
             return  # real time in a world of several: its Physics runs the ticks
         self._tasks = [asyncio.create_task(run(), name=f"mock{self.system_id}-{run.__name__}")]
 
+    @property
+    def tasks(self) -> list[asyncio.Task[None]]:
+        """This endpoint's own tasks (its physics alone, or the lockstep heartbeat)."""
+        return list(self._tasks)
+
     async def stop(self) -> None:
+        """Cancel the tasks and close the socket; then raise what a task had raised."""
         for task in self._tasks:
             task.cancel()
-        for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        ended = await asyncio.gather(*self._tasks, return_exceptions=True)
         if self.sink.transport is not None:
             self.sink.transport.close()
             self.sink.transport = None
         await asyncio.sleep(0)
+        for result in ended:
+            if isinstance(result, Exception):  # a cancellation is not an Exception
+                raise result
 
     @property
     def now(self) -> float:

@@ -10,10 +10,25 @@ import math
 import numpy as np
 import pytest
 
-from mock_px4.cli import PhysicsError, build, build_parser, main, parse_ids, serve
+from mock_px4.cli import (
+    PhysicsError,
+    WorldError,
+    build,
+    build_parser,
+    main,
+    open_zenoh,
+    parse_ids,
+    serve,
+)
 from mock_px4.endpoint import mavlink
 from tests.mavlink_gcs import Gcs
-from tests.support import assert_usage_error, free_udp_port, run_main, run_simulated
+from tests.support import (
+    assert_usage_error,
+    free_tcp_port,
+    free_udp_port,
+    run_main,
+    run_simulated,
+)
 
 pytestmark = pytest.mark.slow  # simulated flights of eight vehicles: not in make check
 
@@ -120,3 +135,28 @@ def test_bad_ids_and_lists_are_one_line_and_exit_2(args: list[str], words: list[
 
 def test_ids_lists_and_ranges() -> None:
     assert parse_ids("1-3,7") == [1, 2, 3, 7] and parse_ids("5") == [5]
+
+
+def test_a_failed_endpoint_task_stops_the_world_in_one_line() -> None:
+    """In lockstep each endpoint runs its own HEARTBEAT task: if one raises, the world
+    stops with one line naming it, instead of flying on with a vehicle MAVSDK will lose."""
+    _, _, argv = _args(2)
+    args = build_parser().parse_args([*argv, "--sim-time", "--zenoh-listen", str(free_tcp_port())])
+
+    async def run() -> str:
+        physics, mocks = build(args)
+        session = open_zenoh(mocks, args)
+
+        async def broken() -> None:
+            await asyncio.sleep(0.2)
+            raise OSError("the socket went away")
+
+        mocks[1]._run_heartbeat = broken  # type: ignore[method-assign]
+        with pytest.raises(WorldError) as failed:
+            await asyncio.wait_for(serve(physics, mocks, 0.0, session, "t"), 30.0)
+        assert all(m.sink.transport is None for m in mocks)
+        return str(failed.value)
+
+    line = asyncio.run(run())
+    assert "\n" not in line and line.startswith("mock2-broken failed (OSError: the socket")
+    assert "every vehicle" in line
