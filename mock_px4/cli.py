@@ -13,8 +13,8 @@ MAVLink endpoint, mocap stream and draws: ``--local-port``, ``--remote-port`` an
 ``--seed`` then take one value per vehicle (comma-separated; a single seed S gives
 vehicle k of the list S + k), ``--start`` is given once per vehicle, and ``--truth-log``
 names a file per vehicle with ``{id}``. Processes run side by side on distinct ids or
-ports. Bad input prints one line and exits with status 2; a failure of the physics stops
-every vehicle with one line and exit status 1.
+ports. Bad input prints one line and exits with status 2; a failure of the physics or of
+any endpoint's task stops every vehicle with one line and exit status 1.
 """
 
 from __future__ import annotations
