@@ -122,6 +122,8 @@ def timing(out: Path, drones: list[int]) -> dict[str, float]:
         cpu += [r.get("cpu_s", float("nan")) for r in t]
         misses += sum(bool(r["deadline_miss"]) for r in t)
         ages += [a for r in log.topics["/neighbours"] for a in r["ages"].values()]
+    if not period:  # the formation never flew (the rehearsal's diagnosis says why)
+        return {"cycles": float(len(compute)), "deadline_misses": float(misses)}
     jitter = np.abs(np.asarray(period) - 0.01)
     return {
         "cycles": float(len(compute)),
@@ -133,6 +135,13 @@ def timing(out: Path, drones: list[int]) -> dict[str, float]:
         "compute_cpu_ms_p99": float(np.nanpercentile(cpu, 99) * 1e3),
         "neighbour_age_ms_p99": float(np.percentile(ages, 99) * 1e3) if ages else float("nan"),
     }
+
+
+def _rms(result: dict[str, Any]) -> float:
+    try:
+        return float(result["report"]["total"]["tracking"]["rms_last10s_m"])
+    except (KeyError, TypeError):  # no report: the swarm never flew its formation
+        return float("nan")
 
 
 def main() -> None:
@@ -152,15 +161,19 @@ def main() -> None:
             out["p1"] = {
                 "exit_codes": result["exit_codes"],
                 "diagnosis": result.get("diagnosis", []),
-                "formation_rms_last10s_m": result["report"]["total"]["tracking"]["rms_last10s_m"],
+                "formation_rms_last10s_m": _rms(result),
                 **timing(logs, [1, 2, 3, 4]),
             }
             sweep[4] = out["p1"]  # p1 is the four-drone star
         for n in (int(v) for v in args.sweep.split(",") if v.strip()):
             result, logs = rehearse(tmp, 20.0, star_graph(n, tmp / f"star{n}.yaml"))
-            sweep[n] = {"exit_codes": result["exit_codes"], **timing(logs, list(range(1, n + 1)))}
+            sweep[n] = {
+                "exit_codes": result["exit_codes"],
+                "diagnosis": result.get("diagnosis", []),
+                **timing(logs, list(range(1, n + 1))),
+            }
         out["sweep"] = {n: v for n, v in sweep.items() if v is not out.get("p1")}
-        clean = [n for n, s in sweep.items() if s["deadline_misses"] == 0]
+        clean = [n for n, s in sweep.items() if s["cycles"] > 0 and s["deadline_misses"] == 0]
         out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
     out["speed_probe_after"] = probe()
     print(json.dumps(out, indent=2))

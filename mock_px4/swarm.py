@@ -19,6 +19,7 @@ what is due (telemetry, mocap frames, the truth record).
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -31,9 +32,13 @@ from flightapp.sim.disturbance import Disturbance
 from mock_px4.vehicle import InnerLoops
 
 Array = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
 MAX_CATCH_UP_TICKS = 50  # at most 0.1 s (500 Hz) of catch-up per wake-up
+LAG_REPORT_S = 5.0  # real time: how often a physics that falls behind says so
+# The one line a real-time world logs when it cannot keep up; flightapp-rehearse reads it.
+BEHIND_REAL_TIME = "the physics ran at {percent:.0f} % of real time over the last {span:.0f} s"
 
 
 class SteppedClock:
@@ -127,12 +132,23 @@ class Physics:
         self.after_physics()
 
     async def run(self) -> None:
-        """Real time: catch up with the wall clock (late wake-ups tick several times)."""
+        """Real time: catch up with the wall clock (late wake-ups tick several times). Ticks
+        it cannot catch up are skipped, and every :data:`LAG_REPORT_S` in which it skipped
+        any it says so in one line (:data:`BEHIND_REAL_TIME`)."""
         h = self.world.h
+        report_at, flown, skipped = self.now + LAG_REPORT_S, 0, 0
         while True:
             due = int(self.now / h)
             for _ in range(min(due - self.ticks, MAX_CATCH_UP_TICKS)):
                 self.tick()
-            self.ticks = max(self.ticks, due - MAX_CATCH_UP_TICKS)
+                flown += 1
+            if due - MAX_CATCH_UP_TICKS > self.ticks:
+                skipped += due - MAX_CATCH_UP_TICKS - self.ticks
+                self.ticks = due - MAX_CATCH_UP_TICKS
             self.after_physics()
+            if self.now >= report_at:
+                if skipped:
+                    percent = 100.0 * flown / (flown + skipped)
+                    log.warning(BEHIND_REAL_TIME.format(percent=percent, span=LAG_REPORT_S))
+                report_at, flown, skipped = self.now + LAG_REPORT_S, 0, 0
             await asyncio.sleep(WAKE_PERIOD_S)

@@ -160,3 +160,29 @@ def test_a_failed_endpoint_task_stops_the_world_in_one_line() -> None:
     line = asyncio.run(run())
     assert "\n" not in line and line.startswith("mock2-broken failed (OSError: the socket")
     assert "every vehicle" in line
+
+
+def test_a_world_behind_real_time_says_so(caplog: pytest.LogCaptureFixture) -> None:
+    """Real time on a machine too slow for the world: every tick costs 4 ms of wall time
+    here (the clock runs on), so only half the ticks fit; the world skips the rest and
+    says how much of real time it ran, every 5 s."""
+    _, _, argv = _args(1)
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        cost = [0.0]
+        physics, mocks = build(build_parser().parse_args(argv), lambda: loop.time() + cost[0])
+        step = physics.world.step
+
+        def slow_step() -> None:
+            cost[0] += 0.004
+            step()
+
+        physics.world.step = slow_step  # type: ignore[method-assign]
+        await serve(physics, mocks, 11.0)
+
+    with caplog.at_level("WARNING", logger="mock_px4.swarm"):
+        run_simulated(run(), 30.0)
+    shares = [float(r.getMessage().split()[4]) for r in caplog.records]
+    assert len(shares) >= 2 and all(30.0 < s < 70.0 for s in shares), caplog.text
+    assert caplog.records[0].getMessage().startswith("the physics ran at")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from flightapp.flightlog import FlightLog
 from flightapp.rehearse.progress import Progress, diagnose
+from mock_px4.swarm import BEHIND_REAL_TIME
 
 
 class Wall:
@@ -77,3 +78,19 @@ def test_a_saturated_real_time_rehearsal_is_named_in_one_line(tmp_path: Path) ->
         "drone 2 ran its loop at 79 Hz of 100 and missed 40 of 395 deadlines and lost PX4's "
         "IMU 6 times: this machine cannot rehearse 3 drones in real time; use time: lockstep"
     ]
+
+
+def test_a_world_behind_real_time_is_named_in_one_line(tmp_path: Path) -> None:
+    """A world that skipped physics ticks says so in its log; the rehearsal reads the
+    worst figure into one line (before, goto_start timed out with no reason given)."""
+    lines = [
+        "mock_px4.swarm: " + BEHIND_REAL_TIME.format(percent=81.4, span=5.0),
+        "mock_px4.swarm: " + BEHIND_REAL_TIME.format(percent=62.0, span=5.0),
+    ]
+    (tmp_path / "world.log").write_text("mock_px4: mock-px4 1: up\n" + "\n".join(lines) + "\n")
+    assert diagnose(tmp_path, (1, 2, 3, 4), 40.0) == [
+        "the world ran its physics at 62 % of real time: this machine cannot rehearse 4 drones "
+        "in real time; use time: lockstep"
+    ]
+    (tmp_path / "world.log").write_text("mock_px4: mock-px4 1: up\n")
+    assert diagnose(tmp_path, (1, 2, 3, 4), 40.0) == []

@@ -10,6 +10,7 @@ PX4's IMU lost.
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 from collections import deque
@@ -18,8 +19,10 @@ from pathlib import Path
 from typing import TextIO
 
 from flightapp.flightlog import FlightLogError, read_flight
+from mock_px4.swarm import BEHIND_REAL_TIME
 
 LOOP_HZ = 100.0
+_BEHIND = re.compile(re.escape(BEHIND_REAL_TIME.split("{percent")[0]) + r"([0-9.]+) %")
 PLAIN_EVERY_S = 5.0
 REFRESH_EVERY_S = 0.25
 
@@ -91,8 +94,15 @@ class Progress:
 
 
 def diagnose(logdir: Path, drones: tuple[int, ...], duration_s: float) -> list[str]:
-    """One line per drone whose real-time flight shows a machine that could not keep up."""
+    """One line per drone whose real-time flight shows a machine that could not keep up,
+    and one for the world if its physics fell behind real time (``world.log``)."""
     lines = []
+    slowest = _world_slowest_percent(logdir / "world.log")
+    if slowest is not None:
+        lines.append(
+            f"the world ran its physics at {slowest:.0f} % of real time: this machine cannot "
+            f"rehearse {len(drones)} drones in real time; use time: lockstep"
+        )
     for d in drones:
         try:
             flight = read_flight(logdir / f"drone{d}.mcap")
@@ -105,6 +115,16 @@ def diagnose(logdir: Path, drones: tuple[int, ...], duration_s: float) -> list[s
                 "drones in real time; use time: lockstep"
             )
     return lines
+
+
+def _world_slowest_percent(path: Path) -> float | None:
+    """The lowest share of real time the world's physics reported, if it fell behind."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    found = [float(m.group(1)) for m in _BEHIND.finditer(text)]
+    return min(found) if found else None
 
 
 def _signs(topics: dict[str, list[dict[str, object]]]) -> list[str]:

@@ -307,7 +307,7 @@ async def _start_when_ready(
             log.info("all %d drones at their start points: START at %.3f", len(drones), t0)
             return t0
         if any(p.poll() is not None for p in procs.apps().values()):
-            log.error("a flight app exited before START")
+            log.error("%s: exited before START", "; ".join(procs.exited()))
             return None
         progress.show("setup", None, None)
         await asyncio.sleep(0.1)
