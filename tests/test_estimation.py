@@ -36,10 +36,10 @@ from estimation import (
 )
 from estimation.history import StateHistory
 from estimation.measurements import yaw_of_quat_wxyz
-from flightapp.control.fntsmc import wrap_angle
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
 from flightapp.model import dynamics, frames
+from flightapp.model.frames import wrap_angle
 
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]

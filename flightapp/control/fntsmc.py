@@ -20,6 +20,7 @@ from flightapp.model.dynamics import (
     euler_rate_dot_times,
     euler_rates,
 )
+from flightapp.model.frames import wrap_angle
 
 Array = NDArray[np.float64]
 
@@ -155,11 +156,6 @@ class RotationalTerms:
     def b_times(self, torque: Array) -> Array:
         """``B_ρ τ = W J⁻¹ τ``: the input term of the observer model ``f = A_ρ + B_ρ τ``."""
         return euler_rates(self.trig, torque / self.inertia)
-
-
-def wrap_angle(a: Array) -> Array:
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 def rotational_terms(

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.control.fntsmc import wrap_angle
 from flightapp.model.dynamics import EulerTrig, body_rates, cross
+from flightapp.model.frames import wrap_angle
 
 Array = NDArray[np.float64]
 

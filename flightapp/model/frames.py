@@ -11,6 +11,7 @@ Convert only at the MAVLink boundary, with these functions; every one is round-t
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -210,14 +211,20 @@ def euler_ned_frd_to_enu_flu(roll: float, pitch: float, yaw: float) -> tuple[flo
     return roll, -pitch, wrap_angle(0.5 * math.pi - yaw)
 
 
-def wrap_angle(a: float) -> float:
-    """``a`` in (−π, π]."""
+@overload
+def wrap_angle(a: float) -> float: ...
+
+
+@overload
+def wrap_angle(a: Array) -> Array: ...
+
+
+def wrap_angle(a: float | Array) -> float | Array:
+    """``a`` in (−π, π], a plain float or every entry of an array (the control laws')."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-def euler_enu_flu_to_ned_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """The inverse of :func:`euler_ned_frd_to_enu_flu` (the same map: it is an involution)."""
-    return euler_ned_frd_to_enu_flu(roll, pitch, yaw)
+euler_enu_flu_to_ned_frd = euler_ned_frd_to_enu_flu  # the same map: it is an involution
 
 
 def euler_to_quat_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from flightapp.config import Scenario, ftdo_params, smc_gains
 from flightapp.control.consensus import ConsensusRows, Reference
-from flightapp.control.fntsmc import SmcExponents, SmcGains, wrap_angle
+from flightapp.control.fntsmc import SmcExponents, SmcGains
 from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import (
     AttitudeSmcLoop,
@@ -52,6 +52,7 @@ from flightapp.model.dynamics import (
     PlantInputs,
     euler_rates,
 )
+from flightapp.model.frames import wrap_angle
 from flightapp.sim.runner import fly_period, mapping_limits
 from flightapp.train.env_api import StepResult
 
