@@ -141,14 +141,18 @@ def parse_ids(text: str) -> list[int]:
     return ids
 
 
+def _ints(name: str, text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"argument --{name}: '{text}' is not a list of integers") from None
+
+
 def _per_vehicle(name: str, text: str | None, n: int) -> list[int | None]:
     """One integer per vehicle from a comma list (``None``: the default of each)."""
     if text is None:
         return [None] * n
-    try:
-        values = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise ValueError(f"argument --{name}: '{text}' is not a list of integers") from None
+    values = _ints(name, text)
     if len(values) != n:
         raise ValueError(f"argument --{name}: {len(values)} values for {n} vehicles")
     return list(values)
@@ -163,10 +167,7 @@ def _udp_ports(name: str, text: str | None, n: int) -> list[int | None]:
 
 
 def _seeds(text: str, n: int) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise ValueError(f"argument --seed: '{text}' is not a list of integers") from None
+    values = _ints("seed", text)
     if len(values) == 1:
         return [values[0] + k for k in range(n)]
     if len(values) != n:
