@@ -38,12 +38,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy flightapp mock_px4 comms estimation
 
-# Everything but the swarm flights on every core, then the flights one at a time: a lockstep
-# flight is a chain of processes waiting on each other, and two at once on a 2-core machine
-# take longer than one after the other (docs/performance.md).
+# Every test on every core, the swarm flights one at a time on one worker (tests/conftest.py)
+# while the others take the rest: a lockstep flight is a chain of processes waiting on each
+# other that leaves part of the machine idle, and two flights at once only slow each other
+# (docs/performance.md).
 unit: $(STAMP)
-	$(BIN)/pytest -m "not flight" -n auto
-	$(BIN)/pytest -m flight
+	$(BIN)/pytest -n auto --dist loadgroup
 
 fast: $(STAMP)
 	$(BIN)/pytest -m "not slow" -n auto

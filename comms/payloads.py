@@ -355,9 +355,12 @@ def _setpoint_mark(fields: tuple[float | int, ...]) -> SetpointMark:
         kind = SetpointKind(int(fields[1]))
     except ValueError:
         raise PayloadError("setpoint", f"unknown setpoint kind {fields[1]}") from None
-    values = _finite(tuple(float(v) for v in fields[2:6]), "setpoint")
-    v = values.tolist()
-    return SetpointMark(int(fields[0]), kind, (v[0], v[1], v[2], v[3]))
+    # Plain floats (every STEP carries one per drone, every DONE one): numpy's checks on
+    # four numbers cost more than the rest of the decode.
+    v = (float(fields[2]), float(fields[3]), float(fields[4]), float(fields[5]))
+    if not all(map(math.isfinite, v)):
+        raise PayloadError("nonfinite", "setpoint")
+    return SetpointMark(int(fields[0]), kind, v)
 
 
 def _time(value: float | int, what: str) -> float:

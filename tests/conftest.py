@@ -66,3 +66,15 @@ def p1_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any],
     from tests.rehearsing import fly
 
     return fly(tmp_path_factory.mktemp("p1"), 32.0, figures=True)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The swarm flights (``-m flight``) first and in one xdist group: under ``--dist
+    loadgroup`` one worker flies them one after the other while the other workers take
+    the rest of the suite. A lockstep flight is a chain of processes waiting on each other
+    and leaves part of the machine idle; two flights at once only slow each other
+    (docs/performance.md)."""
+    flights = [item for item in items if item.get_closest_marker("flight")]
+    for item in flights:
+        item.add_marker(pytest.mark.xdist_group("flights"))
+    items[:] = flights + [item for item in items if not item.get_closest_marker("flight")]

@@ -21,6 +21,7 @@ from mock_px4.cli import (
     serve,
 )
 from mock_px4.endpoint import mavlink
+from mock_px4.swarm import LAG_REPORT_S, MAX_CATCH_UP_TICKS, WAKE_PERIOD_S
 from tests.mavlink_gcs import Gcs
 from tests.support import (
     assert_usage_error,
@@ -167,6 +168,10 @@ def test_a_world_behind_real_time_says_so(caplog: pytest.LogCaptureFixture) -> N
     here (the clock runs on), so only half the ticks fit; the world skips the rest and
     says how much of real time it ran, every 5 s."""
     _, _, argv = _args(1)
+    # Behind, each wake-up runs its most ticks and the clock moves on by their cost: two
+    # reports and a margin take this many wake-ups (a longer run only costs the suite CPU).
+    per_wake_s = MAX_CATCH_UP_TICKS * 0.004
+    serve_s = 2.5 * LAG_REPORT_S / per_wake_s * WAKE_PERIOD_S
 
     async def run() -> None:
         loop = asyncio.get_running_loop()
@@ -179,7 +184,7 @@ def test_a_world_behind_real_time_says_so(caplog: pytest.LogCaptureFixture) -> N
             step()
 
         physics.world.step = slow_step  # type: ignore[method-assign]
-        await serve(physics, mocks, 11.0)
+        await serve(physics, mocks, serve_s)
 
     with caplog.at_level("WARNING", logger="mock_px4.swarm"):
         run_simulated(run(), 30.0)
