@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: advance only on the swarm clock's steps (swarm/<swarm>/clock/step, "
         "needs --zenoh-listen); --duration then counts simulated seconds",
     )
+    p.add_argument(
+        "--profile", type=Path, help="write cProfile statistics (main thread CPU) here at exit"
+    )
     return p
 
 
@@ -423,6 +426,7 @@ async def _serve_steps(
         log.error("mock-px4 %s: the swarm clock is gone; stopping", names)
         stop.set()
 
+    assert physics.vehicles == mocks  # the physics reports vehicle i of the step as mocks[i]
     members = tuple(Member(Role.WORLD, m.system_id) for m in mocks)
     member = StepMember(session, swarm, members, steps.put_nowait, on_clock_lost=clock_lost)
     member.start(asyncio.get_running_loop())
@@ -449,13 +453,16 @@ async def _serve_steps(
                         member.done(done)
                 continue
             await asyncio.gather(*(m.take_step_inputs(step) for m in mocks))
+            last = []
+
+            def report(i: int, step: Step = step, sent: list[StepDone] = last) -> None:
+                sent.append(mocks[i].step_done(step))
+                member.done(sent[-1])
+
             try:
-                physics.advance_to(us_to_s(step.t_us))
+                physics.advance_to(us_to_s(step.t_us), report)
             except Exception as exc:
                 raise PhysicsError(_failure(physics, exc)) from exc
-            last = [m.step_done(step) for m in mocks]
-            for done in last:
-                member.done(done)
             if duration_s > 0 and physics.now >= duration_s:
                 break
     finally:
@@ -474,7 +481,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(serve(physics, mocks, args.duration, session, args.swarm))
+        running = serve(physics, mocks, args.duration, session, args.swarm)
+        if args.profile is None:
+            asyncio.run(running)
+        else:  # a developer's aid (FLIGHTAPP_PROFILE=1 flightapp-rehearse ...)
+            import cProfile
+
+            with cProfile.Profile(time.thread_time) as profiler:
+                try:
+                    asyncio.run(running)
+                finally:
+                    profiler.dump_stats(args.profile)
     except WorldError as exc:
         print(f"mock-px4: error: {exc}", file=sys.stderr)
         return 1

@@ -210,6 +210,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
         self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
         self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
+        self._thrust_losses: tuple[Fault, ...] = ()  # those acting on the motors now
         self.fans: FanField | None = None
         self.suspended: list[SuspendedMass] = []
         self.mass_schedule: Callable[[float], float] | None = None  # Δm(t) of this vehicle
@@ -279,6 +280,8 @@ class MockPx4(asyncio.DatagramProtocol):
 
     def faults_active(self, kind: str) -> list[Fault]:
         """The scheduled faults of ``kind`` in force now."""
+        if not self.faults:  # most flights: asked several times per vehicle and tick
+            return []
         now = self.now
         return [
             f for f in self.faults if f.kind == kind and f.start_s <= now < f.start_s + f.duration_s
@@ -290,6 +293,8 @@ class MockPx4(asyncio.DatagramProtocol):
         return active[0] if active else None
 
     def link_up(self) -> bool:
+        if self.link_down_until == -math.inf and not self.faults:
+            return True
         return self.now >= self.link_down_until and self.fault_active("link_outage") is None
 
     # --- receiving --------------------------------------------------------------------
@@ -649,12 +654,17 @@ class MockPx4(asyncio.DatagramProtocol):
         """The physics tick at mock time ``t``, before the world moves: disturbances and
         motor faults into the world, commander, inner loops and mixer."""
         self._apply_disturbances(t)
-        self.logic.update(self.now, self._pos_or_zero(), self.est_vel)
-        efficiency = np.ones(4)
-        for loss in self.faults_active("thrust_loss"):  # several motors may be weak at once
-            efficiency[loss.motor - 1] *= 1.0 - loss.magnitude
-        self.vehicle.motor_efficiency = efficiency
-        self.vehicle.command(self.logic.guidance(self.now), self._pos_or_zero(), self.est_vel)
+        now = self.now
+        self.logic.update(now, self._pos_or_zero(), self.est_vel)
+        losses = tuple(self.faults_active("thrust_loss")) if self.faults else ()
+        if losses != self._thrust_losses:  # only when one starts or ends
+            efficiency = np.ones(4)
+            for loss in losses:  # several motors may be weak at once
+                efficiency[loss.motor - 1] *= 1.0 - loss.magnitude
+            self.vehicle.motor_efficiency = efficiency
+            self._thrust_losses = losses
+        if self.vehicle.inner.due:  # the firmware's setpoint changes only at the attitude rate
+            self.vehicle.command(self.logic.guidance(now), self._pos_or_zero(), self.est_vel)
 
     def after_tick(self, t_next: float) -> None:
         """The tick's end at mock time ``t_next``: the estimator and the sensors."""
@@ -705,16 +715,19 @@ class MockPx4(asyncio.DatagramProtocol):
     def _apply_disturbances(self, t: float) -> None:
         """Sum the force terms acting on the vehicle at mock time ``t``."""
         sine_force, sine_torque = self.physics.sines_at(t)  # the world's, all rows at once
-        row = self.vehicle.index
-        force = sine_force[row].copy()
-        self.vehicle.torque_dist_n_m = sine_torque[row]
-        if self.fans is not None:
-            force += self.fans.force(self.vehicle.pos, t)
-        for weight in self.suspended:
-            force += weight.force(t)
-        self.vehicle.force_dist_n = force.reshape(1, 3)
+        world, row = self.physics.world, self.vehicle.index
+        world.torque_dist_n_m[row] = sine_torque[row]
+        if self.fans is None and not self.suspended:
+            world.force_dist_n[row] = sine_force[row]
+        else:
+            force = sine_force[row].copy()
+            if self.fans is not None:
+                force += self.fans.force(self.vehicle.pos, t)
+            for weight in self.suspended:
+                force += weight.force(t)
+            world.force_dist_n[row] = force
         if self.mass_schedule is not None:
-            self.vehicle.mass_delta_kg[0] = self.mass_schedule(t)
+            world.mass_delta_kg[row] = self.mass_schedule(t)
 
     def _stream(self) -> None:
         now = self.now
@@ -816,13 +829,13 @@ class MockPx4(asyncio.DatagramProtocol):
     def _send_highres_imu(self, sample: ImuSample | None = None) -> None:
         if sample is None:  # on request (MAV_CMD_REQUEST_MESSAGE)
             sample = self._imu_sample(self.now)
-        accel = frames.flu_to_frd(sample.accel_flu_m_s2)
-        gyro = frames.flu_to_frd(sample.gyro_flu_rad_s)
+        ax, ay, az = sample.accel_flu_m_s2.tolist()  # FLU -> FRD: y and z change sign
+        gx, gy, gz = sample.gyro_flu_rad_s.tolist()
         self.last_imu_us = max(self.last_imu_us, int(sample.t_s * 1e6))
         self.tx.highres_imu_send(
             int(sample.t_s * 1e6),
-            *map(float, accel),
-            *map(float, gyro),
+            ax, -ay, -az,
+            gx, -gy, -gz,
             0.2,
             0.0,
             0.0,

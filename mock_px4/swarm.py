@@ -116,20 +116,25 @@ class Physics:
         for v in self.vehicles:
             v.after_tick(self.ticks * h)
 
-    def after_physics(self) -> None:
+    def after_physics(self, then: Callable[[int], None] | None = None) -> None:
+        """Every vehicle's ``after_physics`` in turn; ``then(i)`` right after vehicle ``i``'s."""
         t_state = self.ticks * self.world.h
-        for v in self.vehicles:
+        for i, v in enumerate(self.vehicles):
             v.after_physics(t_state)
+            if then is not None:
+                then(i)
 
-    def advance_to(self, t_end: float) -> None:
-        """Lockstep: the ticks up to simulated time ``t_end``, each at its own instant."""
+    def advance_to(self, t_end: float, then: Callable[[int], None] | None = None) -> None:
+        """Lockstep: the ticks up to simulated time ``t_end``, each at its own instant, then
+        :meth:`after_physics` (``then``: a vehicle's report of the step, sent as soon as its
+        own part is done, so that its app starts while the world sends the others')."""
         h = self.world.h
         end = round(t_end / h)
         while self.ticks < end:
             self.stepped.t_s = self.ticks * h
             self.tick()
         self.stepped.t_s = t_end
-        self.after_physics()
+        self.after_physics(then)
 
     async def run(self) -> None:
         """Real time: catch up with the wall clock (late wake-ups tick several times). Ticks

@@ -27,6 +27,7 @@ from flightapp.model.dynamics import (
     VEL,
     PlantInputs,
     VehicleParams,
+    clamp,
     rk4_step,
     saturate_inputs,
 )
@@ -71,7 +72,7 @@ class World:
 
     def step(self) -> None:
         """One physics tick under the motor commands and disturbances set for it."""
-        target = self.airframe.thrust_of(np.clip(self.commands, 0.0, 1.0))
+        target = self.airframe.thrust_of(clamp(self.commands, 0.0, 1.0))
         target *= self.motor_efficiency
         self.rotor_thrust_n += self.motor_alpha * (target - self.rotor_thrust_n)
         thrust, torque = self.airframe.wrench(self.rotor_thrust_n)

@@ -167,7 +167,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(cfg)
         import cProfile
 
-        with cProfile.Profile() as profiler:
+        # The main thread's CPU time, not the wall clock: in a rehearsal a dozen processes
+        # share the cores, and a function's wall time would count its waits for one.
+        with cProfile.Profile(time.thread_time) as profiler:
             code = _run(cfg)
         profiler.dump_stats(args.profile)
         return code

@@ -28,6 +28,7 @@ from flightapp.control.fntsmc import (
 from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.pid import AttitudePid, PositionPid
 from flightapp.control.sig import clip_norm
+from flightapp.model.dynamics import clamp
 
 Array = NDArray[np.float64]
 
@@ -208,7 +209,7 @@ class AttitudeSmcLoop:
         z3 = np.zeros_like(rho) if self.observer is None else self.observer.z3
         gains = self.gain_source.gains(terms.e, terms.e_dot)
         torque, _ = rotational_fntsmc(rho, terms, z3, gains, self.exponents)
-        torque = np.clip(torque, -self.torque_max, self.torque_max)
+        torque = clamp(torque, -self.torque_max, self.torque_max)
         if self.observer is not None:
             self.observer.update(terms.e, terms.a_rho + terms.b_times(torque), dt_s)
         return torque
@@ -272,4 +273,4 @@ class PidAttitudeLoop:
 
     def step(self, rho: Array, omega: Array, rho_d: Array, rho_d_dot: Array, dt_s: float) -> Array:
         torque = self.pid.step(rho, omega, rho_d, rho_d_dot, self.inertia, dt_s)
-        return np.clip(torque, -self.torque_max, self.torque_max)
+        return clamp(torque, -self.torque_max, self.torque_max)

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.model.dynamics import VehicleParams
+from flightapp.model.dynamics import VehicleParams, clamp
 
 Array = NDArray[np.float64]
 
@@ -90,7 +90,7 @@ class QuadX:
         together (their direction kept), and yaw gets what room is left."""
         unmix = self._unmix_t  # rows: the rotor thrusts per unit of thrust, τx, τy, τz
         top = self.rotor_thrust_max_n
-        base = np.clip(thrust_n, 0.0, MOTORS * top)[:, None] * unmix[0]
+        base = clamp(thrust_n, 0.0, MOTORS * top)[:, None] * unmix[0]
         roll_pitch = _rows_times(torque_n_m[:, :2], unmix[1:3])
         wanted = base + roll_pitch
         excess = np.maximum(wanted.max(axis=1, keepdims=True) - top, 0.0)
@@ -99,7 +99,7 @@ class QuadX:
         rotor = base + _room(base, roll_pitch, top) * roll_pitch
         yaw = torque_n_m[:, 2:3] * unmix[3]
         rotor = rotor + _room(rotor, yaw, top) * yaw
-        share: Array = np.clip(rotor / top, 0.0, 1.0)  # rounding only
+        share: Array = clamp(rotor / top, 0.0, 1.0)  # rounding only
         k = self.thrust_curve
         if k == 0.0:
             return share
@@ -118,7 +118,7 @@ def _room(base: Array, delta: Array, top: float) -> Array:
     bound = np.where(delta > 0.0, top - base, -base)
     with np.errstate(divide="ignore", invalid="ignore"):
         limits = np.where(delta != 0.0, bound / delta, np.inf)
-    out: Array = np.clip(limits.min(axis=1, keepdims=True), 0.0, 1.0)
+    out: Array = clamp(limits.min(axis=1, keepdims=True), 0.0, 1.0)
     return out
 
 

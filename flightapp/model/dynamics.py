@@ -9,6 +9,7 @@ integrator is classical RK4 with inputs held over the step.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -189,36 +190,46 @@ def matvec(m: Array, v: Array) -> Array:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _rigid_body_terms(inertia_kg_m2: tuple[float, float, float]) -> tuple[Array, Array]:
+    """``(J_z − J_y, J_x − J_z, J_y − J_x)`` and ``(J_x, J_y, J_z)``: Euler's equations for a
+    diagonal inertia, ``J ω̇ = τ − ω × (J ω)``, per component."""
+    jx, jy, jz = inertia_kg_m2
+    return np.array([jz - jy, jx - jz, jy - jx]), np.array([jx, jy, jz])
+
+
+_NEXT, _AFTER_NEXT = [1, 2, 0], [2, 0, 1]  # (y, z, x) and (z, x, y): ω × (J ω) by rows
+
+
 def derivative(params: VehicleParams, x: Array, inputs: PlantInputs) -> Array:
     """``ẋ`` of paper eq. (1) for the packed state ``x`` of shape (N, 12).
 
-    Written out component-wise (one ``sin``/``cos`` call for all angles, no 3×3 matrices)
-    because it is the hot path of every simulation; ``tests`` check it against the
-    matrix forms :func:`thrust_direction` and :func:`euler_rate_matrix`.
+    Written out component-wise (one ``sin``/``cos`` call for all angles, no 3×3 matrices,
+    the three rigid-body rows as one array expression) because it is the hot path of every
+    simulation and of the mock's world, where for a handful of drones each numpy call costs
+    more than its arithmetic; ``tests`` check it against the matrix forms
+    :func:`thrust_direction` and :func:`euler_rate_matrix`.
     """
-    vel, rho, omega = x[:, VEL], x[:, RHO], x[:, OMEGA]
-    s, c = np.sin(rho), np.cos(rho)
-    sphi, sth, spsi = s[:, 0], s[:, 1], s[:, 2]
-    cphi, cth, cpsi = c[:, 0], c[:, 1], c[:, 2]
+    vel, omega = x[:, VEL], x[:, OMEGA]
+    sphi, sth, spsi = np.sin(x[:, RHO]).T
+    cphi, cth, cpsi = np.cos(x[:, RHO]).T
     inv_mass = 1.0 / (params.mass_kg + inputs.mass_delta_kg)
     thrust = inputs.thrust_n
     dx = np.empty_like(x)
+    rows = dx.T  # rows[k] is component k of every drone
     dx[:, POS] = vel
-    force = inputs.force_dist_n - params.drag_trans_n_s_m * vel
-    dx[:, 3] = (thrust * (cphi * cpsi * sth + sphi * spsi) + force[:, 0]) * inv_mass
-    dx[:, 4] = (thrust * (cphi * spsi * sth - sphi * cpsi) + force[:, 1]) * inv_mass
-    dx[:, 5] = (thrust * (cth * cphi) + force[:, 2]) * inv_mass - params.gravity_m_s2
-    wx, wy, wz = omega[:, 0], omega[:, 1], omega[:, 2]
+    force = (inputs.force_dist_n - params.drag_trans_n_s_m * vel).T
+    rows[3] = (thrust * (cphi * cpsi * sth + sphi * spsi) + force[0]) * inv_mass
+    rows[4] = (thrust * (cphi * spsi * sth - sphi * cpsi) + force[1]) * inv_mass
+    rows[5] = (thrust * (cth * cphi) + force[2]) * inv_mass - params.gravity_m_s2
+    wx, wy, wz = omega.T
     a = sphi * wy + cphi * wz
-    dx[:, 6] = wx + (sth / cth) * a
-    dx[:, 7] = cphi * wy - sphi * wz
-    dx[:, 8] = a / cth
-    jx, jy, jz = params.inertia_kg_m2
+    rows[6] = wx + (sth / cth) * a
+    rows[7] = cphi * wy - sphi * wz
+    rows[8] = a / cth
+    coupling, j = _rigid_body_terms(params.inertia_kg_m2)
     ext = inputs.torque_dist_n_m + inputs.torque_n_m - params.drag_rot_n_m_s * omega
-    # ω × (J ω) for diagonal J, per component.
-    dx[:, 9] = (ext[:, 0] - (jz - jy) * wy * wz) / jx
-    dx[:, 10] = (ext[:, 1] - (jx - jz) * wz * wx) / jy
-    dx[:, 11] = (ext[:, 2] - (jy - jx) * wx * wy) / jz
+    dx[:, OMEGA] = (ext - coupling * omega[:, _NEXT] * omega[:, _AFTER_NEXT]) / j
     return dx
 
 
@@ -231,13 +242,21 @@ def rk4_step(params: VehicleParams, x: Array, inputs: PlantInputs, dt_s: float) 
     return x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def clamp(a: Array, lo: Array | float, hi: Array | float) -> Array:
+    """``np.clip(a, lo, hi)`` (NaN stays NaN) as two ufunc calls: on the few numbers per
+    call of a swarm's hot paths, ``np.clip``'s own argument handling costs several times
+    its arithmetic."""
+    out: Array = np.minimum(np.maximum(a, lo), hi)
+    return out
+
+
 def saturate_inputs(
     params: VehicleParams, thrust_n: Array, torque_n_m: Array
 ) -> tuple[Array, Array]:
     """Clip thrust to ``[0, T_max]`` and each torque axis to ``±τ_max``."""
-    thrust = np.clip(thrust_n, 0.0, params.thrust_max_n)
+    thrust = clamp(thrust_n, 0.0, params.thrust_max_n)
     tmax = params.torque_max
-    return thrust, np.clip(torque_n_m, -tmax, tmax)
+    return thrust, clamp(torque_n_m, -tmax, tmax)
 
 
 def hover_state(positions_m: Array) -> Array:

@@ -133,8 +133,7 @@ def world_argv(
     if clock_port is not None:
         argv.append("--sim-time")
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile the world
-        prof = ["-m", "cProfile", "-o", str(logdir / "world.prof"), "-m", "mock_px4.cli"]
-        argv = [sys.executable, *prof, *argv[1:]]
+        argv += ["--profile", str(logdir / "world.prof")]
     return argv
 
 
