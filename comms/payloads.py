@@ -30,6 +30,7 @@ value or one error naming why it was refused, which the link counts.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -183,7 +184,11 @@ class Step:
     drones: tuple[StepDrone, ...] = ()
 
     def drone(self, drone_id: int) -> StepDrone | None:
-        return next((d for d in self.drones if d.drone == drone_id), None)
+        return self._by_drone.get(drone_id)
+
+    @functools.cached_property
+    def _by_drone(self) -> dict[int, StepDrone]:  # asked several times per member and step
+        return {d.drone: d for d in reversed(self.drones)}  # the first of a repeated id
 
 
 @dataclass(frozen=True)
@@ -232,6 +237,13 @@ _KIND_OF = {
 }
 QUAT_NORM_TOL = 1e-3
 _ALL_FLAGS = Px4Flags(sum(Px4Flags))
+# Decoding looks members up by value: calling an enum class costs microseconds, and a
+# lockstep member decodes several messages per step.
+_KIND = {int(m): m for m in Kind}
+_STATUS = {int(m): m for m in Status}
+_ROLE = {int(m): m for m in Role}
+_SETPOINT_KIND = {int(m): m for m in SetpointKind}
+_FLAG_SETS = {v: Px4Flags(v) for v in range(int(_ALL_FLAGS) + 1)}
 MAX_STEP_DRONES = 255
 
 
@@ -286,10 +298,9 @@ def decode(data: bytes) -> tuple[Header, Body]:
         raise PayloadError("magic", f"0x{magic:04x}")
     if version != VERSION:
         raise PayloadError("version", f"version {version}, this build speaks {VERSION}")
-    try:
-        kind = Kind(kind_raw)
-    except ValueError:
-        raise PayloadError("kind", f"unknown kind {kind_raw}") from None
+    kind = _KIND.get(kind_raw)
+    if kind is None:
+        raise PayloadError("kind", f"unknown kind {kind_raw}")
     body_struct = _BODY[kind]
     size = HEADER.size + body_struct.size
     if kind is Kind.STEP and len(data) >= size:
@@ -323,10 +334,9 @@ def _state(fields: tuple[float | int, ...]) -> NeighbourState:
     t_state = float(fields[13])
     if not math.isfinite(t_state):
         raise PayloadError("nonfinite", "state time")
-    try:
-        status = Status(int(fields[12]))
-    except ValueError:
-        raise PayloadError("status", f"unknown status {fields[12]}") from None
+    status = _STATUS.get(int(fields[12]))
+    if status is None:
+        raise PayloadError("status", f"unknown status {fields[12]}")
     origin, beat = int(fields[14]), int(fields[15])
     return NeighbourState(vec[0:3], vec[3:6], vec[6:9], vec[9:12], status, t_state, origin, beat)
 
@@ -351,10 +361,9 @@ def _command(fields: tuple[float | int, ...]) -> Command:
 
 
 def _setpoint_mark(fields: tuple[float | int, ...]) -> SetpointMark:
-    try:
-        kind = SetpointKind(int(fields[1]))
-    except ValueError:
-        raise PayloadError("setpoint", f"unknown setpoint kind {fields[1]}") from None
+    kind = _SETPOINT_KIND.get(int(fields[1]))
+    if kind is None:
+        raise PayloadError("setpoint", f"unknown setpoint kind {fields[1]}")
     # Plain floats (every STEP carries one per drone, every DONE one): numpy's checks on
     # four numbers cost more than the rest of the decode.
     v = (float(fields[2]), float(fields[3]), float(fields[4]), float(fields[5]))
@@ -387,11 +396,9 @@ def _step(fields: tuple[float | int, ...], rest: bytes) -> Step:
 
 
 def _done(fields: tuple[float | int, ...]) -> StepDone:
-    try:
-        role = Role(int(fields[0]))
-        status = Status(int(fields[13]))
-    except ValueError:
-        raise PayloadError("role", f"unknown role {fields[0]} or status {fields[13]}") from None
+    role, status = _ROLE.get(int(fields[0])), _STATUS.get(int(fields[13]))
+    if role is None or status is None:
+        raise PayloadError("role", f"unknown role {fields[0]} or status {fields[13]}")
     return StepDone(
         role,
         int(fields[1]),
@@ -402,5 +409,5 @@ def _done(fields: tuple[float | int, ...]) -> StepDone:
         int(fields[11]),
         _time(fields[12], "state time"),
         status,
-        Px4Flags(int(fields[14]) & int(_ALL_FLAGS)),
+        _FLAG_SETS[int(fields[14]) & int(_ALL_FLAGS)],
     )

@@ -61,6 +61,12 @@ class ConnectStoppedError(Px4Error):
     """SIGINT/SIGTERM while still looking for PX4: nothing to make safe."""
 
 
+_ARMED, _OFFBOARD = int(Px4Flags.ARMED), int(Px4Flags.OFFBOARD)
+_LOCAL_POSITION, _ARMABLE = int(Px4Flags.LOCAL_POSITION), int(Px4Flags.ARMABLE)
+_ON_GROUND = int(Px4Flags.ON_GROUND)
+_FLAG_SETS = {v: Px4Flags(v) for v in range(int(sum(Px4Flags)) + 1)}
+
+
 @dataclass
 class Px4State:
     """Latest telemetry (updated by :meth:`Px4.run_telemetry`)."""
@@ -77,20 +83,24 @@ class Px4State:
         """What the app decides on, as :class:`~comms.payloads.Px4Flags`, and which of
         them it has heard of yet (the lockstep step contract compares them with the
         world's report)."""
-        value, known = Px4Flags.NONE, Px4Flags.NONE
-        if {"armed", "mode"} <= self.heard:
-            known |= Px4Flags.ARMED | Px4Flags.OFFBOARD
-            value |= Px4Flags.ARMED if self.armed else Px4Flags.NONE
-            value |= Px4Flags.OFFBOARD if self.mode == FlightMode.OFFBOARD else Px4Flags.NONE
-        if "health" in self.heard:
-            known |= Px4Flags.LOCAL_POSITION | Px4Flags.ARMABLE
-            value |= Px4Flags.LOCAL_POSITION if self.local_position_ok else Px4Flags.NONE
-            value |= Px4Flags.ARMABLE if self.armable else Px4Flags.NONE
-        if "landed" in self.heard:
-            known |= Px4Flags.ON_GROUND
-            on_ground = self.landed == LandedState.ON_GROUND
-            value |= Px4Flags.ON_GROUND if on_ground else Px4Flags.NONE
-        return value, known
+        # On ints, one enum per result at the end: the lockstep step contract asks this
+        # several times per step, and every ``|`` of two flags builds an enum member.
+        value = known = 0
+        heard = self.heard
+        if "armed" in heard and "mode" in heard:
+            known |= _ARMED | _OFFBOARD
+            value |= (_ARMED if self.armed else 0) | (
+                _OFFBOARD if self.mode == FlightMode.OFFBOARD else 0
+            )
+        if "health" in heard:
+            known |= _LOCAL_POSITION | _ARMABLE
+            value |= (_LOCAL_POSITION if self.local_position_ok else 0) | (
+                _ARMABLE if self.armable else 0
+            )
+        if "landed" in heard:
+            known |= _ON_GROUND
+            value |= _ON_GROUND if self.landed == LandedState.ON_GROUND else 0
+        return _FLAG_SETS[value], _FLAG_SETS[known]
 
 
 @dataclass(frozen=True)

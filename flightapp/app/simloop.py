@@ -100,7 +100,10 @@ class SimTimeLoop(asyncio.SelectorEventLoop):
 
     def next_timer(self) -> float | None:
         """The earliest live timer's simulated time, or None."""
-        live = [h.when() for h in self._timers if not h.cancelled()]
+        timers = self._timers
+        if timers and not timers[0].cancelled():  # a heap: the earliest is on top
+            return timers[0].when()
+        live = [h.when() for h in timers if not h.cancelled()]
         return min(live) if live else None
 
     def idle(self) -> bool:
