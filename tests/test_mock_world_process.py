@@ -5,7 +5,10 @@ one alone; a physics failure stops every endpoint with one line."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,6 +94,68 @@ def test_eight_vehicles_in_one_world_each_reached_and_one_failure_for_one() -> N
                 gcs.close()
 
     run_simulated(run(), 60.0)
+
+
+def test_eight_vehicles_each_reached_at_once_by_mavsdk_and_a_ground_station() -> None:
+    """In real time, as a lab's companions and ground station meet it: each vehicle of one
+    world streams to its own MAVSDK (the flight app's connection, ``udpin`` on the
+    vehicle's remote port) while a pymavlink ground station that spoke first gets the same
+    telemetry; each MAVSDK reads its own vehicle's position (the vehicles stand 2 m apart)."""
+    mavsdk = pytest.importorskip("mavsdk.asyncio")
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    sdk_ports, mock_ports, argv = _args()
+    gcs_ports = [free_udp_port() for _ in range(N)]
+
+    async def reach(sdk: Any, port: int) -> tuple[Any, Any]:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=20.0)
+        assert system is not None, f"MAVSDK on {port} found no autopilot"
+        return system, TelemetryAsync(system)
+
+    async def east_m(telemetry: Any, want: float) -> float:
+        """The vehicle's local position east (MAVSDK's NED) once it reads near ``want``:
+        MAVSDK's first samples may predate the vehicle's vision fix."""
+        east = math.nan
+        for _ in range(50):
+            east = (await telemetry.position_velocity_ned()).position.east_m
+            if abs(east - want) < 0.3:
+                break
+            await asyncio.sleep(0.1)
+        return float(east)
+
+    async def run() -> None:
+        physics, mocks = build(build_parser().parse_args(argv), time.monotonic)
+        serving = asyncio.create_task(serve(physics, mocks, 0.0))
+        stations = [Gcs(g, m) for g, m in zip(gcs_ports, mock_ports, strict=True)]
+        cfg = mavsdk.Configuration.create_with_component_type(
+            mavsdk.ComponentType.COMPANION_COMPUTER
+        )
+        sdks = [mavsdk.Mavsdk(cfg) for _ in range(N)]
+        try:
+            for gcs in stations:
+                await gcs.start()
+                gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            for sdk in sdks:
+                await sdk.__aenter__()
+            pairs = zip(sdks, sdk_ports, strict=True)
+            reached = await asyncio.gather(*(reach(sdk, port) for sdk, port in pairs))
+            beats = await asyncio.gather(*(g.wait_for("HEARTBEAT", 10.0) for g in stations))
+            assert [hb.get_srcSystem() for hb in beats] == list(range(1, N + 1))
+            easts = await asyncio.gather(
+                *(east_m(tel, 2.0 * i) for i, (_, tel) in enumerate(reached))
+            )
+            np.testing.assert_allclose(easts, 2.0 * np.arange(N), atol=0.3)
+        finally:
+            for sdk in sdks:
+                with contextlib.suppress(Exception):
+                    await sdk.__aexit__(None, None, None)
+            for gcs in stations:
+                gcs.close()
+            serving.cancel()
+            await asyncio.gather(serving, return_exceptions=True)
+
+    asyncio.run(asyncio.wait_for(run(), 120.0))
 
 
 def test_a_physics_failure_stops_every_endpoint_in_one_line() -> None:
