@@ -11,7 +11,8 @@ wakes every 4 ms of simulated time as in real time. Reports the CPU (this proces
 system) per simulated second per vehicle, i.e. the share of one core a vehicle needs in
 real time, on this machine and scaled to the reference machine (``py_loop_ns`` = 100),
 and the altitudes held. ``--cadence lockstep`` measures the formation as lockstep flies it
-instead: OFFBOARD attitude setpoints, 10 ms steps of five ticks, the telemetry once a step.
+instead: OFFBOARD attitude setpoints (level, an altitude hold's thrust), 10 ms steps of five
+ticks, the telemetry once a step.
 A fake clock makes the figure independent of whether this
 machine could keep up in real time. Prints JSON with the machine's speed probe before
 and after.
@@ -73,14 +74,17 @@ async def world(
                 await asyncio.sleep(0)  # let the transports flush
 
     async def steps_for(sim_s: float) -> None:
-        """Lockstep's cadence: 10 ms steps, each the flight app's new attitude setpoint
-        (level, hover thrust) in OFFBOARD, the step's ticks, then what is due once."""
+        """Lockstep's cadence: 10 ms steps, each the flight app's new attitude setpoint in
+        OFFBOARD (level, the thrust of an altitude hold at 1.5 m on the truth), the step's
+        ticks, then what is due once."""
         physics.stepped.t_s = clock.t_s
         physics.clock = physics.stepped
         for _ in range(round(sim_s / 0.01)):
             for m in mocks:
                 hover = m.logic.params["MPC_THR_HOVER"]
-                sp = OffboardSetpoint(m.now, GuidanceKind.ATTITUDE, np.zeros(3), hover)
+                z, vz = m.vehicle.x[0, 2], m.vehicle.x[0, 5]
+                thrust = float(np.clip(hover * (1.0 + 0.5 * (1.5 - z) - 0.3 * vz), 0.0, 1.0))
+                sp = OffboardSetpoint(m.now, GuidanceKind.ATTITUDE, np.zeros(3), thrust)
                 m.logic.offboard_setpoint(sp)
             physics.advance_to(physics.now + 0.01)
             await asyncio.sleep(0)
