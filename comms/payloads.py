@@ -244,6 +244,11 @@ _STATUS = {int(m): m for m in Status}
 _ROLE = {int(m): m for m in Role}
 _SETPOINT_KIND = {int(m): m for m in SetpointKind}
 _FLAG_SETS = {v: Px4Flags(v) for v in range(int(_ALL_FLAGS) + 1)}
+
+
+def px4_flags_of(bits: int) -> Px4Flags:
+    """The :class:`Px4Flags` of ``bits`` (unknown bits dropped), without an enum call."""
+    return _FLAG_SETS[bits & int(_ALL_FLAGS)]
 MAX_STEP_DRONES = 255
 
 
@@ -409,5 +414,5 @@ def _done(fields: tuple[float | int, ...]) -> StepDone:
         int(fields[11]),
         _time(fields[12], "state time"),
         status,
-        _FLAG_SETS[int(fields[14]) & int(_ALL_FLAGS)],
+        px4_flags_of(int(fields[14])),
     )

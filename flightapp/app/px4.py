@@ -38,7 +38,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from mavsdk.plugins.offboard.offboard import OffboardError, OffboardResult
 from numpy.typing import NDArray
 
-from comms.payloads import Px4Flags, SetpointKind, SetpointMark
+from comms.payloads import Px4Flags, SetpointKind, SetpointMark, px4_flags_of
 from flightapp.app.aio import unless_stopped
 from flightapp.model import frames
 
@@ -64,7 +64,6 @@ class ConnectStoppedError(Px4Error):
 _ARMED, _OFFBOARD = int(Px4Flags.ARMED), int(Px4Flags.OFFBOARD)
 _LOCAL_POSITION, _ARMABLE = int(Px4Flags.LOCAL_POSITION), int(Px4Flags.ARMABLE)
 _ON_GROUND = int(Px4Flags.ON_GROUND)
-_FLAG_SETS = {v: Px4Flags(v) for v in range(int(sum(Px4Flags)) + 1)}
 
 
 @dataclass
@@ -100,7 +99,7 @@ class Px4State:
         if "landed" in heard:
             known |= _ON_GROUND
             value |= _ON_GROUND if self.landed == LandedState.ON_GROUND else 0
-        return _FLAG_SETS[value], _FLAG_SETS[known]
+        return px4_flags_of(value), px4_flags_of(known)
 
 
 @dataclass(frozen=True)
