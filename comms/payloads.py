@@ -249,6 +249,8 @@ _FLAG_SETS = {v: Px4Flags(v) for v in range(int(_ALL_FLAGS) + 1)}
 def px4_flags_of(bits: int) -> Px4Flags:
     """The :class:`Px4Flags` of ``bits`` (unknown bits dropped), without an enum call."""
     return _FLAG_SETS[bits & int(_ALL_FLAGS)]
+
+
 MAX_STEP_DRONES = 255
 
 
