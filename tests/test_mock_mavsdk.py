@@ -32,7 +32,9 @@ from mock_px4.endpoint import MockPx4  # noqa: E402
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noqa: E402
 from tests.support import free_udp_port, wait_until  # noqa: E402
 
-pytestmark = pytest.mark.slow  # real processes or real time, or minutes: not in make check
+# Real time: MAVSDK's threads and the test's 50 Hz hover loop on the wall clock, so a machine
+# starved of CPU (a flight's burners beside it) can lose the hover; never beside a flight.
+pytestmark = [pytest.mark.slow, pytest.mark.wall_clock]
 
 ROOT = Path(__file__).resolve().parents[1]
 
