@@ -656,7 +656,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self._apply_disturbances(t)
         now = self.now
         self.logic.update(now, self._pos_or_zero(), self.est_vel)
-        losses = tuple(self.faults_active("thrust_loss")) if self.faults else ()
+        losses = tuple(self.faults_active("thrust_loss"))
         if losses != self._thrust_losses:  # only when one starts or ends
             efficiency = np.ones(4)
             for loss in losses:  # several motors may be weak at once

@@ -13,7 +13,6 @@ latency (with jitter), with random and scheduled dropouts.
 from __future__ import annotations
 
 import heapq
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,17 +61,10 @@ class Imu:
         self.gyro_bias = model.gyro_bias_sigma_rad_s * rng.standard_normal(3)
 
     def specific_force(self, rho: Array, accel_world_m_s2: Array) -> Array:
-        """What a perfect accelerometer reads: ``Rᵀ (a + [0, 0, g])`` (z up), ``R`` of
-        :func:`~flightapp.model.frames.euler_to_matrix` written out on floats (one sample
-        per vehicle at 200 Hz: the matrix's numpy calls cost ten times its arithmetic)."""
-        sf, st, sp = (math.sin(a) for a in rho.tolist())
-        cf, ct, cp = (math.cos(a) for a in rho.tolist())
-        ax, ay, az = (accel_world_m_s2 + self.gravity).tolist()
-        return np.array([
-            cp * ct * ax + sp * ct * ay - st * az,
-            (cp * st * sf - sp * cf) * ax + (sp * st * sf + cp * cf) * ay + ct * sf * az,
-            (cp * st * cf + sp * sf) * ax + (sp * st * cf - cp * sf) * ay + ct * cf * az,
-        ])  # fmt: skip
+        """What a perfect accelerometer reads: ``Rᵀ (a + [0, 0, g])`` (z up)."""
+        roll, pitch, yaw = rho.tolist()
+        a = (accel_world_m_s2 + self.gravity).tolist()
+        return np.array(frames.world_to_body(roll, pitch, yaw, (a[0], a[1], a[2])))
 
     def sample(
         self, t_s: float, rho: Array, omega: Array, accel_world_m_s2: Array, noise_gain: float

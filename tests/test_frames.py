@@ -113,3 +113,11 @@ def test_the_float_path_to_a_quaternion_matches_the_array_path() -> None:
                                    atol=1e-12)  # fmt: skip
         np.testing.assert_allclose(frames.euler_to_quat_wxyz(*got_ned),
                                    frames.euler_enu_to_quat_ned(rho), atol=1e-12)  # fmt: skip
+
+
+def test_world_to_body_on_floats_is_the_matrix_transpose() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        rho, v = rng.uniform(-3.0, 3.0, 3), rng.normal(size=3)
+        got = frames.world_to_body(*rho.tolist(), (v[0], v[1], v[2]))
+        np.testing.assert_allclose(got, frames.euler_to_matrix(rho).T @ v, rtol=0, atol=1e-12)

@@ -227,6 +227,22 @@ def wrap_angle(a: float | Array) -> float | Array:
 euler_enu_flu_to_ned_frd = euler_ned_frd_to_enu_flu  # the same map: it is an involution
 
 
+def world_to_body(
+    roll: float, pitch: float, yaw: float, v: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """``Rᵀ v`` for ``R`` of :func:`euler_to_matrix`: a world vector in the body frame, on
+    plain floats (the mock's IMU does this for every vehicle at 200 Hz, where the matrix's
+    numpy calls cost ten times its arithmetic)."""
+    sf, st, sp = math.sin(roll), math.sin(pitch), math.sin(yaw)
+    cf, ct, cp = math.cos(roll), math.cos(pitch), math.cos(yaw)
+    x, y, z = v
+    return (
+        cp * ct * x + sp * ct * y - st * z,
+        (cp * st * sf - sp * cf) * x + (sp * st * sf + cp * cf) * y + ct * sf * z,
+        (cp * st * cf + sp * sf) * x + (sp * st * cf - cp * sf) * y + ct * cf * z,
+    )
+
+
 def euler_to_quat_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """The quaternion ``[w, x, y, z]`` (w ≥ 0) of Euler ZYX angles, in their own frames: the
     float form of ``matrix_to_quat_wxyz(euler_to_matrix(rho))``."""
