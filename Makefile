@@ -11,11 +11,18 @@ unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: demo compare test check lint typecheck unit fast bench results clean
 
+# uv installs the environment (about 12 s here, where pip took 3 min: pip compiles every
+# module of torch to bytecode and resolves in Python). uv does not read pip's configuration,
+# so it is handed the wheel folders pip is set up with: where the CPU build of torch lies on
+# this kind of machine (a bare torch from the index is the multi-GB CUDA build). Expanded
+# where it is used, so that only an install asks pip.
+FIND_LINKS = $(sort $(PIP_FIND_LINKS) $(shell $(PY) -m pip config get global.find-links 2>/dev/null))
+
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev,train]'
+	$(BIN)/pip install --quiet uv
+	$(BIN)/uv pip install --quiet --python $(BIN)/python $(addprefix --find-links ,$(FIND_LINKS)) \
+		torch==2.13.0 -e '.[dev,train]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -43,10 +50,10 @@ typecheck: $(STAMP)
 # other that leaves part of the machine idle, and two flights at once only slow each other
 # (docs/performance.md).
 unit: $(STAMP)
-	$(BIN)/pytest -n auto --dist loadgroup
+	$(BIN)/pytest -n auto --dist loadgroup --durations=25
 
 fast: $(STAMP)
-	$(BIN)/pytest -m "not slow" -n auto
+	$(BIN)/pytest -m "not slow" -n auto --durations=15
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py
