@@ -107,6 +107,21 @@ def test_policy_over_budget_or_non_finite_falls_back_and_counts() -> None:
     assert gains.gains(np.zeros(3), np.zeros(3)).k4 == 3.0 and gains.last_fallback is None
 
 
+def test_in_lockstep_an_overrun_is_counted_and_the_policy_flies() -> None:
+    """The budget watched, not enforced: the same gains whatever the machine's load."""
+    constant = smc_gains(SCENARIO.spec.control.translational)
+    slow = SlowPolicy(0.006, 3.0)
+    gains = BudgetedGains(
+        slow,  # type: ignore[arg-type]
+        constant,
+        budget_s=0.005,
+        clock=lambda: slow.clock[0],
+        enforce_budget=False,
+    )
+    assert gains.gains(np.zeros(3), np.zeros(3)).k4 == 3.0 and gains.last_fallback is None
+    assert gains.counters == {"policy": 1, "over_budget_observed": 1}
+
+
 def test_the_formation_clock_starts_from_rest_and_joins_real_time() -> None:
     from flightapp.app.controller import mission_clock
 

@@ -84,6 +84,7 @@ class FormationController:
         start_ramp_s: float = START_RAMP_S,
         tilt_max_rad: float = math.pi / 2,
         budget_clock: Callable[[], float] = time.perf_counter,
+        enforce_budget: bool = True,
     ) -> None:
         self.formation = formation
         self.start_ramp_s = start_ramp_s
@@ -93,7 +94,11 @@ class FormationController:
         self.listens_to = {formation.drone_ids[j]: j for j in graph.neighbours(self.index)}
         self.vehicle = vehicle
         self.gains = BudgetedGains(
-            policy, smc_gains(control.translational), budget_s, clock=budget_clock
+            policy,
+            smc_gains(control.translational),
+            budget_s,
+            clock=budget_clock,
+            enforce_budget=enforce_budget,
         )
         self.loop = ConsensusSmcLoop(
             rows=ConsensusRows.of(graph, [self.index]),

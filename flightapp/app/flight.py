@@ -153,9 +153,11 @@ class FlightApp:
             s.vehicle,
             cfg.policy,
             tilt_max_rad=cfg.safety.tilt_max_rad,
-            # In lockstep the policy's own CPU time, not the wall time a loaded machine's
-            # preemption adds to it: the same flight on any machine that can afford it.
+            # In lockstep the budget is watched (on the policy's own CPU time) but never
+            # acts: an inference takes no simulated time, and the same seed must fly the
+            # same flight on any machine (flightapp/app/gains.py).
             budget_clock=time.thread_time if cfg.sim_time else time.perf_counter,
+            enforce_budget=not cfg.sim_time,
         )
         self.safety = SafetyMonitor(cfg.safety, dt_s=1.0 / cfg.rate_hz)
         self.cycle = ControlCycle(self.controller, self.safety, cfg.drone_id, 1.0 / cfg.rate_hz)

@@ -4,6 +4,12 @@ Each period the policy maps ``(e, ė)`` to gains. If it takes longer than ``budg
 returns anything non-finite, or no policy is installed, the period flies the documented
 constant gains of the scenario instead (``control.translational``) and the reason is
 counted. The policy's own result for an over-budget step is discarded, not used late.
+
+With ``enforce_budget=False`` (lockstep, where an inference takes no simulated time) an
+overrun is only counted (``over_budget_observed``): how long a call took is the machine's
+doing there (a loaded core, a garbage collection, a virtual CPU the host held; seen
+2026-12-17 in the suite, where one overrun of the CPU-time budget under load changed a
+flight that must be the same on any machine), and it must not change the flight.
 """
 
 from __future__ import annotations
@@ -35,8 +41,10 @@ class BudgetedGains:
         constant: SmcGains,
         budget_s: float = DEFAULT_BUDGET_S,
         clock: Callable[[], float] = time.perf_counter,
+        enforce_budget: bool = True,
     ) -> None:
         self.policy = policy
+        self.enforce_budget = enforce_budget
         self.constant = constant
         self.budget_s = budget_s
         self.clock = clock
@@ -51,7 +59,9 @@ class BudgetedGains:
         g = self.policy.gains(e, e_dot)
         self.last_elapsed_s = self.clock() - start
         if self.last_elapsed_s > self.budget_s:
-            return self._fallback("over_budget")
+            if self.enforce_budget:
+                return self._fallback("over_budget")
+            self.counters["over_budget_observed"] += 1
         if not _finite(g):
             return self._fallback("non_finite")
         self.last_fallback = None
