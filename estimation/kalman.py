@@ -56,10 +56,10 @@ import logging
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from estimation import model
+from estimation._filterpy import KalmanFilter
 from estimation.config import KalmanConfig
 from estimation.history import StateHistory
 from estimation.measurements import ImuSample, MocapPose
