@@ -147,11 +147,12 @@ def swarm(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def reports(swarm: dict[str, Path]) -> dict[str, dict[str, Any]]:
     """``metrics.json`` of each folder, from ``flightapp-report`` run in this process: with
-    truth into ``--out`` without figures, without truth into the default ``LOGDIR/report``."""
+    truth into ``--out``, without truth into the default ``LOGDIR/report``; no figures
+    (matplotlib's 4-5 s go to the slow tier: :func:`test_cli_as_a_process` draws them)."""
     got = {}
     for source, args in (
         ("truth", [swarm["truth"], "--out", swarm["truth"] / "out", "--no-figures"]),
-        ("estimate", [swarm["estimate"]]),
+        ("estimate", [swarm["estimate"], "--no-figures"]),
     ):
         stdout = io.StringIO()
         with contextlib.redirect_stdout(stdout):
@@ -234,12 +235,7 @@ def test_report_without_truth_uses_the_estimate(
     assert total["consensus"]["l2"] == pytest.approx(
         sum(closed_form(a)["l2"] for a in AMPLITUDE_M.values()), rel=0.01
     )
-    for name in FIGURES:
-        assert (folder / name).read_bytes()[:8] == PNG_MAGIC, name
-        assert (folder / name).stat().st_size > 10_000, name
     md = (folder / "report.md").read_text()
-    for name in FIGURES:
-        assert f"]({name})" in md
     assert "| **total** |" in md and "| estimate |" in md
 
 
@@ -293,7 +289,12 @@ def test_cli_as_a_process(swarm: dict[str, Path]) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout) == json.loads((out_dir / "metrics.json").read_text())
-    assert all((out_dir / name).is_file() for name in FIGURES)
+    for name in FIGURES:
+        assert (out_dir / name).read_bytes()[:8] == PNG_MAGIC, name
+        assert (out_dir / name).stat().st_size > 10_000, name
+    md = (out_dir / "report.md").read_text()
+    for name in FIGURES:
+        assert f"]({name})" in md
 
 
 def _usage_error(capsys: Any, *args: str | Path) -> str:

@@ -14,13 +14,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from flightapp.report.logs import DroneLog
+from flightapp.report.markdown import FIGURES
 
-FIGURES = {
-    "fig15": "fig15_consensus_error.png",
-    "fig16": "fig16_formation_3d.png",
-    "fig17": "fig17_observer.png",
-    "fig18": "fig18_gains.png",
-}
 AXES = "xyz"
 GAINS = ("k1", "k2", "k4")
 

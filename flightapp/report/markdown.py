@@ -6,8 +6,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from flightapp.report.figures import FIGURES
-
+# The report's figures, by key (``flightapp.report.figures`` draws them; matplotlib is
+# imported only to draw: a report without figures, the suite's flights, skips 1 s of it).
+FIGURES = {
+    "fig15": "fig15_consensus_error.png",
+    "fig16": "fig16_formation_3d.png",
+    "fig17": "fig17_observer.png",
+    "fig18": "fig18_gains.png",
+}
 FIGURE_TITLES = {
     "fig15": "Fig. 15 — consensus error ‖e_i‖",
     "fig16": "Fig. 16 — 3-D formation",
