@@ -330,10 +330,12 @@ def decode(data: bytes) -> tuple[Header, Body]:
 
 
 def _finite(values: tuple[float, ...], what: str) -> Array:
-    arr = np.asarray(values, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
+    """``values`` as an array, or :class:`PayloadError` if any is not finite (checked on the
+    floats: every neighbour state and pose is checked, and numpy's three calls on a dozen
+    numbers cost more than the check)."""
+    if not all(map(math.isfinite, values)):
         raise PayloadError("nonfinite", what)
-    return arr
+    return np.array(values, dtype=np.float64)
 
 
 def _state(fields: tuple[float | int, ...]) -> NeighbourState:
@@ -351,10 +353,11 @@ def _state(fields: tuple[float | int, ...]) -> NeighbourState:
 def _mocap(fields: tuple[float | int, ...]) -> MocapPose:
     body, t_capture = int(fields[0]), float(fields[1])
     vec = _finite((t_capture, *(float(v) for v in fields[2:])), "pose")
-    quat = vec[4:8]
-    if abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOL:
-        raise PayloadError("quaternion", f"norm {np.linalg.norm(quat):.4f}, expected 1")
-    return MocapPose(body, t_capture, vec[1:4], quat)
+    w, x, y, z = (float(v) for v in fields[5:9])
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if abs(norm - 1.0) > QUAT_NORM_TOL:
+        raise PayloadError("quaternion", f"norm {norm:.4f}, expected 1")
+    return MocapPose(body, t_capture, vec[1:4], vec[4:8])
 
 
 def _command(fields: tuple[float | int, ...]) -> Command:

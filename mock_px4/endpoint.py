@@ -40,6 +40,7 @@ import dataclasses
 import logging
 import math
 import os
+import struct
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -96,6 +97,7 @@ LANDED = {
 SETPOINT_MATCH_TOL = 1e-4  # rad / metres / thrust: float32 on the wire
 STEP_INPUT_WAIT_S = 1.0  # wall seconds a step waits for its app's setpoints and vision
 MAVSDK_RESEND_S = 0.05  # MAVSDK re-sends the last offboard setpoint at 20 Hz
+_QUAT_F32 = struct.Struct("<4f")  # a MAVLink quaternion, as the wire carries it
 
 
 @dataclass(frozen=True)
@@ -852,13 +854,17 @@ class MockPx4(asyncio.DatagramProtocol):
 
 def _from_mark(mark: SetpointMark) -> OffboardSetpoint:
     """The setpoint an app reported (NED/FRD degrees, float32 on the swarm's wire), in the
-    mock's terms: the same values whatever datagram happened to arrive last."""
-    v = np.array(mark.values, dtype=np.float64)
+    mock's terms: the same values whatever datagram happened to arrive last. On floats, as
+    :meth:`MockPx4._on_set_attitude_target` reads the datagram (every step of every vehicle
+    in formation)."""
+    v = mark.values
     if mark.kind is SetpointKind.ATTITUDE:
-        q = frames.matrix_to_quat_wxyz(frames.euler_to_matrix(np.radians(v[:3])))
-        rho = frames.quat_ned_to_euler_enu(q.astype(np.float32).astype(np.float64))
+        q = frames.euler_to_quat_wxyz(*(math.radians(a) for a in v[:3]))
+        wire = _QUAT_F32.unpack(_QUAT_F32.pack(*q))  # as SET_ATTITUDE_TARGET carries it
+        ned = frames.quat_wxyz_to_euler(*wire)
+        rho = np.array(frames.euler_ned_frd_to_enu_flu(*ned))
         return OffboardSetpoint(0.0, GuidanceKind.ATTITUDE, rho, float(v[3]))
-    pos = frames.ned_to_enu(v[:3])
+    pos = frames.ned_to_enu(np.array(v[:3], dtype=np.float64))
     return OffboardSetpoint(0.0, GuidanceKind.POSITION, pos=pos, vel=np.zeros(3))
 
 
