@@ -37,9 +37,11 @@ def _fly(v: MockVehicle, g: Guidance, seconds: float) -> np.ndarray:
 @pytest.mark.parametrize("law", ["fntsmc", "pid"])
 def test_takeoff_then_hold(scenario: Scenario, law: str) -> None:
     v = _vehicle(scenario, law)
-    target = np.array([0.0, 0.0, 1.5])
+    # Off the start point in x and y, so that the vehicle tilts and the attitude law flies
+    # (straight up, both laws see zero attitude error and fly the same bits).
+    target = np.array([0.4, -0.3, 1.5])
     _fly(v, Guidance(GuidanceKind.TAKEOFF, target_pos=target, climb_speed_m_s=1.5), 4.0)
-    track = _fly(v, Guidance(GuidanceKind.HOLD, target_pos=target), 5.0)
+    track = _fly(v, Guidance(GuidanceKind.HOLD, target_pos=target), 3.0)
     assert np.abs(track[-500:] - target).max() < 0.05, track[-1]
 
 

@@ -90,6 +90,8 @@ def test_cmaes_smoke(tmp_path: Path) -> None:
             "20",
             "--batch",
             "2",
+            "--episode-s",
+            "2",
             "--out",
             str(out),
         ],
@@ -102,3 +104,14 @@ def test_cmaes_smoke(tmp_path: Path) -> None:
     data = json.loads(out.read_text(encoding="utf-8"))
     assert data["episodes"] <= 20 and data["generations"] >= 1
     assert all(g > 0 for key in ("k1", "k2", "k4") for g in data[key])
+    assert data["command"].endswith("--episode-s 2")
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "soon"])
+def test_cmaes_bad_episode_length_is_one_line(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from flightapp.train import cmaes
+
+    with pytest.raises(SystemExit) as exit_:
+        cmaes.main(["--episode-s", bad])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and "--episode-s" in err[-1], err

@@ -61,7 +61,9 @@ def test_batched_episode_equals_plain_simulator(scenario: Scenario) -> None:
     k = 3
     # A gain floor of 0.25 makes (g − ε) + ε == g exactly for the scenario's gains, so the
     # two paths see bit-identical gains and must agree to rounding.
-    cfg = PositionEnvConfig(num_envs=k, mass_error_max_kg=0.0, gain_floor_eps=0.25)
+    # 4 s: a term, a delay or a frame that differs shows within the first second; the
+    # training episodes' 10 s only cost the fast tier another 6 s.
+    cfg = PositionEnvConfig(num_envs=k, mass_error_max_kg=0.0, gain_floor_eps=0.25, episode_s=4.0)
     env = PositionLoopEnv(scenario, cfg)
     env.reset(seed=11)
     action = np.tile(constant_action(smc_gains(scenario.spec.control.translational), 0.25), (k, 1))

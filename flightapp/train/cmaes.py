@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -44,8 +45,10 @@ def episode_return(scenario: Scenario, cfg: EnvConfig, action: np.ndarray, seed:
     return float(total.mean())
 
 
-def search(scenario: Scenario, episodes: int, batch: int, seed: int) -> dict[str, Any]:
-    cfg = EnvConfig(num_envs=batch)
+def search(
+    scenario: Scenario, episodes: int, batch: int, seed: int, episode_s: float = 10.0
+) -> dict[str, Any]:
+    cfg = EnvConfig(num_envs=batch, episode_s=episode_s)
     base = smc_gains(scenario.spec.control.translational)
     x0 = constant_action(base, cfg.gain_floor_eps)
     es = cma.CMAEvolutionStrategy(
@@ -87,18 +90,33 @@ def search(scenario: Scenario, episodes: int, batch: int, seed: int) -> dict[str
     }
 
 
-def main() -> None:
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be > 0 s, got {text}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", type=Path, default=ROOT / "deploy/scenarios/s1.yaml")
     p.add_argument("--episodes", type=int, default=6000, help="budget, as N_m of the PPO run")
     p.add_argument("--batch", type=int, default=16, help="episodes per candidate")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--episode-s", type=_seconds, default=10.0,
+        help="simulated seconds per episode (the PPO run's 10; shorter for a quick try)",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = p.parse_args()
-    result = search(load_scenario(args.scenario), args.episodes, args.batch, args.seed)
+    args = p.parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    result = search(scenario, args.episodes, args.batch, args.seed, args.episode_s)
     result["command"] = (
         f"python -m flightapp.train.cmaes --episodes {args.episodes} --batch {args.batch} "
-        f"--seed {args.seed}"
+        f"--seed {args.seed} --episode-s {args.episode_s:g}"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
