@@ -73,11 +73,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     loadgroup`` one worker flies them one after the other while the other workers take
     the rest of the suite. A lockstep flight is a chain of processes waiting on each other
     and leaves part of the machine idle; two flights at once only slow each other
-    (docs/performance.md). The ``wall_clock`` tests, closed loops on the wall clock that a
-    flight's CPU burners would starve, join the group after the flights."""
+    (docs/performance.md)."""
     flights = [item for item in items if item.get_closest_marker("flight")]
-    clocked = [item for item in items if item.get_closest_marker("wall_clock")]
-    for item in flights + clocked:
+    for item in flights:
         item.add_marker(pytest.mark.xdist_group("flights"))
-    grouped = {id(item) for item in flights + clocked}
-    items[:] = flights + clocked + [item for item in items if id(item) not in grouped]
+    grouped = {id(item) for item in flights}
+    items[:] = flights + [item for item in items if id(item) not in grouped]

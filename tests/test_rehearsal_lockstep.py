@@ -109,6 +109,9 @@ def assert_clean_lockstep_flight(flight: Flight) -> None:
         assert counters["app"].get("deadline_miss", 0) == 0, counters
         late = [k for k in counters["lockstep"] if k.startswith("late_")]
         assert not late, counters  # no input ever waited for in vain
+    # Nor on the world's side: a setpoint or vision that did not arrive in time is logged.
+    world = (out / "world.log").read_text()
+    assert "did not arrive" not in world, world[-2000:]
 
 
 def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:
