@@ -40,6 +40,7 @@ import collections
 import json
 import logging
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -445,18 +446,23 @@ class FlightLogError(Exception):
 
 @dataclass(frozen=True)
 class Flight:
-    """A flight log as read back: ``topics`` maps every channel of the file to its records in
-    file (write) order, each record ``{"t": wall s, **fields}``; ``complete`` is False for a
-    file that was not closed (read as far as it got)."""
+    """A flight log as read back: ``topics`` maps every channel that was read to its records
+    in file (write) order, each record ``{"t": wall s, **fields}``; ``counts`` holds the
+    number of records of every channel of the file, read or not; ``complete`` is False for
+    a file that was not closed (read as far as it got)."""
 
     path: Path
     metadata: dict[str, str]
     topics: dict[str, list[dict[str, Any]]]
     complete: bool = field(default=True)
+    counts: dict[str, int] = field(default_factory=dict)
 
 
-def read_flight(path: Path) -> Flight:
-    """Read a whole flight log; raises :class:`FlightLogError` if it is missing or corrupt."""
+def read_flight(path: Path, topics: Collection[str] | None = None) -> Flight:
+    """Read a flight log: every channel, or only those named in ``topics`` (the others are
+    counted, not decoded: a flight's 200 Hz ``/imu`` and ``/mocap`` are two thirds of its
+    records, and the report reads neither). Raises :class:`FlightLogError` if the file is
+    missing or corrupt."""
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -467,13 +473,14 @@ def read_flight(path: Path) -> Flight:
         fh.close()
         raise FlightLogError(f"{path}: empty file, not an MCAP flight log")
     with fh:
-        return _read(path, fh, size)
+        return _read(path, fh, size, None if topics is None else frozenset(topics))
 
 
-def _read(path: Path, fh: IO[bytes], size: int) -> Flight:
+def _read(path: Path, fh: IO[bytes], size: int, wanted: frozenset[str] | None) -> Flight:
     metadata: dict[str, str] = {}
     channels: dict[int, str] = {}
     topics: dict[str, list[dict[str, Any]]] = {}
+    counts: dict[str, int] = {}
     reader = StreamReader(fh, validate_crcs=True, record_size_limit=size)
     complete = True
     try:
@@ -482,10 +489,15 @@ def _read(path: Path, fh: IO[bytes], size: int) -> Flight:
                 topic = channels.get(record.channel_id)
                 if topic is None:
                     raise FlightLogError(f"{path}: message on unknown channel {record.channel_id}")
-                topics[topic].append(_decode(path, record))
+                counts[topic] += 1
+                records = topics.get(topic)
+                if records is not None:  # a channel that was asked for
+                    records.append(_decode(path, record))
             elif isinstance(record, Channel):
                 channels[record.id] = record.topic
-                topics.setdefault(record.topic, [])
+                counts.setdefault(record.topic, 0)
+                if wanted is None or record.topic in wanted:
+                    topics.setdefault(record.topic, [])
             elif isinstance(record, Metadata) and record.name == METADATA_NAME:
                 metadata = dict(record.metadata)
     except InvalidMagic:
@@ -502,7 +514,7 @@ def _read(path: Path, fh: IO[bytes], size: int) -> Flight:
         complete = False
     if not channels and not metadata:
         raise FlightLogError(f"{path}: not an MCAP flight log (no metadata, no channels)")
-    return Flight(path, metadata, topics, complete)
+    return Flight(path, metadata, topics, complete, counts)
 
 
 def _decode(path: Path, message: Message) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from flightapp.flightlog import Flight, read_flight
+from flightapp.flightlog import TOPICS, Flight, read_flight
 from flightapp.report.logs import load_logdir
 from flightapp.report.metrics import tracking_error
 from flightapp.sim.metrics import rms
@@ -71,11 +71,16 @@ def fly(tmp_path: Path, duration_s: float, faults: str = "", geofence: str | Non
     return json.loads(proc.stdout), out
 
 
+# What the flight tests read: every topic but the 200 Hz inputs, two thirds of a log.
+CHECKED_TOPICS = tuple(t for t in TOPICS if t not in ("/imu", "/mocap"))
+
+
 @functools.cache
 def flight_log(path: Path) -> Flight:
-    """:func:`read_flight`, once per file for the session: the flight tests read the same
-    logs many times, and a 32 s flight's logs take seconds to decode. Read only."""
-    return read_flight(path)
+    """:func:`read_flight` of :data:`CHECKED_TOPICS`, once per file for the session: the
+    flight tests read the same logs many times, and a 32 s flight's logs take seconds to
+    decode. Read only."""
+    return read_flight(path, CHECKED_TOPICS)
 
 
 @functools.cache

@@ -116,6 +116,22 @@ def test_every_topic_round_trips(tmp_path: Path) -> None:
         assert got == expected, topic
 
 
+def test_named_topics_are_read_and_every_topic_counted(tmp_path: Path) -> None:
+    path = tmp_path / "a.mcap"
+    with FlightLog(path, {}) as flog:
+        for i in range(3):
+            flog.write("/imu", T0_S + i, {"accel_frd": [0, 0, -9.8], "gyro_frd": [0, 0, 0],
+                                          "stamp": float(i)})  # fmt: skip
+        flog.write("/lifecycle", T0_S + 3, {"phase": "done", "detail": ""})
+    every = read_flight(path)
+    some = read_flight(path, ("/lifecycle", "/safety"))
+    assert set(some.topics) == {"/lifecycle", "/safety"}
+    assert some.topics["/lifecycle"] == every.topics["/lifecycle"]
+    assert some.topics["/safety"] == []
+    written = {"/imu": 3, "/lifecycle": 1}
+    assert some.counts == every.counts == {t: written.get(t, 0) for t in TOPICS}
+
+
 def test_records_keep_write_order_and_time(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     times = [T0_S + 2.0, T0_S + 1.0, T0_S + 3.5]  # a wall clock may step back

@@ -1,5 +1,5 @@
 # The README's main job (make demo): experiment group 1 rehearsed on this machine.
-# Four mock-px4 processes (with the mocap emulator) and four flight apps, each its own OS
+# One mock-px4 world of four vehicles (with the mocap emulator) and four flight apps, each its own OS
 # process, on loopback. Schema: deploy/README.md ("Rehearsals").
 name: p1
 graph: ../graphs/p1.yaml

@@ -105,7 +105,7 @@ def diagnose(logdir: Path, drones: tuple[int, ...], duration_s: float) -> list[s
         )
     for d in drones:
         try:
-            flight = read_flight(logdir / f"drone{d}.mcap")
+            flight = read_flight(logdir / f"drone{d}.mcap", ("/timing", "/safety"))
         except (FlightLogError, OSError):
             continue
         signs = _signs(flight.topics)

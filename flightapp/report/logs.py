@@ -24,6 +24,9 @@ Array = NDArray[np.float64]
 DRONE_FILE = re.compile(r"drone(\d+)\.mcap")
 TRUTH_FILE = re.compile(r"truth(\d+)\.mcap")
 CLOSING_PHASES = frozenset({"land", "done", "abort"})
+# What a report reads of a drone's log: not the inputs (/imu, /mocap), two thirds of it.
+REPORT_TOPICS = ("/control", "/setpoint", "/estimate", "/timing", "/neighbours", "/safety",
+                 "/lifecycle")  # fmt: skip
 
 
 class ReportError(Exception):
@@ -113,8 +116,8 @@ def load_logdir(logdir: Path) -> list[DroneLog]:
 
 
 def load_drone(drone_id: int, path: Path, truth_path: Path | None) -> DroneLog:
-    flight = read_flight(path)
-    truth = read_flight(truth_path) if truth_path is not None else None
+    flight = read_flight(path, REPORT_TOPICS)
+    truth = read_flight(truth_path, ("/truth",)) if truth_path is not None else None
     topics = flight.topics
     control = _series(flight, "/control", ("t_mission", 0), ("e", 3), ("z3", 3), ("gains", 9))
     lifecycle = [
@@ -137,7 +140,7 @@ def load_drone(drone_id: int, path: Path, truth_path: Path | None) -> DroneLog:
         neighbour_missing=sum(1 for r in neighbours if r.get("missing")),
         safety_kinds=[str(r.get("kind", "?")) for r in topics.get("/safety", [])],
         lifecycle=lifecycle,
-        record_counts={t: len(rs) for t, rs in topics.items() if rs},
+        record_counts={t: n for t, n in flight.counts.items() if n},
         formation_end_s=_formation_end(control, lifecycle),
     )
 
