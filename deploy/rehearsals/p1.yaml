@@ -1,6 +1,6 @@
 # The README's main job (make demo): experiment group 1 rehearsed on this machine.
-# One mock-px4 world of four vehicles (with the mocap emulator) and four flight apps, each its own OS
-# process, on loopback. Schema: deploy/README.md ("Rehearsals").
+# One mock-px4 world of four vehicles (with the mocap emulator) and four flight apps,
+# each its own OS process, on loopback. Schema: deploy/README.md ("Rehearsals").
 name: p1
 graph: ../graphs/p1.yaml
 scenario: ../scenarios/p1.yaml       # gains, airframe and the mocks' disturbances
