@@ -59,13 +59,13 @@ def scenario_with_policy(tmp_path: Path) -> Callable[[str, float], Scenario]:
 
 @pytest.fixture(scope="session")
 def p1_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
-    """The deployed p1 rehearsal with a 32 s formation, with its report's figures: flown
-    once for the suite and shared by the issue-6 acceptance (``test_rehearsal.py``) and
-    the lockstep checks that compare another flight with it
-    (``test_rehearsal_lockstep.py``)."""
+    """The deployed p1 rehearsal with a 30.5 s formation (issue 6 asks for at least 30 s),
+    with its report's figures: flown once for the suite and shared by the issue-6
+    acceptance (``test_rehearsal.py``) and the lockstep checks that compare another flight
+    with it (``test_rehearsal_lockstep.py``)."""
     from tests.rehearsing import fly
 
-    return fly(tmp_path_factory.mktemp("p1"), 32.0, figures=True)
+    return fly(tmp_path_factory.mktemp("p1"), 30.5, figures=True)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -78,7 +78,7 @@ CHECKED_TOPICS = tuple(t for t in TOPICS if t not in ("/imu", "/mocap"))
 @functools.cache
 def flight_log(path: Path) -> Flight:
     """:func:`read_flight` of :data:`CHECKED_TOPICS`, once per file for the session: the
-    flight tests read the same logs many times, and a 32 s flight's logs take seconds to
+    flight tests read the same logs many times, and a 30 s flight's logs take seconds to
     decode. Read only."""
     return read_flight(path, CHECKED_TOPICS)
 

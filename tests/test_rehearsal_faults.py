@@ -78,8 +78,9 @@ def test_a_setpoint_that_would_cross_the_ceiling_brakes_and_holds(tmp_path: Path
     fence_path = fence_file(tmp_path, ("ceiling_m: 3.5", "ceiling_m: 2.5"), QUICK_LAND)
     fence = load_geofence(fence_path).fence
     # They reach the margin within 0.2 s of the formation's start; a drone that holds for
-    # the fence (not for a neighbour) holds until the mission ends, so 8 s suffice.
-    result, out = fly(tmp_path, 8.0, geofence=str(fence_path))
+    # the fence (not for a neighbour) holds until the mission ends, and its followers land
+    # 2 s after they began to hold (QUICK_LAND), so 5 s suffice.
+    result, out = fly(tmp_path, 5.0, geofence=str(fence_path))
     # The first climber to reach the margin brakes for the ceiling, then holds; the other
     # (drones 1 and 3 hear each other through drone 1) either does the same or holds first
     # because its neighbour stopped.

@@ -3,7 +3,7 @@
 Two p1 rehearsals (four mocks, four apps, every process separate, on the swarm clock) with
 the same seed:
 
-* ``plain``: as deployed, the suite's 32 s flight (``p1_flight``, ``tests/conftest.py``);
+* ``plain``: as deployed, the suite's 30.5 s flight (``p1_flight``, ``tests/conftest.py``);
 * ``disturbed``: the same with a 12 s formation, one CPU-burning process per core running
   beside it all along, and drone 2's app SIGSTOPped for 2 s of wall time in formation.
 
@@ -91,7 +91,7 @@ def truth(flight: Flight, drone: int, before_s: float) -> list[tuple[float, list
 
 def last_10s_rms(flight: Flight) -> float:
     """The formation RMS of the disturbed flight's last 10 s (mission 2-12 s), read from
-    the logs with the report's own error (so the 32 s flight gives the same window)."""
+    the logs with the report's own error (so the 30.5 s flight gives the same window)."""
     return window_rms(flight[1], DURATION_S - 10.0, DURATION_S)
 
 
