@@ -323,7 +323,7 @@ class MocapImuFilter:
         if self._t_s is None:
             reasons.append("not initialised")
         else:
-            sigma = math.sqrt(max(float(np.linalg.eigvalsh(self._kf.P[POS, POS]).max()), 0.0))
+            sigma = math.sqrt(max(largest_eigenvalue_sym3(self._kf.P[POS, POS]), 0.0))
             if age > cfg.health_max_mocap_age_s:
                 reasons.append(f"no accepted mocap for {age:.3f} s")
             if sigma > cfg.health_max_position_sigma_m:
@@ -351,6 +351,24 @@ class MocapImuFilter:
 
 class FilterNumericalError(RuntimeError):
     """The innovation covariance lost positive definiteness (a bug, never bad input)."""
+
+
+def largest_eigenvalue_sym3(m: Array) -> float:
+    """The largest eigenvalue of a symmetric 3×3 matrix, in closed form (the trigonometric
+    solution of its characteristic cubic, Smith 1961) on floats: the flight app asks for
+    the position sigma every period, where ``np.linalg.eigvalsh`` costs some 30 µs of call
+    overhead for nine numbers. Agrees with it to ~1e-12 of the spread (``tests``)."""
+    (a, b, c), (_, d, e), (_, _, f) = m.tolist()
+    off = b * b + c * c + e * e
+    if off == 0.0:
+        return max(a, d, f)
+    q = (a + d + f) / 3.0
+    aq, dq, fq = a - q, d - q, f - q
+    p = math.sqrt((aq * aq + dq * dq + fq * fq + 2.0 * off) / 6.0)
+    # det((m - q I) / p) / 2, clamped against rounding
+    det = aq * (dq * fq - e * e) - b * (b * fq - e * c) + c * (b * e - dq * c)
+    r = min(max(det / (2.0 * p * p * p), -1.0), 1.0)
+    return q + 2.0 * p * math.cos(math.acos(r) / 3.0)
 
 
 def _whitening(s: Array, r_var: tuple[float, ...]) -> tuple[float, ...]:

@@ -35,6 +35,7 @@ from estimation import (
     model,
 )
 from estimation.history import StateHistory
+from estimation.kalman import largest_eigenvalue_sym3
 from estimation.measurements import yaw_of_quat_wxyz
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
@@ -875,3 +876,18 @@ def test_a_capture_between_imu_samples_matches_a_replay_with_a_sample_at_it() ->
     np.testing.assert_allclose(a.position_m, b.position_m, rtol=0, atol=1e-6)
     np.testing.assert_allclose(a.velocity_m_s, b.velocity_m_s, rtol=0, atol=1e-6)
     assert np.abs(a.covariance - b.covariance).max() < 2e-4 * np.abs(b.covariance).max()
+
+
+def test_largest_eigenvalue_in_closed_form_matches_lapack() -> None:
+    rng = np.random.default_rng(7)
+    cases = [np.diag([3e-6, 1e-6, 2e-6]), np.eye(3) * 4e-6, np.eye(3) * 4e-6 + 1e-13,
+             np.outer([1.0, 2.0, -0.5], [1.0, 2.0, -0.5]) * 1e-5]  # fmt: skip
+    for _ in range(500):
+        a = rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-5, 1)
+        cases.append(a @ a.T)
+        cases.append(a + a.T)  # indefinite as well
+    for m in cases:
+        exact = np.linalg.eigvalsh(m)
+        spread = max(exact.max() - exact.min(), abs(exact).max())
+        got = largest_eigenvalue_sym3(m)
+        assert abs(got - exact.max()) <= 1e-12 * spread + 1e-300, (m, got, exact)

@@ -10,7 +10,14 @@ import pytest
 import yaml
 
 from flightapp.config import ConfigError, load_geofence
-from flightapp.safety.geofence import Fence, FenceError, braking_accel, check_setpoint
+from flightapp.safety.geofence import (
+    PATH_SAMPLES,
+    REACTION_S,
+    Fence,
+    FenceError,
+    braking_accel,
+    check_setpoint,
+)
 from flightapp.safety.monitor import Action, SafetyMonitor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,6 +90,31 @@ def test_setpoint_check_looks_at_the_stopping_point() -> None:
     # Fast but away from the wall: allowed.
     assert check_setpoint(fence, here, np.array([-3.0, 0, 0]), still, 0.01, brake).ok
     np.testing.assert_allclose(np.linalg.norm(braking_accel(np.array([5.0, 0, 0]), brake)), brake)
+
+
+def test_the_setpoint_check_equals_the_sampled_braking_path() -> None:
+    """The check on floats (ends of the path in a convex fence) gives the least clearance
+    of the path sampled at PATH_SAMPLES points, which it falls back to otherwise: in a box,
+    a convex hexagon and the non-convex L, inside, near and beyond the walls."""
+    hexagon = np.array([[2, 0], [1, 1.7], [-1, 1.7], [-2, 0], [-1, -1.7], [1, -1.7]], float)
+    fences = [SAFETY.fence, Fence(hexagon, 0.0, 3.0, 0.2), Fence(L_SHAPE - 1.0, 0.0, 3.0, 0.2)]
+    rng = np.random.default_rng(3)
+    floats = 0
+    for fence in fences:
+        for _ in range(400):
+            pos = np.append(rng.uniform(-4.5, 4.5, 2), rng.uniform(-0.2, 3.7))
+            vel, u = rng.normal(0.0, 2.0, 3), rng.normal(0.0, 3.0, 3)
+            got = check_setpoint(fence, pos, vel, u, 0.01, 3.0)
+            stop = pos + vel * 0.01 + 0.5 * u * 0.01**2 + (vel + u * 0.01) * REACTION_S
+            stop = stop + (vel + u * 0.01) * np.linalg.norm(vel + u * 0.01) / 6.0
+            path = pos + np.linspace(0.0, 1.0, PATH_SAMPLES)[:, None] * (stop - pos)
+            sampled = float(fence.clearances(path).min())
+            np.testing.assert_allclose(got.stop_point_m, stop, rtol=0, atol=1e-12)
+            assert got.clearance_m == pytest.approx(sampled, abs=1e-12)
+            assert got.ok == (sampled >= fence.margin_m)
+            floats += fence.convex_clearance(*pos.tolist()) is not None
+    assert floats > 300  # the float path was taken (only the convex fences have it)
+    assert Fence(L_SHAPE, 0.0, 3.0, 0.2).convex_clearance(0.5, 0.5, 1.0) is None
 
 
 def fly_point_mass(monitor: SafetyMonitor, u_cmd, seconds: float, causes=lambda t: []):

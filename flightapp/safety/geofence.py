@@ -8,6 +8,7 @@ least ``margin_m`` inside the fence. World frame ENU (z up), metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -27,14 +28,16 @@ class FenceError(ValueError):
 
 
 class _Edges(NamedTuple):
-    """The polygon's edges, precomputed once (the check runs every control period)."""
+    """The polygon's edges, precomputed once (the check runs every control period), each
+    field (1, K): one row, broadcast against a column of points."""
 
-    a: Array  # (1, K, 2) starts
-    ab: Array  # (1, K, 2) start → end
-    inv_len2: Array  # (1, K) 1 / |ab|²
-    a_y: Array  # (1, K)
-    b_y: Array  # (1, K)
-    x_slope: Array  # (1, K) Δx/Δy (inf/nan for horizontal edges, which never cross)
+    a_x: Array  # starts
+    a_y: Array
+    ab_x: Array  # start → end
+    ab_y: Array
+    inv_len2: Array  # 1 / |ab|²
+    b_y: Array  # ends' y
+    x_slope: Array  # Δx/Δy; 0 for horizontal edges, which never cross a ray along +x
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,11 @@ class Fence:
     ceiling_m: float
     margin_m: float
     _edges: _Edges = field(init=False, repr=False, compare=False)
+    # A convex polygon's edges as half-planes (nx, ny, c): n the inward unit normal, and
+    # n·q − c the signed distance of q to the edge's line; None for a non-convex polygon.
+    _half_planes: tuple[tuple[float, float, float], ...] | None = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygon_xy, dtype=np.float64)
@@ -56,6 +64,7 @@ class Fence:
             poly = poly[::-1].copy()  # store counter-clockwise
         object.__setattr__(self, "polygon_xy", poly)
         object.__setattr__(self, "_edges", _edges_of(poly))
+        object.__setattr__(self, "_half_planes", _half_planes_of(poly))
         if not self.ceiling_m > self.floor_m:
             raise FenceError(f"ceiling_m {self.ceiling_m} must be above floor_m {self.floor_m}")
         if self.margin_m < 0:
@@ -83,12 +92,38 @@ class Fence:
         """``p`` is at least ``margin_m`` inside."""
         return self.clearance(p) >= self.margin_m
 
+    def convex_clearance(self, x: float, y: float, z: float) -> float | None:
+        """:meth:`clearance` of one point on plain floats, if the polygon is convex and the
+        point inside it (there the distance to the boundary is the least distance to an
+        edge's line); None otherwise. The flight app asks every period."""
+        planes = self._half_planes
+        if planes is None:
+            return None
+        c = min(z - self.floor_m, self.ceiling_m - z)
+        for nx, ny, offset in planes:
+            c = min(c, nx * x + ny * y - offset)
+        return c if c >= 0.0 else None
+
 
 @dataclass(frozen=True)
 class FenceVerdict:
     ok: bool
     stop_point_m: Array  # where braking from the predicted state would end
     clearance_m: float  # the least clearance along the braking path
+
+
+def _half_planes_of(poly: Array) -> tuple[tuple[float, float, float], ...] | None:
+    """The edges of a counter-clockwise ``poly`` as inward half-planes, None unless convex."""
+    ab = np.roll(poly, -1, axis=0) - poly
+    turns = ab[:, 0] * np.roll(ab[:, 1], -1) - ab[:, 1] * np.roll(ab[:, 0], -1)
+    if np.any(turns < 0.0):
+        return None
+    planes = []
+    for (ax, ay), (dx, dy) in zip(poly.tolist(), ab.tolist(), strict=True):
+        length = math.hypot(dx, dy)
+        nx, ny = -dy / length, dx / length  # left of the edge: inside
+        planes.append((nx, ny, nx * ax + ny * ay))
+    return tuple(planes)
 
 
 def stopping_point(pos: Array, vel: Array, brake_m_s2: float) -> Array:
@@ -108,12 +143,28 @@ def check_setpoint(
 ) -> FenceVerdict:
     """Can the drone at ``pos``/``vel`` fly ``u`` (m/s², net of gravity) for ``dt_s`` and
     still stop inside the fence (with its margin)? Braking starts only after
-    ``reaction_s``: the vehicle must first tilt the other way (motor lag, attitude loop)."""
-    pos_next = pos + vel * dt_s + 0.5 * u * dt_s**2
-    vel_next = vel + u * dt_s
-    stop = stopping_point(pos_next + vel_next * reaction_s, vel_next, brake_m_s2)
-    path = pos + _PATH_FRACTIONS * (stop - pos)
-    clearance = float(fence.clearances(path).min())
+    ``reaction_s``: the vehicle must first tilt the other way (motor lag, attitude loop).
+
+    On plain floats. In a convex fence, with both ends of the braking path inside, the
+    least clearance along the path is at one of its ends (the clearance is a minimum of
+    affine functions there, so concave along a segment): two points, no arrays. Otherwise
+    the path is sampled at :data:`PATH_SAMPLES` points."""
+    (px, py, pz), (vx, vy, vz), (ux, uy, uz) = pos.tolist(), vel.tolist(), u.tolist()
+    half_dt2 = 0.5 * dt_s * dt_s
+    wx, wy, wz = vx + ux * dt_s, vy + uy * dt_s, vz + uz * dt_s  # velocity after dt_s
+    # Where braking starts (reaction_s after the period) and, at brake_m_s2, ends.
+    bx = px + vx * dt_s + ux * half_dt2 + wx * reaction_s
+    by = py + vy * dt_s + uy * half_dt2 + wy * reaction_s
+    bz = pz + vz * dt_s + uz * half_dt2 + wz * reaction_s
+    k = math.sqrt(wx * wx + wy * wy + wz * wz) / (2.0 * brake_m_s2)
+    sx, sy, sz = bx + wx * k, by + wy * k, bz + wz * k
+    stop = np.array([sx, sy, sz])
+    here, there = fence.convex_clearance(px, py, pz), fence.convex_clearance(sx, sy, sz)
+    if here is not None and there is not None:
+        clearance = min(here, there)
+    else:
+        path = pos + _PATH_FRACTIONS * (stop - pos)
+        clearance = float(fence.clearances(path).min())
     return FenceVerdict(clearance >= fence.margin_m, stop, clearance)
 
 
@@ -130,27 +181,24 @@ def _signed_area(poly: Array) -> float:
 def _edges_of(poly: Array) -> _Edges:
     a, b = poly, np.roll(poly, -1, axis=0)
     ab = b - a
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_slope = ab[:, 0] / ab[:, 1]
-    return _Edges(
-        a[None], ab[None], 1.0 / (ab * ab).sum(axis=1)[None], a[None, :, 1], b[None, :, 1],
-        x_slope[None],
-    )  # fmt: skip
+    flat = ab[:, 1] == 0.0
+    x_slope = np.where(flat, 0.0, ab[:, 0] / np.where(flat, 1.0, ab[:, 1]))
+    rows = (a[:, 0], a[:, 1], ab[:, 0], ab[:, 1], 1.0 / (ab * ab).sum(axis=1), b[:, 1], x_slope)
+    return _Edges(*(np.ascontiguousarray(r)[None] for r in rows))
 
 
 def _polygon_clearance(edges: _Edges, q: Array) -> Array:
     """Distance from each point of ``q`` (P, 2) to the polygon's edges, positive inside
-    (even-odd rule); shape (P,)."""
-    a, ab = edges.a, edges.ab
-    rel = q[:, None, :] - a  # (P, K, 2)
-    t = np.clip((rel * ab).sum(axis=2) * edges.inv_len2, 0.0, 1.0)
-    off = rel - t[:, :, None] * ab  # from the nearest point of each edge
-    dist = np.sqrt((off * off).sum(axis=2).min(axis=1))
+    (even-odd rule); shape (P,). Component-wise on (P, K) arrays, without ``np.clip`` or
+    ``np.errstate``, whose own overhead outweighs the arithmetic on a handful of points."""
+    e = edges
+    qx, qy = q[:, 0:1], q[:, 1:2]
+    rx, ry = qx - e.a_x, qy - e.a_y  # (P, K): from each edge's start
+    t = np.minimum(np.maximum((rx * e.ab_x + ry * e.ab_y) * e.inv_len2, 0.0), 1.0)
+    ox, oy = rx - t * e.ab_x, ry - t * e.ab_y  # from the nearest point of each edge
+    dist = np.sqrt((ox * ox + oy * oy).min(axis=1))
     # Even-odd ray casting along +x.
-    qy = q[:, 1:2]
-    crosses = (edges.a_y > qy) != (edges.b_y > qy)
-    with np.errstate(invalid="ignore"):
-        x_at = a[:, :, 0] + (qy - edges.a_y) * edges.x_slope
-    inside = np.count_nonzero(crosses & (q[:, 0:1] < x_at), axis=1) % 2 == 1
+    crosses = (e.a_y > qy) != (e.b_y > qy)
+    inside = np.count_nonzero(crosses & (qx < e.a_x + ry * e.x_slope), axis=1) % 2 == 1
     out: Array = np.where(inside, dist, -dist)
     return out
