@@ -358,7 +358,8 @@ def largest_eigenvalue_sym3(m: Array) -> float:
     solution of its characteristic cubic, Smith 1961) on floats: the flight app asks for
     the position sigma every period, where ``np.linalg.eigvalsh`` costs some 30 µs of call
     overhead for nine numbers. Agrees with it to ~1e-12 of the spread (``tests``)."""
-    (a, b, c), (_, d, e), (_, _, f) = m.tolist()
+    rows: list[list[float]] = m.tolist()
+    (a, b, c), (_, d, e), (_, _, f) = rows
     off = b * b + c * c + e * e
     if off == 0.0:
         return max(a, d, f)
