@@ -15,7 +15,6 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +29,7 @@ from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.policy import PolicyGainSource
+from flightapp.control.trajectory import SineSignals
 from flightapp.model.dynamics import VehicleParams
 
 Array = NDArray[np.float64]
@@ -48,7 +48,7 @@ def mission_clock(t_s: float, ramp_s: float) -> tuple[float, float, float]:
     return t_s * t_s / (2.0 * ramp_s), t_s / ramp_s, 1.0 / ramp_s
 
 
-def _warped(signals: Any, t_s: float, ramp_s: float) -> tuple[Array, Array, Array]:
+def _warped(signals: SineSignals, t_s: float, ramp_s: float) -> tuple[Array, Array, Array]:
     s, s_dot, s_ddot = mission_clock(t_s, ramp_s)
     p, v, a = signals.evaluate(s)
     return p, v * s_dot, a * s_dot * s_dot + v * s_ddot
@@ -67,9 +67,11 @@ class StepOutput:
 
 
 def gains_vector(g: SmcGains) -> Array:
-    """``[k1, k2, k4]`` per axis, (9,), for the flight log."""
-    return np.concatenate([np.broadcast_to(np.asarray(k, dtype=np.float64), (1, 3))[0]
-                           for k in (g.k1, g.k2, g.k4)])  # fmt: skip
+    """``[k1, k2, k4]`` per axis, (9,), for the flight log (each gain a scalar, (3,) or
+    (1, 3): an assignment broadcasts them all)."""
+    out = np.empty(9)
+    out[0:3], out[3:6], out[6:9] = g.k1, g.k2, g.k4
+    return out
 
 
 class FormationController:
@@ -113,6 +115,9 @@ class FormationController:
             tilt_max_rad=min(math.radians(control.tilt_max_deg), tilt_max_rad),
             thrust_max_n=vehicle.thrust_max_n,
         )
+        # The leader's path (row 0) and every drone's offset (rows 1..N), evaluated in one
+        # call a period.
+        self._signals = SineSignals.stack([formation.leader, formation.offsets])
         n = graph.size
         self._pos, self._vel = np.zeros((n, 3)), np.zeros((n, 3))
         self._u, self._z3 = np.zeros((n, 3)), np.zeros((n, 3))
@@ -140,11 +145,10 @@ class FormationController:
         than ``u`` (a brake, a hold) and feeds that to :meth:`observe` instead; ``z3`` is
         then the estimate before this period's update."""
         ages = self._take_neighbours(neighbours, now_s)
-        f = self.formation
-        lp, lv, la = _warped(f.leader, t_mission_s, self.start_ramp_s)
-        op, ov, oa = _warped(f.offsets, t_mission_s, self.start_ramp_s)
+        p, v, a = _warped(self._signals, t_mission_s, self.start_ramp_s)
+        op, ov, oa = p[1:], v[1:], a[1:]
         i = [self.index]
-        ref = Reference(lp[0], lv[0], la[0], op[i], ov[i], oa[i])
+        ref = Reference(p[0], v[0], a[0], op[i], ov[i], oa[i])
         nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)
         out = self.loop.step(pos[None], vel[None], nb, ref, dt_s, observe)
         return StepOutput(
@@ -154,7 +158,7 @@ class FormationController:
             z3=self.loop.z3[0].copy(),
             gains=out.gains,
             gain_fallback=self.gains.last_fallback,
-            target_m=lp[0] + op[self.index],
+            target_m=p[0] + op[self.index],
             neighbour_age_s=ages,
         )
 
