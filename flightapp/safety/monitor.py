@@ -19,13 +19,13 @@ Every transition is a :class:`SafetyEvent` for the flight log.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.control.sig import clip_norm
 from flightapp.safety.geofence import braking_accel, check_setpoint
 from flightapp.safety.limits import SafetyConfig
 
@@ -121,15 +121,19 @@ class SafetyMonitor:
         return False
 
     def _envelope(self, vel: Array, u: Array) -> Array:
-        """The paper's limits: |u| ≤ accel_max; above speed_max no acceleration along v."""
+        """The paper's limits: |u| ≤ accel_max; above speed_max no acceleration along v.
+        On plain floats (3-vectors, every period)."""
         c = self.config
-        u = clip_norm(u, c.accel_max_m_s2)
-        speed = float(np.linalg.norm(vel))
+        (ux, uy, uz), (vx, vy, vz) = u.tolist(), vel.tolist()
+        scale = min(1.0, c.accel_max_m_s2 / max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-12))
+        ux, uy, uz = ux * scale, uy * scale, uz * scale
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed > c.speed_max_m_s:
-            along = float(np.dot(u, vel)) / speed
+            along = (ux * vx + uy * vy + uz * vz) / speed
             if along > 0:
-                u = u - along * vel / speed
-        return u
+                k = along / speed
+                ux, uy, uz = ux - k * vx, uy - k * vy, uz - k * vz
+        return np.array([ux, uy, uz])
 
     def _to(
         self, action: Action, kind: str, detail: str, t_s: float, events: list[SafetyEvent]
