@@ -88,8 +88,13 @@ class AttitudeTracker:
     def on_pose(self, t_capture_s: float, r_world_body: Array) -> None:
         r = r_world_body
         t = t_capture_s
-        for t_k, omega in self._gyro:  # replay the rotation since the capture
-            if t_k > t:
+        gyro = self._gyro
+        first = len(gyro)  # the samples after the capture are the newest few: scan back
+        while first > 0 and gyro[first - 1][0] > t:
+            first -= 1
+        for k in range(first, len(gyro)):  # replay the rotation since the capture
+            t_k, omega = gyro[k]
+            if t_k > t:  # (a stamp mapped to the wall clock may step back a little)
                 r = r @ _rotation(omega, t_k - t)
                 t = t_k
         self.r, self._t = r, t

@@ -65,7 +65,7 @@ class SimTimeLoop(asyncio.SelectorEventLoop):
         self.autojump = autojump
         self.executor_jobs = 0
         self.on_idle: Callable[[], None] | None = None
-        self._selector = _SimSelector(self._selector, self)  # type: ignore[has-type,arg-type]
+        self._selector = _SimSelector(self._selector, self)  # type: ignore[has-type]
         self._resolution: float = self._clock_resolution  # type: ignore[attr-defined]
 
     # BaseEventLoop's timer heap and ready queue, read where they are now: _run_once

@@ -50,9 +50,9 @@ class FixedTimeObserver:
 
     def __init__(self, params: FtdoParams, n_drones: int) -> None:
         self.params = params
-        self.z1 = np.zeros((n_drones, 3))
-        self.z2 = np.zeros((n_drones, 3))
-        self.z3 = np.zeros((n_drones, 3))
+        self.z1: Array = np.zeros((n_drones, 3))
+        self.z2: Array = np.zeros((n_drones, 3))
+        self.z3: Array = np.zeros((n_drones, 3))
 
     def reset(self, y: Array, y_dot: Array | None = None) -> None:
         self.z1 = np.array(y, dtype=np.float64)
@@ -75,9 +75,9 @@ class FixedTimeObserver:
             lo + far * (hi - lo) for lo, hi in zip(NEAR_EXPONENTS, FAR_EXPONENTS, strict=True)
         )
         abs_err, sign_err = np.abs(err), np.sign(err)
-        dz1 = m1 * sign_err * abs_err**a1 + self.z2
-        dz2 = m2 * sign_err * abs_err**a2 + self.z3 + f
-        dz3 = m3 * sign_err * abs_err**a3
+        dz1: Array = m1 * sign_err * abs_err**a1 + self.z2
+        dz2: Array = m2 * sign_err * abs_err**a2 + self.z3 + f
+        dz3: Array = m3 * sign_err * abs_err**a3
         self.z1 = self.z1 + dt_s * dz1
         self.z2 = self.z2 + dt_s * dz2
         self.z3 = self.z3 + dt_s * dz3

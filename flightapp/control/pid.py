@@ -49,7 +49,7 @@ class PositionPid:
 
     def __init__(self, gains: PositionPidGains, n_drones: int) -> None:
         self.gains = gains
-        self.integral = np.zeros((n_drones, 3))
+        self.integral: Array = np.zeros((n_drones, 3))
         self.prev_err: Array | None = None
 
     def step(
@@ -83,7 +83,7 @@ class AttitudePid:
 
     def __init__(self, gains: AttitudePidGains, n_drones: int) -> None:
         self.gains = gains
-        self.integral = np.zeros((n_drones, 3))
+        self.integral: Array = np.zeros((n_drones, 3))
         self.prev_omega: Array | None = None
 
     def step(
@@ -112,4 +112,5 @@ class AttitudePid:
         )
         self.prev_omega = omega.copy()
         alpha = np.asarray(g.rate_p) * err + self.integral - np.asarray(g.rate_d) * omega_dot
-        return inertia * alpha + cross(omega, inertia * omega)
+        torque: Array = inertia * alpha + cross(omega, inertia * omega)
+        return torque

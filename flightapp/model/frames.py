@@ -154,8 +154,19 @@ def matrix_to_quat_wxyz(r: Array) -> Array:
 
 
 def quat_wxyz_to_matrix(q: Array) -> Array:
-    """Rotation matrices (…, 3, 3) of quaternions ``[w, x, y, z]`` (normalised here)."""
+    """Rotation matrices (…, 3, 3) of quaternions ``[w, x, y, z]`` (normalised here). One
+    quaternion (4,) is done on plain floats: the flight app turns every mocap pose into a
+    matrix, and forty numpy calls on four numbers cost twenty times their arithmetic."""
     q = np.asarray(q, dtype=np.float64)
+    if q.shape == (4,):
+        w, x, y, z = q.tolist()
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     r = np.empty((*q.shape[:-1], 3, 3))
