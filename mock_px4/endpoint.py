@@ -43,7 +43,7 @@ import os
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -142,14 +142,49 @@ class StreamRates:
     )
 
 
+DATAGRAM_MAX = 1200  # bytes of MAVLink packed into one UDP datagram (under any MTU)
+
+
 class _Sink:
-    """File-like target of pymavlink's ``*_send`` helpers: datagrams to every peer."""
+    """File-like target of pymavlink's ``*_send`` helpers: datagrams to every peer.
+
+    Within :meth:`packed`, messages are gathered and go out together, several to a
+    datagram, as PX4's MAVLink module sends over UDP: one datagram a peer per stream pass
+    instead of one a message (a step's telemetry of one vehicle, six to ten messages, is
+    then one send here and one wake-up of MAVSDK's receiving thread)."""
 
     def __init__(self) -> None:
         self.transport: asyncio.DatagramTransport | None = None
         self.peers: set[tuple[str, int]] = set()
+        self._held: list[bytes] | None = None
+        self._held_len = 0
 
     def write(self, data: bytes) -> None:
+        if self.transport is None:
+            return
+        if self._held is None:
+            self._send(data)
+            return
+        if self._held_len + len(data) > DATAGRAM_MAX:
+            self._flush()
+        self._held.append(data)
+        self._held_len += len(data)
+
+    @contextlib.contextmanager
+    def packed(self) -> Iterator[None]:
+        self._held, self._held_len = [], 0
+        try:
+            yield
+        finally:
+            self._flush()
+            self._held = None
+
+    def _flush(self) -> None:
+        if self._held:
+            self._send(b"".join(self._held))
+        self._held, self._held_len = [], 0
+
+    def _send(self, data: bytes) -> None:
         if self.transport is None:
             return
         for peer in self.peers:
@@ -639,7 +674,8 @@ class MockPx4(asyncio.DatagramProtocol):
             self._next_due[-2] = self.now + 1.0 / self.truth_hz
             self.truth_sink(self.vehicle.x[0].copy(), t_state)  # the state's mock time
         if self.link_up():
-            self._stream()
+            with self.sink.packed():
+                self._stream()
 
     async def _run_heartbeat(self) -> None:
         """Lockstep: HEARTBEAT at its wall-clock rate, so MAVSDK's link timeout holds. It

@@ -212,3 +212,36 @@ def test_one_vehicles_firmware_never_moves_anothers_bits() -> None:
     _fly_firmware(other, _tick(second), 1000, off_until_s=1.0)
     np.testing.assert_array_equal(first.world.x[1:], second.world.x[1:])
     assert np.abs(first.world.x[0] - second.world.x[0]).max() > 0.01  # vehicle 1 differs
+
+
+class _Recorder:
+    """A datagram transport that keeps what it was asked to send."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[bytes, tuple[str, int]]] = []
+
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.sent.append((data, addr))
+
+
+def test_a_stream_pass_goes_out_packed_and_parses_back_message_for_message() -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from mock_px4.endpoint import DATAGRAM_MAX, _Sink
+
+    sink, recorder = _Sink(), _Recorder()
+    sink.transport = recorder  # type: ignore[assignment]
+    sink.peers = {("127.0.0.1", 1), ("127.0.0.1", 2)}
+    tx = mavlink.MAVLink(sink, srcSystem=3, srcComponent=1)
+    N = 200  # of 21 bytes each: four datagrams, between the two sent alone
+    tx.system_time_send(1, 0)  # outside a pass: a datagram of its own
+    with sink.packed():
+        for k in range(N):  # more than one datagram holds
+            tx.system_time_send(k + 10**12, k)
+    tx.system_time_send(2, 0)
+    for peer in sink.peers:
+        datagrams = [data for data, addr in recorder.sent if addr == peer]
+        assert len(datagrams) == 6 and max(map(len, datagrams)) <= DATAGRAM_MAX
+        rx = mavlink.MAVLink(None)
+        got = [m.time_unix_usec for d in datagrams for m in rx.parse_buffer(d) or []]
+        assert got == [1, *range(10**12, 10**12 + N), 2]
