@@ -33,8 +33,8 @@ from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noq
 
 def with_boundary(sc: Scenario, boundary: float) -> Scenario:
     c = sc.spec.control
-    t = c.translational.model_copy(update={"sign_boundary": boundary})
-    spec = sc.spec.model_copy(update={"control": c.model_copy(update={"translational": t})})
+    t = dataclasses.replace(c.translational, sign_boundary=boundary)
+    spec = dataclasses.replace(sc.spec, control=dataclasses.replace(c, translational=t))
     return dataclasses.replace(sc, spec=spec)
 
 

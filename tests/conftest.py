@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -50,8 +51,8 @@ def scenario_with_policy(tmp_path: Path) -> Callable[[str, float], Scenario]:
         tuned = {k: getattr(g, k).tolist() for k in ("k1", "k2", "k3", "k4")}
         tuned["sign_boundary"] = g.sign_boundary
         (tmp_path / "position_cmaes.json").write_text(json.dumps(tuned), encoding="utf-8")
-        control = base.spec.control.model_copy(update={"position_policy": str(stem)})
-        spec = base.spec.model_copy(update={"duration_s": duration_s, "control": control})
+        control = dataclasses.replace(base.spec.control, position_policy=str(stem))
+        spec = dataclasses.replace(base.spec, duration_s=duration_s, control=control)
         return Scenario(base.path, spec, base.formation, base.vehicle)
 
     return make

@@ -8,6 +8,7 @@ with the file's path.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -545,3 +546,34 @@ def test_readme_examples_load(tmp_path: Path) -> None:
 def test_readme_keeps_gains_section() -> None:
     text = README.read_text(encoding="utf-8")
     assert "## How the gains were chosen" in text
+
+
+def _objects(value: object) -> list[object]:
+    """``value`` and everything inside it: dataclass fields, list and tuple items."""
+    out = [value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            out += _objects(getattr(value, f.name))
+    elif isinstance(value, list | tuple):
+        for item in value:
+            out += _objects(item)
+    return out
+
+
+@pytest.mark.parametrize("name", ["p1", "p2", "s1", "s2"])
+def test_a_loaded_scenario_is_plain_frozen_dataclasses(name: str) -> None:
+    """What the loader hands on is the schema's own dataclasses, with no pydantic object
+    anywhere in it; a schema built in code is checked as a file would be."""
+    from pydantic import BaseModel
+
+    from flightapp.config import schema
+
+    spec = load_scenario(DEPLOY / "scenarios" / f"{name}.yaml").spec
+    inside = _objects(spec)
+    assert type(spec) is schema.ScenarioFile and len(inside) > 20
+    assert not [o for o in inside if isinstance(o, BaseModel)]
+    assert all(type(o).__module__ != "pydantic" for o in inside)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.control.translational.sign_boundary = 1.0  # type: ignore[misc]
+    with pytest.raises(ValueError, match="end_s must be > start_s"):
+        schema.MassChange(drones=[1], start_s=2.0, end_s=1.0, delta_kg=0.1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from collections.abc import Callable
@@ -45,9 +46,9 @@ def test_policy_gains_reach_the_law(
 
 def test_missing_policy_is_a_clear_error(tmp_path: Path) -> None:
     base = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
-    control = base.spec.control.model_copy(update={"position_policy": str(tmp_path / "none")})
+    control = dataclasses.replace(base.spec.control, position_policy=str(tmp_path / "none"))
     scenario = Scenario(
-        base.path, base.spec.model_copy(update={"control": control}), base.formation, base.vehicle
+        base.path, dataclasses.replace(base.spec, control=control), base.formation, base.vehicle
     )
     reason = controllers.get("proposed").unavailable(scenario)
     assert reason is not None and "none.json" in reason

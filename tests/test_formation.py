@@ -8,6 +8,7 @@ by the assertions below.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -84,7 +85,7 @@ def test_ftdo_formation_error_last_10s(scores: list[dict[str, Any]], scenario: s
 
 def test_same_seed_same_run() -> None:
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
-    spec = scenario.spec.model_copy(update={"duration_s": 1.0})
+    spec = dataclasses.replace(scenario.spec, duration_s=1.0)
     scenario = type(scenario)(scenario.path, spec, scenario.formation, scenario.vehicle)
     a, b = simulate(scenario, "fntsmc-ftdo", 3), simulate(scenario, "fntsmc-ftdo", 3)
     c = simulate(scenario, "fntsmc-ftdo", 4)

@@ -3,6 +3,7 @@ formation flying exactly what it flies alone."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def short(name: str, duration_s: float) -> Scenario:
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / f"{name}.yaml")
-    spec = scenario.spec.model_copy(update={"duration_s": duration_s})
+    spec = dataclasses.replace(scenario.spec, duration_s=duration_s)
     return type(scenario)(scenario.path, spec, scenario.formation, scenario.vehicle)
 
 

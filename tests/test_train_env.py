@@ -44,12 +44,11 @@ def _single_drone_scenario(
         leader=SineSignals.zeros(1),
         offsets=offsets,
     )
-    spec = base.spec.model_copy(
-        update={
-            "duration_s": env.config.episode_s,
-            "mass_changes": [],
-            "initial": schema.Initial(spread_m=0.0, match_reference_velocity=False),
-        }
+    spec = dataclasses.replace(
+        base.spec,
+        duration_s=env.config.episode_s,
+        mass_changes=[],
+        initial=schema.Initial(spread_m=0.0, match_reference_velocity=False),
     )
     f = env.dist
     force = SineSignals(*(a[row].copy() for a in (f.offset, f.amp, f.omega_rad_s, f.phase_rad)))

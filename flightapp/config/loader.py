@@ -1,4 +1,10 @@
-"""Read YAML into pydantic models, turning every failure into one :class:`ConfigError`."""
+"""Read YAML into the schemas' plain dataclasses (:mod:`flightapp.config.schema`), turning
+every failure into one :class:`ConfigError`.
+
+pydantic validates here and nowhere else: what leaves this module is the schema's own
+frozen dataclass, which the core, the simulator, the app and the mock read as they read any
+other (``make lint``'s import contract keeps pydantic in this module).
+"""
 
 from __future__ import annotations
 
@@ -6,17 +12,22 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from flightapp.config.errors import ConfigError
 
-M = TypeVar("M", bound=BaseModel)
+M = TypeVar("M")
 
 
-class StrictModel(BaseModel):
-    """Base of every config model: unknown keys, NaN and ±inf are rejected; values frozen."""
+_ADAPTERS: dict[type[Any], TypeAdapter[Any]] = {}
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, strict=False)
+
+def _adapter(model: type[Any]) -> TypeAdapter[Any]:
+    """One validator per schema, built on first use (building it costs more than a file)."""
+    adapter = _ADAPTERS.get(model)
+    if adapter is None:
+        adapter = _ADAPTERS[model] = TypeAdapter(model)
+    return adapter
 
 
 def read_yaml(path: Path) -> Any:
@@ -38,13 +49,14 @@ def read_yaml(path: Path) -> Any:
 
 
 # Errors that only say "wrong type"; for a union, another branch's error is more telling.
-_TYPE_ERRORS = {"float_parsing", "float_type", "list_type", "tuple_type", "model_type", "dict_type"}
+_TYPE_ERRORS = {"float_parsing", "float_type", "list_type", "tuple_type", "dataclass_type",
+                "dict_type"}  # fmt: skip
 _KIND = {
     "float_parsing": "a number",
     "float_type": "a number",
     "list_type": "a list",
     "tuple_type": "a list",
-    "model_type": "a mapping",
+    "dataclass_type": "a mapping",
     "dict_type": "a mapping",
 }
 
@@ -73,7 +85,8 @@ def validate(model: type[M], data: Any, path: Path) -> M:
     if not isinstance(data, dict):
         raise ConfigError(path, "", "top level must be a mapping of keys to values")
     try:
-        return model.model_validate(data)
+        out: M = _adapter(model).validate_python(data)
+        return out
     except ValidationError as exc:
         errors = exc.errors()
         err = errors[0]
@@ -114,13 +127,13 @@ def validate(model: type[M], data: Any, path: Path) -> M:
 
 def _rule(err: Any) -> str:
     kind = err["type"]
-    if kind == "extra_forbidden":
+    if kind == "unexpected_keyword_argument":
         return "unknown key"
     if kind == "finite_number":
         return "must be a finite number (not NaN or inf)"
     if kind == "missing":
         return "required key is missing"
-    if kind in {"model_type", "dict_type"}:
+    if kind in {"dataclass_type", "dict_type"}:
         return "must be a mapping of keys to values"
     cause = err.get("ctx", {}).get("error")
     if kind == "value_error" and cause is not None:

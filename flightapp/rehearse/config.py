@@ -3,30 +3,30 @@ faults, and how long; validated like every config (one line naming file, key and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field
+from annotated_types import Ge, Gt, Le, Lt
 
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
 from flightapp.config.build import FormationConfig, Scenario
-from flightapp.config.loader import StrictModel, load
+from flightapp.config.loader import load
+from flightapp.config.schema import NonNegative, Positive, record
 from flightapp.safety.limits import SafetyConfig
 
-NonNegative = Annotated[float, Field(ge=0.0)]
-Positive = Annotated[float, Field(gt=0.0)]
 
-
-class MocapSpec(StrictModel):
-    rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 200.0
+@record
+class MocapSpec:
+    rate_hz: Annotated[float, Gt(0.0), Le(1000.0)] = 200.0
     noise_mm: NonNegative = 1.0
     latency_ms: NonNegative = 6.0
     jitter_ms: NonNegative = 2.0
-    dropout: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    dropout: Annotated[float, Ge(0.0), Lt(1.0)] = 0.0
 
 
-class FaultSpec(StrictModel):
+@record
+class FaultSpec:
     """A fault at mission time ``at_s`` (after START).
 
     ``kill_app``: SIGKILL drone N's flight app. ``interrupt_app``: SIGINT to it (an operator's
@@ -38,12 +38,13 @@ class FaultSpec(StrictModel):
     """
 
     kind: Literal["kill_app", "interrupt_app", "pause_app", "mocap_blackout", "link_outage"]
-    drone: Annotated[int, Field(ge=1)]
+    drone: Annotated[int, Ge(1)]
     at_s: NonNegative
     duration_s: Positive = 1.0
 
 
-class RehearsalFile(StrictModel):
+@record
+class RehearsalFile:
     """In lockstep ``start_timeout_s`` and ``total_timeout_s`` count simulated seconds."""
 
     name: str
@@ -56,7 +57,7 @@ class RehearsalFile(StrictModel):
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     policy: bool = True
     mocap: MocapSpec = MocapSpec()
-    faults: list[FaultSpec] = Field(default_factory=list)
+    faults: list[FaultSpec] = field(default_factory=list)
     start_timeout_s: Positive = 120.0
     total_timeout_s: Positive = 300.0
     # lockstep: every process on the swarm clock's simulated time (any machine, any load);
@@ -65,7 +66,7 @@ class RehearsalFile(StrictModel):
     # Lockstep's upper bound of simulated over wall seconds; 0 = as fast as the machine goes.
     speed_factor: NonNegative = 1.0
     # Lockstep: wall seconds a live member may take for one step before it counts as gone.
-    member_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = 5.0
+    member_timeout_s: Annotated[float, Gt(0.0), Le(600.0)] = 5.0
 
 
 @dataclass(frozen=True)
