@@ -36,11 +36,13 @@ import numpy as np
 from comms.lockstep import Member, StepMember, us_to_s
 from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
-from flightapp.config import ConfigError, load_scenario, load_vehicle
+from flightapp.config import ConfigError, Scenario, load_scenario, load_vehicle
 from flightapp.flightlog import FlightLog
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
+from flightapp.model.dynamics import VehicleParams
 from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.endpoint import MockPx4, sitl_ports
+from mock_px4.environment import Environment, Surroundings
 from mock_px4.mocap_out import MocapPublisher
 from mock_px4.sensors import MocapEmulator, MocapModel
 from mock_px4.swarm import Physics
@@ -215,7 +217,10 @@ def build(
     inner = InnerLoops(
         attitude_law(scenario, args.attitude_law, n), config.world(params, n), config
     )
-    physics = Physics(inner, lockstep=args.sim_time, clock=clock)
+    environment = Environment(
+        [surroundings(scenario, drone, seeds[k], params) for k, drone in enumerate(ids)]
+    )
+    physics = Physics(inner, lockstep=args.sim_time, clock=clock, environment=environment)
     mocks = []
     for k, drone in enumerate(ids):
         vehicle = MockVehicle(params, inner, config, index=k)
@@ -235,31 +240,39 @@ def build(
     return physics, mocks
 
 
-def _place_in_scenario(mock: MockPx4, scenario: Any, args: argparse.Namespace, seed: int) -> None:
-    """The scenario's disturbances, faults and mocap for this vehicle."""
-    drone, spec = mock.system_id, scenario.spec
-    mock.disturbance = Disturbance.draw(spec.disturbances, 1, seed)
-    mock.faults = [f for f in spec.faults if f.drone == drone]
+def surroundings(scenario: Scenario, drone: int, seed: int, params: VehicleParams) -> Surroundings:
+    """The scenario's disturbances of vehicle ``drone``: its seeded sines, the lab's fans,
+    its weights on ropes and its mass changes."""
+    spec = scenario.spec
+    fans = None
     if spec.fans:
-        mock.fans = FanField(
+        fans = FanField(
             tuple(
                 Fan(f.position_m, f.direction, f.force_n, f.width_m, f.reach_m) for f in spec.fans
             ),
             turbulence=spec.fan_turbulence,
             seed=seed,
         )
+    mass_delta: Callable[[float], float] | None = None
     drone_ids = scenario.formation.drone_ids
     if spec.mass_changes and drone in drone_ids:
-        schedule = MassSchedule.build(spec.mass_changes, drone_ids)
-        column = drone_ids.index(drone)
-        mock.mass_schedule = lambda t: float(schedule.at(t)[column])
-    mock.suspended = [
-        SuspendedMass(
-            w.mass_kg, w.start_s, w.stiffness_hz, w.damping, mock.vehicle.params.gravity_m_s2
-        )
+        schedule, column = MassSchedule.build(spec.mass_changes, drone_ids), drone_ids.index(drone)
+
+        def mass_delta(t: float) -> float:
+            return float(schedule.at(t)[column])
+
+    weights = [
+        SuspendedMass(w.mass_kg, w.start_s, w.stiffness_hz, w.damping, params.gravity_m_s2)
         for w in spec.suspended_masses
         if w.drone == drone
     ]
+    return Surroundings(Disturbance.draw(spec.disturbances, 1, seed), fans, weights, mass_delta)
+
+
+def _place_in_scenario(mock: MockPx4, scenario: Any, args: argparse.Namespace, seed: int) -> None:
+    """The scenario's faults and mocap for this vehicle."""
+    drone, spec = mock.system_id, scenario.spec
+    mock.faults = [f for f in spec.faults if f.drone == drone]
     mock.internal_mocap_hz = args.internal_mocap_hz
     if args.mocap_zenoh:
         mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([seed, drone]))

@@ -56,8 +56,6 @@ from comms.lockstep import us_to_s
 from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDone
 from flightapp.config.schema import Fault
 from flightapp.model import frames
-from flightapp.model.disturbances import FanField, SuspendedMass
-from flightapp.sim.disturbance import Disturbance
 from mock_px4 import failure
 from mock_px4.autopilot import (
     SETPOINT_STREAM_MIN,
@@ -244,13 +242,9 @@ class MockPx4(asyncio.DatagramProtocol):
         self._mavsdk_health = (False, False)  # local position ok, armable: as MAVSDK derives
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
-        self.disturbance: Disturbance | None = None  # seeded force/torque, evaluated in real time
         self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
         self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
         self._thrust_losses: tuple[Fault, ...] = ()  # those acting on the motors now
-        self.fans: FanField | None = None
-        self.suspended: list[SuspendedMass] = []
-        self.mass_schedule: Callable[[float], float] | None = None  # Δm(t) of this vehicle
         self._frozen_imu: ImuSample | None = None
         self.internal_mocap_noise_m = 0.001
         self.imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
@@ -689,9 +683,9 @@ class MockPx4(asyncio.DatagramProtocol):
             await asyncio.sleep(1.0 / hz if hz > 0 else 1.0)
 
     def before_tick(self, t: float) -> None:
-        """The physics tick at mock time ``t``, before the world moves: disturbances and
-        motor faults into the world, commander, inner loops and mixer."""
-        self._apply_disturbances(t)
+        """The physics tick at mock time ``t``, before the world moves (its environment
+        has set the tick's disturbances): motor faults into the world, the commander and
+        the outer loops."""
         now = self.now
         self.logic.update(now, self._pos_or_zero(), self.est_vel)
         losses = tuple(self.faults_active("thrust_loss"))
@@ -749,23 +743,6 @@ class MockPx4(asyncio.DatagramProtocol):
             if self.mocap_sink is not None:
                 self.mocap_sink(frame)
                 self.last_mocap_capture_s = frame.t_capture_s
-
-    def _apply_disturbances(self, t: float) -> None:
-        """Sum the force terms acting on the vehicle at mock time ``t``."""
-        sine_force, sine_torque = self.physics.sines_at(t)  # the world's, all rows at once
-        world, row = self.physics.world, self.vehicle.index
-        world.torque_dist_n_m[row] = sine_torque[row]
-        if self.fans is None and not self.suspended:
-            world.force_dist_n[row] = sine_force[row]
-        else:
-            force = sine_force[row].copy()
-            if self.fans is not None:
-                force += self.fans.force(self.vehicle.pos, t)
-            for weight in self.suspended:
-                force += weight.force(t)
-            world.force_dist_n[row] = force
-        if self.mass_schedule is not None:
-            world.mass_delta_kg[row] = self.mass_schedule(t)
 
     def _stream(self) -> None:
         now = self.now

@@ -4,8 +4,9 @@ each of its vehicles, one clock.
 Each physics tick is the same sequence for every vehicle, with the world's one batched
 integration in the middle (:meth:`Physics.tick`):
 
-1. every vehicle's ``before_tick``: disturbances of the tick into its world row, the
-   commander and the outer loops (each vehicle's attitude and thrust setpoint);
+1. the environment's disturbances of the tick into the world (every row at once), then
+   every vehicle's ``before_tick``: the commander and the outer loops (each vehicle's
+   attitude and thrust setpoint);
 2. ``InnerLoops.run``: every vehicle's attitude loop and mixer at once (motor commands);
 3. ``World.step``: motor model and plant for all vehicles at once;
 4. every vehicle's ``after_tick``: its estimator and sensors from its new true state.
@@ -24,14 +25,9 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
-from flightapp.control.trajectory import SineSignals
-from flightapp.sim.disturbance import Disturbance
+from mock_px4.environment import Environment
 from mock_px4.vehicle import InnerLoops
 
-Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 WAKE_PERIOD_S = 0.004  # physics catches up per wake-up; sensors keep their own instants
@@ -54,8 +50,6 @@ class SteppedClock:
 class Vehicle(Protocol):
     """What the scheduler needs of one vehicle's firmware and endpoint."""
 
-    disturbance: Disturbance | None  # its seeded sines, evaluated for all at once
-
     def before_tick(self, t: float) -> None: ...
 
     def after_tick(self, t_next: float) -> None: ...
@@ -68,18 +62,21 @@ class Physics:
     module doc)."""
 
     def __init__(
-        self, inner: InnerLoops, lockstep: bool, clock: Callable[[], float] = time.monotonic
+        self,
+        inner: InnerLoops,
+        lockstep: bool,
+        clock: Callable[[], float] = time.monotonic,
+        environment: Environment | None = None,
     ) -> None:
         self.inner = inner
         self.world = inner.world
+        self.environment = environment or Environment.still(self.world.n)
         self.lockstep = lockstep
         self.stepped = SteppedClock()
         self.clock: Callable[[], float] = self.stepped if lockstep else clock
         self.vehicles: list[Vehicle] = []
         self.ticks = 0
         self.t0 = 0.0
-        self._sines: tuple[tuple[int, ...], Disturbance] | None = None
-        self._sines_at: tuple[float, Array, Array] | None = None
 
     @property
     def now(self) -> float:
@@ -89,25 +86,10 @@ class Physics:
     def start(self) -> None:
         self.t0 = self.clock()
 
-    def sines_at(self, t: float) -> tuple[Array, Array]:
-        """Every vehicle's seeded sine force (N) and torque (N·m) at mock time ``t``, rows
-        in world order, evaluated once for the whole world (a vehicle without a
-        disturbance gets zeros)."""
-        if self._sines_at is not None and self._sines_at[0] == t:
-            return self._sines_at[1], self._sines_at[2]
-        drawn = tuple(id(v.disturbance) for v in self.vehicles)
-        if self._sines is None or self._sines[0] != drawn:
-            quiet = Disturbance(SineSignals.zeros(1), SineSignals.zeros(1))
-            parts = [v.disturbance or quiet for v in self.vehicles]
-            self._sines = (drawn, Disturbance.stack(parts))
-        sines = self._sines[1]
-        force, torque = sines.force_n.position(t), sines.torque_n_m.position(t)
-        self._sines_at = (t, force, torque)
-        return force, torque
-
     def tick(self) -> None:
         h = self.world.h
         t = self.ticks * h
+        self.environment.apply(self.world, t)
         for v in self.vehicles:
             v.before_tick(t)
         self.inner.run()

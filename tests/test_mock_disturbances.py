@@ -57,7 +57,7 @@ def test_mock_holds_through_a_released_weight() -> None:
     async def run() -> None:
         async with mock_and_gcs() as (mock, gcs):
             await _take_off(mock, gcs)
-            mock.suspended = [SuspendedMass(0.1, mock.now + 0.2)]
+            mock.physics.environment.rows[0].suspended = [SuspendedMass(0.1, mock.now + 0.2)]
             lowest = 10.0
             for _ in range(200):
                 lowest = min(lowest, float(mock.vehicle.pos[2]))
@@ -74,28 +74,27 @@ def test_scenario_mass_changes_reach_the_mock_vehicle() -> None:
     args = build_parser().parse_args(
         ["--id", "2", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
     )
-    _, (mock,) = build(args)
-    assert mock.mass_schedule is not None
+    physics, (mock,) = build(args)
+    assert physics.environment.rows[0].mass_delta_kg is not None
     for t, expected in ((5.0, -0.2), (15.0, 0.2), (25.0, 0.0)):
-        mock._apply_disturbances(t)
+        physics.environment.apply(physics.world, t)
         assert mock.vehicle.mass_delta_kg[0] == pytest.approx(expected)
-    _, (other,) = build(
+    other, _ = build(
         build_parser().parse_args(
             ["--id", "9", "--scenario", str(ROOT / "deploy/scenarios/s1.yaml")]
         )
     )
-    assert other.mass_schedule is None  # drone 9 is not in s1's graph
+    assert other.environment.rows[0].mass_delta_kg is None  # drone 9 is not in s1's graph
 
 
 def test_a_worlds_sines_are_each_vehicles_own() -> None:
     """The world evaluates every vehicle's seeded sines at once; each vehicle still gets
     the force and torque of its own draw, and one without a disturbance gets none."""
     args = build_parser().parse_args(["--ids", "1-3", "--seed", "5"])
-    physics, mocks = build(args)
-    mocks[1].disturbance = None
+    physics, _ = build(args)
+    physics.environment.rows[1].sines = None
     for t in (0.0, 1.234, 7.5):
-        for mock in mocks:
-            mock._apply_disturbances(t)
+        physics.environment.apply(physics.world, t)
         spec = load_scenario(ROOT / "deploy/scenarios/p1.yaml").spec.disturbances
         for i in range(3):
             own = Disturbance.draw(spec, 1, 5 + i)

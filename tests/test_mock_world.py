@@ -245,3 +245,33 @@ def test_a_stream_pass_goes_out_packed_and_parses_back_message_for_message() -> 
         rx = mavlink.MAVLink(None)
         got = [m.time_unix_usec for d in datagrams for m in rx.parse_buffer(d) or []]
         assert got == [1, *range(10**12, 10**12 + N), 2]
+
+
+def test_the_environment_disturbs_each_row_with_its_own_surroundings() -> None:
+    """A fan, a weight and a mass change on the middle vehicle of three: its row gets them
+    on top of its sines, at its own position; the others get their sines alone."""
+    from flightapp.model.disturbances import Fan, FanField, SuspendedMass
+    from flightapp.sim.disturbance import Disturbance
+    from mock_px4.environment import Environment, Surroundings
+
+    spec = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml").spec.disturbances
+    world = World(load_vehicle(ROOT / "deploy" / "vehicles" / "sim_0p8kg.yaml"), 3)
+    world.x[:, 0:3] = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [5.0, 5.0, 1.5]]
+    fan = FanField((Fan((0.0, 0.0, 1.5), (1.0, 0.0), 0.8, 0.5, 3.0),), turbulence=0.0)
+    weight = SuspendedMass(0.1, 0.5)
+    sines = [Disturbance.draw(spec, 1, seed) for seed in (1, 2, 3)]
+    rows = [Surroundings(sines[0]), Surroundings(sines[1], fan, [weight], lambda t: -0.1 * t),
+            Surroundings(sines[2])]  # fmt: skip
+    t = 2.0
+    Environment(rows).apply(world, t)
+    for i in (0, 2):
+        np.testing.assert_array_equal(world.force_dist_n[i], sines[i].force_n.position(t)[0])
+        assert world.mass_delta_kg[i] == 0.0
+    extra = fan.force(world.x[1, 0:3], t) + weight.force(t)
+    assert extra[0] > 0.0 and extra[2] < 0.0  # the fan pushes along x, the weight pulls down
+    np.testing.assert_allclose(
+        world.force_dist_n[1], sines[1].force_n.position(t)[0] + extra, rtol=0, atol=1e-15
+    )
+    assert world.mass_delta_kg[1] == pytest.approx(-0.2)
+    with pytest.raises(ValueError, match="surroundings for a world of 3"):
+        Environment(rows[:2]).apply(world, t)
