@@ -234,8 +234,14 @@ def build(
             rng=np.random.default_rng(seeds[k]),
             lockstep=args.sim_time,
             physics=physics,
+            faults=[f for f in scenario.spec.faults if f.drone == drone],
+            internal_mocap_hz=args.internal_mocap_hz,
+            mocap=(
+                MocapEmulator(_mocap_model(args), np.random.default_rng([seeds[k], drone]))
+                if args.mocap_zenoh
+                else None
+            ),
         )
-        _place_in_scenario(mock, scenario, args, seeds[k])
         mocks.append(mock)
     return physics, mocks
 
@@ -267,15 +273,6 @@ def surroundings(scenario: Scenario, drone: int, seed: int, params: VehicleParam
         if w.drone == drone
     ]
     return Surroundings(Disturbance.draw(spec.disturbances, 1, seed), fans, weights, mass_delta)
-
-
-def _place_in_scenario(mock: MockPx4, scenario: Any, args: argparse.Namespace, seed: int) -> None:
-    """The scenario's faults and mocap for this vehicle."""
-    drone, spec = mock.system_id, scenario.spec
-    mock.faults = [f for f in spec.faults if f.drone == drone]
-    mock.internal_mocap_hz = args.internal_mocap_hz
-    if args.mocap_zenoh:
-        mock.mocap = MocapEmulator(_mocap_model(args), np.random.default_rng([seed, drone]))
 
 
 def _mocap_model(args: argparse.Namespace) -> MocapModel:

@@ -43,7 +43,7 @@ import os
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -207,7 +207,17 @@ class MockPx4(asyncio.DatagramProtocol):
         rng: np.random.Generator | None = None,
         lockstep: bool = False,
         physics: Physics | None = None,
+        faults: Sequence[Fault] = (),
+        internal_mocap_hz: float = 0.0,
+        mocap: MocapEmulator | None = None,
     ) -> None:
+        """``faults``: this vehicle's scheduled faults (mock time; MAV_CMD_INJECT_FAILURE
+        adds and clears more). ``internal_mocap_hz`` > 0: the vehicle's truth plus noise
+        feeds its own estimate at that rate (no mocap needed to arm). ``mocap``: the lab's
+        motion capture, fed from truth; its frames go to :attr:`mocap_sink` once one is
+        connected (a Zenoh publisher)."""
+        if not 0.0 <= internal_mocap_hz <= 1000.0:
+            raise ValueError("internal_mocap_hz must be 0..1000")
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
         self.vehicle = vehicle
@@ -242,8 +252,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self._mavsdk_health = (False, False)  # local position ok, armable: as MAVSDK derives
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
-        self.internal_mocap_hz = 0.0  # > 0: the vehicle's truth (+ noise) feeds its own estimate
-        self.faults: list[Fault] = []  # scheduled faults for this vehicle (mock time)
+        self.internal_mocap_hz = internal_mocap_hz
+        self.faults: list[Fault] = list(faults)
         self._thrust_losses: tuple[Fault, ...] = ()  # those acting on the motors now
         self._frozen_imu: ImuSample | None = None
         self.internal_mocap_noise_m = 0.001
@@ -252,7 +262,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self._imu_queue: list[ImuSample] = []
         self._imu_prev: tuple[float, np.ndarray] = (-1.0, np.zeros(3))  # time, velocity
         self._accel = np.zeros(3)  # true world acceleration over the last tick
-        self.mocap: MocapEmulator | None = None  # the lab's motion capture, fed from truth
+        self.mocap = mocap
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
         # The true state and its mock time, at truth_hz.
         self.truth_sink: Callable[[np.ndarray, float], None] | None = None
@@ -849,8 +859,12 @@ class MockPx4(asyncio.DatagramProtocol):
         self.last_imu_us = max(self.last_imu_us, int(sample.t_s * 1e6))
         self.tx.highres_imu_send(
             int(sample.t_s * 1e6),
-            ax, -ay, -az,
-            gx, -gy, -gz,
+            ax,
+            -ay,
+            -az,
+            gx,
+            -gy,
+            -gz,
             0.2,
             0.0,
             0.0,

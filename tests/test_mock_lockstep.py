@@ -34,8 +34,10 @@ async def lockstep_mock(system_id: int = 2) -> AsyncIterator[tuple[MockPx4, Gcs]
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
     vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
     gcs_port, mock_port = free_udp_port(), free_udp_port()
-    mock = MockPx4(system_id, vehicle, local_port=mock_port, remote_port=gcs_port, lockstep=True)
-    mock.internal_mocap_hz = 50.0  # a position estimate, so it can arm
+    mock = MockPx4(
+        system_id, vehicle, local_port=mock_port, remote_port=gcs_port, lockstep=True,
+        internal_mocap_hz=50.0,  # a position estimate, so it can arm
+    )  # fmt: skip
     gcs = Gcs(gcs_port, mock_port)
     await gcs.start()
     await mock.start()

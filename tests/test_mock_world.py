@@ -275,3 +275,16 @@ def test_the_environment_disturbs_each_row_with_its_own_surroundings() -> None:
     assert world.mass_delta_kg[1] == pytest.approx(-0.2)
     with pytest.raises(ValueError, match="surroundings for a world of 3"):
         Environment(rows[:2]).apply(world, t)
+
+
+def test_an_endpoint_is_configured_in_its_constructor() -> None:
+    from flightapp.config.schema import Fault
+    from mock_px4.endpoint import MockPx4
+
+    scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
+    vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
+    fault = Fault(kind="imu_freeze", drone=2, start_s=1.0, duration_s=0.5)
+    mock = MockPx4(2, vehicle, lockstep=True, faults=[fault], internal_mocap_hz=50.0)
+    assert mock.faults == [fault] and mock.internal_mocap_hz == 50.0 and mock.mocap is None
+    with pytest.raises(ValueError, match="internal_mocap_hz must be 0..1000"):
+        MockPx4(2, vehicle, lockstep=True, internal_mocap_hz=-1.0)
