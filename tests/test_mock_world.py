@@ -286,5 +286,5 @@ def test_an_endpoint_is_configured_in_its_constructor() -> None:
     fault = Fault(kind="imu_freeze", drone=2, start_s=1.0, duration_s=0.5)
     mock = MockPx4(2, vehicle, lockstep=True, faults=[fault], internal_mocap_hz=50.0)
     assert mock.faults == [fault] and mock.internal_mocap_hz == 50.0 and mock.mocap is None
-    with pytest.raises(ValueError, match="internal_mocap_hz must be 0..1000"):
+    with pytest.raises(ValueError, match=r"internal_mocap_hz must be 0\.\.1000"):
         MockPx4(2, vehicle, lockstep=True, internal_mocap_hz=-1.0)
