@@ -66,7 +66,8 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
-from mock_px4.sensors import Imu, ImuModel, ImuSample, MocapEmulator, MocapFrame
+from mock_px4.hil import HilSensor
+from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
@@ -255,12 +256,14 @@ class MockPx4(asyncio.DatagramProtocol):
         self.internal_mocap_hz = internal_mocap_hz
         self.faults: list[Fault] = list(faults)
         self._thrust_losses: tuple[Fault, ...] = ()  # those acting on the motors now
-        self._frozen_imu: ImuSample | None = None
+        self._frozen_sensors: HilSensor | None = None  # the last sample (imu_freeze repeats it)
         self.internal_mocap_noise_m = 0.001
-        self.imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
+        # The vehicle's sensors as PX4's simulator interface carries them (HIL_SENSOR);
+        # the magnetometer and barometer on a stream of their own, so the IMU's is as it was.
+        imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
+        self.sensors = SensorSuite(imu, self.rng.spawn(1)[0])
         self._imu_next_s = 0.0
-        self._imu_queue: list[ImuSample] = []
-        self._imu_prev: tuple[float, np.ndarray] = (-1.0, np.zeros(3))  # time, velocity
+        self._imu_queue: list[HilSensor] = []
         self._accel = np.zeros(3)  # true world acceleration over the last tick
         self.mocap = mocap
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
@@ -721,7 +724,7 @@ class MockPx4(asyncio.DatagramProtocol):
         if imu_hz > 0 and t >= self._imu_next_s:
             period = 1.0 / imu_hz
             self._imu_next_s = max(self._imu_next_s + period, t - period)
-            sample = self._imu_sample(t)  # sampled regardless: Δv/Δt stay per period
+            sample = self._sensor_sample(t)  # sampled regardless: Δv/Δt stay per period
             if self.link_up():  # a cut link loses its messages; no burst when it returns
                 self._imu_queue.append(sample)
                 del self._imu_queue[:-64]
@@ -731,19 +734,17 @@ class MockPx4(asyncio.DatagramProtocol):
             blacked_out = self.fault_active("mocap_dropout") is not None
             mocap.capture(t, x[0:3].copy(), x[6:9].copy(), blacked_out)
 
-    def _imu_sample(self, t: float) -> ImuSample:
-        if self.fault_active("imu_freeze") is not None and self._frozen_imu is not None:
-            return ImuSample(t, self._frozen_imu.accel_flu_m_s2, self._frozen_imu.gyro_flu_rad_s)
+    def _sensor_sample(self, t: float) -> HilSensor:
+        """The vehicle's HIL_SENSOR at mock time ``t``, as its firmware receives it: an
+        ``imu_freeze`` fault repeats the last sample (restamped), ``imu_noise`` scales the
+        IMU's noise."""
+        frozen = self._frozen_sensors
+        if self.fault_active("imu_freeze") is not None and frozen is not None:
+            return dataclasses.replace(frozen, time_usec=int(t * 1e6))
         noise = self.fault_active("imu_noise")
         gain = noise.magnitude if noise is not None else 1.0
-        x = self.vehicle.x[0]
-        # Like a real IMU's anti-aliasing, the sample is the mean acceleration since the
-        # previous one (Δv / Δt), not the last physics tick's (which aliases the inner loop).
-        dt = t - self._imu_prev[0]
-        accel = (x[3:6] - self._imu_prev[1]) / dt if 0.0 < dt < 0.1 else self._accel
-        self._imu_prev = (t, x[3:6].copy())
-        sample = self.imu.sample(t, x[6:9], x[9:12], accel, gain)
-        self._frozen_imu = sample
+        sample = self.sensors.sample(t, self.vehicle.x[0], self._accel, gain)
+        self._frozen_sensors = sample
         return sample
 
     def _release_mocap(self) -> None:
@@ -851,28 +852,22 @@ class MockPx4(asyncio.DatagramProtocol):
             caps, 0x010F0000, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.system_id
         )
 
-    def _send_highres_imu(self, sample: ImuSample | None = None) -> None:
+    def _send_highres_imu(self, sample: HilSensor | None = None) -> None:
+        """HIGHRES_IMU: the HIL_SENSOR's fields as they are (the same units, frames and
+        update bits), as PX4 streams its sensors."""
         if sample is None:  # on request (MAV_CMD_REQUEST_MESSAGE)
-            sample = self._imu_sample(self.now)
-        ax, ay, az = sample.accel_flu_m_s2.tolist()  # FLU -> FRD: y and z change sign
-        gx, gy, gz = sample.gyro_flu_rad_s.tolist()
-        self.last_imu_us = max(self.last_imu_us, int(sample.t_s * 1e6))
+            sample = self._sensor_sample(self.now)
+        self.last_imu_us = max(self.last_imu_us, sample.time_usec)
         self.tx.highres_imu_send(
-            int(sample.t_s * 1e6),
-            ax,
-            -ay,
-            -az,
-            gx,
-            -gy,
-            -gz,
-            0.2,
-            0.0,
-            0.0,
-            1013.0,
-            0.0,
-            0.0,
-            20.0,
-            0x1FFF,
+            sample.time_usec,
+            *sample.acc_frd_m_s2,
+            *sample.gyro_frd_rad_s,
+            *sample.mag_frd_gauss,
+            sample.abs_pressure_hpa,
+            0.0,  # differential pressure: no airspeed sensor
+            sample.pressure_alt_m,
+            sample.temperature_c,
+            sample.fields_updated,
         )
 
     def _boot_ms(self) -> int:

@@ -1,4 +1,6 @@
-"""The mock's sensors, sampled from the plant's truth: an IMU and a motion-capture system.
+"""The mock's sensors, sampled from the plant's truth: an IMU, a magnetometer, a barometer
+(together :class:`SensorSuite`, whose samples are PX4's HIL_SENSOR, :mod:`mock_px4.hil`) and
+a motion-capture system.
 
 Pure numpy with the time and the random generator passed in; :mod:`mock_px4.endpoint`
 schedules them and puts their output on the wire (HIGHRES_IMU over MAVLink, poses over
@@ -6,6 +8,10 @@ Zenoh with :mod:`comms.payloads`).
 
 IMU: specific force ``f = Rᵀ (a − g)`` in the body frame (FLU here, FRD on the wire) plus a
 constant per-vehicle bias and white noise; gyro = body rates + bias + noise.
+Magnetometer: the Earth's field at PX4's default home (Zurich, jMAVSim's 0.215, 0.010,
+0.430 gauss north, east, down) in the body frame, plus noise. Barometer: the ISA static
+pressure and temperature at the home altitude (488 m, PX4's default) plus the height,
+with noise.
 Mocap: position and attitude + noise, stamped with the capture time and released after a
 latency (with jitter), with random and scheduled dropouts.
 """
@@ -13,14 +19,19 @@ latency (with jitter), with random and scheduled dropouts.
 from __future__ import annotations
 
 import heapq
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.model import frames
+from mock_px4.hil import HilSensor
 
 Array = NDArray[np.float64]
+
+EARTH_FIELD_NED_GAUSS = (0.21506, 0.01021, 0.42974)  # jMAVSim's, PX4's default home
+HOME_ALT_AMSL_M = 488.0  # PX4's default home altitude (PX4_HOME_ALT)
 
 
 @dataclass(frozen=True)
@@ -145,3 +156,75 @@ class MocapEmulator:
         while self._pending and self._pending[0].t_release_s <= t_s:
             out.append(heapq.heappop(self._pending))
         return out
+
+
+@dataclass(frozen=True)
+class MagBaroModel:
+    """White noise of the magnetometer (gauss, jMAVSim's) and of the barometer (Pa,
+    Gazebo's), and the home altitude the barometer reads above."""
+
+    mag_noise_gauss: float = 0.005
+    pressure_noise_pa: float = 1.0
+    home_alt_amsl_m: float = HOME_ALT_AMSL_M
+
+    def __post_init__(self) -> None:
+        if not (self.mag_noise_gauss >= 0.0 and self.pressure_noise_pa >= 0.0):
+            raise ValueError("magnetometer and barometer noise must be >= 0")
+
+
+def isa_pressure_pa(alt_amsl_m: float) -> float:
+    """The International Standard Atmosphere's static pressure below 11 km (Gazebo's form)."""
+    return 101325.0 * math.pow((288.15 - 0.0065 * alt_amsl_m) / 288.15, 5.256)
+
+
+def isa_altitude_m(pressure_pa: float) -> float:
+    """The inverse of :func:`isa_pressure_pa`: what a barometer's pressure altitude reads."""
+    return (288.15 / 0.0065) * (1.0 - math.pow(pressure_pa / 101325.0, 1.0 / 5.256))
+
+
+class SensorSuite:
+    """One vehicle's IMU, magnetometer and barometer, sampled together as a HIL_SENSOR.
+
+    The IMU draws from its own generator (the vehicle's, as before there was a magnetometer
+    and a barometer), the other two from ``rng_mag_baro``, so adding them moved no IMU
+    sample. The accelerometer reads the mean acceleration since the previous
+    sample (Δv / Δt), as a real IMU's anti-aliasing filter does, not the last physics
+    tick's (which aliases the inner loop)."""
+
+    def __init__(
+        self,
+        imu: Imu,
+        rng_mag_baro: np.random.Generator,
+        model: MagBaroModel = MagBaroModel(),
+    ) -> None:
+        self.imu = imu
+        self.rng = rng_mag_baro
+        self.model = model
+        self._prev: tuple[float, Array] = (-1.0, np.zeros(3))  # time, velocity
+
+    def sample(self, t_s: float, x: Array, tick_accel: Array, noise_gain: float = 1.0) -> HilSensor:
+        """The sensors at mock time ``t_s`` from the true state row ``x`` (12,);
+        ``tick_accel``: the last tick's mean acceleration, used when no sample came within
+        0.1 s; ``noise_gain`` scales the IMU's noise (a fault)."""
+        dt = t_s - self._prev[0]
+        accel = (x[3:6] - self._prev[1]) / dt if 0.0 < dt < 0.1 else tick_accel
+        self._prev = (t_s, x[3:6].copy())
+        imu = self.imu.sample(t_s, x[6:9], x[9:12], accel, noise_gain)
+        ax, ay, az = imu.accel_flu_m_s2.tolist()
+        gx, gy, gz = imu.gyro_flu_rad_s.tolist()
+        m = self.model
+        roll, pitch, yaw = x[6:9].tolist()
+        north, east, down = EARTH_FIELD_NED_GAUSS
+        bx, by, bz = frames.world_to_body(roll, pitch, yaw, (east, north, -down))  # ENU -> FLU
+        nx, ny, nz = (m.mag_noise_gauss * self.rng.standard_normal(3)).tolist()
+        alt = m.home_alt_amsl_m + float(x[2])
+        pressure = isa_pressure_pa(alt) + m.pressure_noise_pa * float(self.rng.standard_normal())
+        return HilSensor(
+            time_usec=int(t_s * 1e6),
+            acc_frd_m_s2=(ax, -ay, -az),
+            gyro_frd_rad_s=(gx, -gy, -gz),
+            mag_frd_gauss=(bx + nx, -by + ny, -bz + nz),  # FLU -> FRD
+            abs_pressure_hpa=pressure / 100.0,
+            pressure_alt_m=isa_altitude_m(pressure),
+            temperature_c=288.15 - 0.0065 * alt - 273.15,
+        )

@@ -57,11 +57,23 @@ def test_imu_reads_gravity_plus_its_bias_at_rest() -> None:
             msgs = gcs.inbox["HIGHRES_IMU"]
             accel = np.array([[m.xacc, m.yacc, m.zacc] for m in msgs])
             gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in msgs])
-            bias_frd = mock.imu.accel_bias * np.array([1.0, -1.0, -1.0])
+            imu = mock.sensors.imu
+            bias_frd = imu.accel_bias * np.array([1.0, -1.0, -1.0])
             expected = np.array([0.0, 0.0, -9.8]) + bias_frd  # FRD: gravity reads "up" = −z
             np.testing.assert_allclose(accel.mean(0), expected, atol=0.02)
             assert 0.02 < accel[:, 0].std() < 0.1  # noisy, not constant
-            gyro_bias_frd = mock.imu.gyro_bias * np.array([1.0, -1.0, -1.0])
+            gyro_bias_frd = imu.gyro_bias * np.array([1.0, -1.0, -1.0])
             np.testing.assert_allclose(gyro.mean(0), gyro_bias_frd, atol=0.001)
+            # The rest of HIL_SENSOR: level and facing east (yaw 0 in ENU), the body's FRD
+            # axes are east, south, down, where the Earth's field (north, east, down) is
+            # (0.215, 0.010, 0.430) gauss; at the floor, 488 m above the sea, the ISA reads
+            # 955.98 hPa and 11.83 °C.
+            mag = np.array([[m.xmag, m.ymag, m.zmag] for m in msgs])
+            np.testing.assert_allclose(mag.mean(0), [0.01021, -0.21506, 0.42974], atol=0.002)
+            assert 0.002 < mag[:, 0].std() < 0.01
+            np.testing.assert_allclose([m.abs_pressure for m in msgs], 955.98, atol=0.1)
+            np.testing.assert_allclose([m.pressure_alt for m in msgs], 488.0, atol=1.0)
+            np.testing.assert_allclose([m.temperature for m in msgs], 11.83, atol=0.01)
+            assert {m.fields_updated for m in msgs} == {0x1BFF}  # no differential pressure
 
     run_simulated(run(), 30.0)

@@ -5,7 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapModel
+from mock_px4 import hil
+from mock_px4.sensors import (
+    EARTH_FIELD_NED_GAUSS,
+    HOME_ALT_AMSL_M,
+    Imu,
+    ImuModel,
+    MagBaroModel,
+    MocapEmulator,
+    MocapModel,
+    SensorSuite,
+    isa_pressure_pa,
+)
 
 G = 9.8
 QUIET = ImuModel(0.0, 0.0, 0.0, 0.0)
@@ -90,3 +101,46 @@ def test_mocap_dropouts_random_and_scheduled() -> None:
 def test_mocap_model_rejects_bad_values(kwargs: dict[str, float], word: str) -> None:
     with pytest.raises(ValueError, match=word):
         MocapModel(**kwargs)
+
+
+def _suite(mag_noise: float = 0.0, pressure_noise: float = 0.0) -> SensorSuite:
+    quiet = ImuModel(0.0, 0.0, 0.0, 0.0)
+    imu = Imu(quiet, np.random.default_rng(0), 9.8)
+    return SensorSuite(imu, np.random.default_rng(1), MagBaroModel(mag_noise, pressure_noise))
+
+
+def test_a_hil_sensor_sample_is_in_px4s_frames_and_units() -> None:
+    """Yawed 90° left (facing north in ENU) and climbing at 2 m/s², 10 m up: FRD specific
+    force, the field along the body's axes, the barometer 10 m above the home altitude."""
+    x = np.zeros(12)
+    x[2], x[8] = 10.0, np.pi / 2
+    suite = _suite()
+    suite.sample(0.0, x, np.zeros(3))
+    x[5] = 0.02  # Δv over the next 10 ms: 2 m/s² up
+    s = suite.sample(0.01, x, np.zeros(3))
+    assert s.time_usec == 10_000 and s.fields_updated == hil.EVERY_SENSOR
+    np.testing.assert_allclose(s.acc_frd_m_s2, [0.0, 0.0, -(9.8 + 2.0)], atol=1e-9)
+    north, east, down = EARTH_FIELD_NED_GAUSS  # facing north: FRD = north, east, down
+    np.testing.assert_allclose(s.mag_frd_gauss, [north, east, down], atol=1e-12)
+    alt = HOME_ALT_AMSL_M + 10.0
+    assert s.abs_pressure_hpa == pytest.approx(isa_pressure_pa(alt) / 100.0, abs=1e-9)
+    assert s.pressure_alt_m == pytest.approx(alt, abs=1e-6)
+    assert s.abs_pressure_hpa < isa_pressure_pa(HOME_ALT_AMSL_M) / 100.0 - 1.0  # 10 m: −1.1 hPa
+    assert s.temperature_c == pytest.approx(288.15 - 0.0065 * alt - 273.15)
+
+
+def test_the_magnetometer_and_barometer_leave_the_imu_stream_as_it_was() -> None:
+    """Their noise comes from a generator of their own: the IMU's samples with them equal
+    an IMU's alone, draw for draw."""
+    x = np.zeros(12)
+    alone = Imu(ImuModel(), np.random.default_rng(7), 9.8)
+    suite = SensorSuite(Imu(ImuModel(), np.random.default_rng(7), 9.8), np.random.default_rng(8),
+                        MagBaroModel(0.005, 1.0))  # fmt: skip
+    for k in range(5):
+        t = 0.005 * k
+        s = suite.sample(t, x, np.zeros(3))
+        a = alone.sample(t, x[6:9], x[9:12], np.zeros(3), 1.0)
+        flu = np.array(s.acc_frd_m_s2) * [1.0, -1.0, -1.0]
+        np.testing.assert_array_equal(flu, a.accel_flu_m_s2)
+        np.testing.assert_array_equal(np.array(s.gyro_frd_rad_s) * [1.0, -1.0, -1.0],
+                                      a.gyro_flu_rad_s)  # fmt: skip
