@@ -66,6 +66,7 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
+from mock_px4.estimator import VisionEstimator
 from mock_px4.hil import HilSensor
 from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.swarm import Physics
@@ -80,11 +81,6 @@ SENSOR_BITS = (
 )
 VISION_BIT = mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-VISION_GATE_M = 0.5
-VISION_RESET_AFTER = 25
-VISION_MIN_DT_S = 0.002
-VISION_POS_GAIN = 0.3
-VISION_VEL_GAIN = 0.05
 LANDED = {
     1: mavlink.MAV_LANDED_STATE_ON_GROUND,
     2: mavlink.MAV_LANDED_STATE_IN_AIR,
@@ -242,11 +238,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.rx.robust_parsing = True
         self.rates = StreamRates()
         self.counters: Counter[str] = Counter()
-        self.est_pos = np.full(3, np.nan)
-        self._estimating = False  # est_pos holds an estimate (the first vision sample came)
-        self.est_vel = np.zeros(3)
-        self._last_vision_s = -math.inf
-        self._vision_rejects = 0
+        self.estimator = VisionEstimator()  # PX4's EKF2, from vision and the IMU
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._announced: Announced | None = None  # the last HEARTBEAT's
@@ -479,10 +471,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.logic.offboard_setpoint(sp)
 
     def _on_vision_position_estimate(self, msg: Any) -> None:
-        """Vision into the estimate, gated like EKF2: a sample more than
-        :data:`VISION_GATE_M` from the prediction is rejected and counted (after
-        :data:`VISION_RESET_AFTER` rejections in a row the estimate resets to it); the
-        velocity is a low-passed difference over at least :data:`VISION_MIN_DT_S`."""
+        """Vision into the estimate, gated like EKF2 (:mod:`mock_px4.estimator`)."""
         self.vision_received += 1
         self._inputs.set()
         self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
@@ -501,37 +490,22 @@ class MockPx4(asyncio.DatagramProtocol):
         self._fuse_vision(pos)
 
     def _fuse_vision(self, pos: np.ndarray) -> None:
-        """Correct the IMU-propagated estimate with one vision sample (a fixed-gain,
-        EKF2-like second-order observer). A sample more than :data:`VISION_GATE_M` from the
-        estimate is rejected and counted; after :data:`VISION_RESET_AFTER` rejections in a
-        row the estimate resets to vision, as EKF2 resets on a persistent jump."""
-        if not np.all(np.isfinite(pos)):
-            self.counters["rejected_vision"] += 1
-            return
+        """One vision sample into the estimate (:mod:`mock_px4.estimator`); a rejected
+        one is counted under its reason."""
         now = self.now
-        fresh = self.logic.position_valid(now) and self._estimating
-        if not fresh or self._vision_rejects >= VISION_RESET_AFTER:
-            self.est_pos, self.est_vel = pos.copy(), np.zeros(3)
-            self._estimating = True
+        outcome = self.estimator.fuse(pos, now, self.logic.position_valid(now))
+        if outcome.accepted:
+            self.logic.vision_received(now)
         else:
-            innovation = pos - self.est_pos
-            if np.linalg.norm(innovation) > VISION_GATE_M:
-                self._vision_rejects += 1
-                self.counters["rejected_vision_outlier"] += 1
-                return
-            dt = max(now - self._last_vision_s, VISION_MIN_DT_S)
-            self.est_pos = self.est_pos + VISION_POS_GAIN * innovation
-            self.est_vel = self.est_vel + (VISION_VEL_GAIN / dt) * innovation
-        self._vision_rejects = 0
-        self._last_vision_s = now
-        self.logic.vision_received(now)
+            self.counters[outcome.value] += 1
 
-    def _propagate_estimate(self, accel: np.ndarray, h: float) -> None:
-        """Between vision samples the estimate runs on the IMU (the plant's true
-        acceleration), as PX4's EKF2 predicts with the IMU."""
-        if self._estimating:
-            self.est_vel = self.est_vel + accel * h
-            self.est_pos = self.est_pos + self.est_vel * h
+    @property
+    def est_pos(self) -> np.ndarray:
+        return self.estimator.pos
+
+    @property
+    def est_vel(self) -> np.ndarray:
+        return self.estimator.vel
 
     def _on_param_request_list(self, msg: Any) -> None:
         if self._for_me(msg):
@@ -573,7 +547,7 @@ class MockPx4(asyncio.DatagramProtocol):
     # --- flying and streaming ---------------------------------------------------------
 
     def _pos_or_zero(self) -> np.ndarray:
-        return self.est_pos if self._estimating else np.zeros(3)
+        return self.estimator.pos_or_zero()
 
     async def world_step(self, step: Step) -> StepDone:
         """One granted lockstep step of a vehicle alone in its world: the app's inputs, then
@@ -714,7 +688,7 @@ class MockPx4(asyncio.DatagramProtocol):
     def after_tick(self, t_next: float) -> None:
         """The tick's end at mock time ``t_next``: the estimator and the sensors."""
         self._accel = self.vehicle.accel.copy()
-        self._propagate_estimate(self._accel, self.vehicle.h)
+        self.estimator.predict(self._accel, self.vehicle.h)  # EKF2 predicts on the IMU
         self._sample_sensors(t_next)
 
     def _sample_sensors(self, t: float) -> None:

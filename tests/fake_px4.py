@@ -65,6 +65,7 @@ from flightapp.config import Scenario
 from flightapp.model import frames
 from mock_px4.autopilot import FlightLogic, GuidanceKind, MavResult, Mode, OffboardSetpoint
 from mock_px4.autopilot import LandedState as MockLanded
+from mock_px4.estimator import VisionEstimator
 from mock_px4.sensors import Imu, ImuModel
 from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
 
@@ -87,12 +88,6 @@ LANDED = {
 }
 WAKE_S = 0.005  # the physics task catches up with the loop's clock this often
 MAVSDK_RESEND_S = 0.05  # MAVSDK re-sends the last offboard setpoint at 20 Hz
-# PX4's estimate from vision, as mock_px4.endpoint fuses it (a fixed-gain observer, gated).
-VISION_GATE_M = 0.5
-VISION_RESET_AFTER = 25
-VISION_MIN_DT_S = 0.002
-VISION_POS_GAIN = 0.3
-VISION_VEL_GAIN = 0.05
 AT_REST_THRUST_N = 1e-6
 
 
@@ -161,10 +156,7 @@ class FakePx4:
         self.track: list[Array] = []
         self.connected = False
         # PX4's estimate (from vision), its clock, and the sensor schedule.
-        self.est_pos = np.full(3, np.nan)
-        self.est_vel = np.zeros(3)
-        self._last_vision_s = -math.inf
-        self._vision_rejects = 0
+        self.estimator = VisionEstimator()  # as the mock's firmware estimates
         self._boot_s = 0.0
         self._ticks = 0
         self._imu_next_s = 0.0
@@ -227,9 +219,7 @@ class FakePx4:
         else:
             self.vehicle.step(guidance, est, self.est_vel)
             self._accel = (self.vehicle.vel - vel_before) / h
-        if np.all(np.isfinite(self.est_pos)):  # between vision samples, on the IMU
-            self.est_vel = self.est_vel + self._accel * h
-            self.est_pos = self.est_pos + self.est_vel * h
+        self.estimator.predict(self._accel, h)  # between vision samples, on the IMU
         self.max_z_m = max(self.max_z_m, float(self.vehicle.x[0, 2]))
         if self._ticks % round(0.05 / h) == 0:
             self.track.append(self.vehicle.pos)
@@ -282,26 +272,20 @@ class FakePx4:
         self._loop.call_soon(self.on_mocap, data, self.mocap_key, self._loop.time())
 
     def _est_or_zero(self) -> Array:
-        return self.est_pos if np.all(np.isfinite(self.est_pos)) else np.zeros(3)
+        return self.estimator.pos_or_zero()
+
+    @property
+    def est_pos(self) -> Array:
+        return self.estimator.pos
+
+    @property
+    def est_vel(self) -> Array:
+        return self.estimator.vel
 
     def _fuse_vision(self, pos: Array, now: float) -> None:
-        """One vision sample into PX4's estimate (as ``mock_px4.endpoint._fuse_vision``)."""
-        if not np.all(np.isfinite(pos)):
-            return
-        fresh = self.logic.position_valid(now) and np.all(np.isfinite(self.est_pos))
-        if not fresh or self._vision_rejects >= VISION_RESET_AFTER:
-            self.est_pos, self.est_vel = pos.copy(), np.zeros(3)
-        else:
-            innovation = pos - self.est_pos
-            if np.linalg.norm(innovation) > VISION_GATE_M:
-                self._vision_rejects += 1
-                return
-            dt = max(now - self._last_vision_s, VISION_MIN_DT_S)
-            self.est_pos = self.est_pos + VISION_POS_GAIN * innovation
-            self.est_vel = self.est_vel + (VISION_VEL_GAIN / dt) * innovation
-        self._vision_rejects = 0
-        self._last_vision_s = now
-        self.logic.vision_received(now)
+        """One vision sample into PX4's estimate, as the mock's firmware fuses it."""
+        if self.estimator.fuse(pos, now, self.logic.position_valid(now)).accepted:
+            self.logic.vision_received(now)
 
     def _offer(self, sp: OffboardSetpoint) -> None:
         self.logic.offboard_setpoint(sp)

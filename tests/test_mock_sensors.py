@@ -144,3 +144,22 @@ def test_the_magnetometer_and_barometer_leave_the_imu_stream_as_it_was() -> None
         np.testing.assert_array_equal(flu, a.accel_flu_m_s2)
         np.testing.assert_array_equal(np.array(s.gyro_frd_rad_s) * [1.0, -1.0, -1.0],
                                       a.gyro_flu_rad_s)  # fmt: skip
+
+
+def test_the_firmwares_estimate_gates_vision_and_resets_on_a_persistent_jump() -> None:
+    from mock_px4.estimator import VISION_RESET_AFTER, Fused, VisionEstimator
+
+    est = VisionEstimator()
+    assert not est.valid and est.pos_or_zero().tolist() == [0.0, 0.0, 0.0]
+    assert est.fuse(np.array([1.0, 2.0, 1.5]), 0.0, fresh=False) is Fused.RESET
+    est.predict(np.array([0.0, 0.0, 1.0]), 0.1)  # 0.1 s at 1 m/s² up
+    np.testing.assert_allclose(est.vel, [0.0, 0.0, 0.1])
+    np.testing.assert_allclose(est.pos, [1.0, 2.0, 1.51])
+    assert est.fuse(np.array([1.0, 2.0, 1.52]), 0.1, fresh=True) is Fused.CORRECTED
+    np.testing.assert_allclose(est.pos[2], 1.51 + 0.3 * 0.01)
+    assert est.fuse(np.array([np.nan, 2.0, 1.5]), 0.12, fresh=True) is Fused.NOT_FINITE
+    jumped = np.array([3.0, 2.0, 1.5])  # 2 m away: an outlier, until it persists
+    for k in range(VISION_RESET_AFTER):
+        assert est.fuse(jumped, 0.13 + 0.01 * k, fresh=True) is Fused.OUTLIER
+    assert est.fuse(jumped, 0.5, fresh=True) is Fused.RESET
+    assert est.pos.tolist() == jumped.tolist() and est.vel.tolist() == [0.0, 0.0, 0.0]
