@@ -1,9 +1,11 @@
 """The mock autopilot on the wire: one PX4-like MAVLink 2 endpoint per vehicle (asyncio).
 
-Wiring: :class:`~mock_px4.autopilot.FlightLogic` decides, :class:`~mock_px4.vehicle.MockVehicle`
-flies, and this module speaks MAVLink (pymavlink) over UDP on loopback by the PX4 SITL
-convention (vehicle N sends from ``14580 + N`` to ``14540 + N``). It converts frames only
-here (ENU/FLU inside, NED/FRD on the wire; :mod:`flightapp.model.frames`).
+Wiring: the vehicle's :class:`~mock_px4.firmware.Firmware` (commander, outer loops, estimate,
+sensors, failure injection) flies it in the world, and this module speaks MAVLink
+(pymavlink) over UDP on loopback for it by the PX4 SITL convention (vehicle N sends from
+``14580 + N`` to ``14540 + N``): commands, parameters, setpoints and vision in; telemetry and
+the firmware's sensor samples (HIGHRES_IMU) out. It converts frames only here (ENU/FLU
+inside, NED/FRD on the wire; :mod:`flightapp.model.frames`).
 
 What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
 
@@ -66,9 +68,9 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
-from mock_px4.estimator import VisionEstimator
+from mock_px4.firmware import Firmware
 from mock_px4.hil import HilSensor
-from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, SensorSuite
+from mock_px4.sensors import MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
@@ -213,14 +215,9 @@ class MockPx4(asyncio.DatagramProtocol):
         feeds its own estimate at that rate (no mocap needed to arm). ``mocap``: the lab's
         motion capture, fed from truth; its frames go to :attr:`mocap_sink` once one is
         connected (a Zenoh publisher)."""
-        if not 0.0 <= internal_mocap_hz <= 1000.0:
-            raise ValueError("internal_mocap_hz must be 0..1000")
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
         self.vehicle = vehicle
-        self.logic = logic or FlightLogic()
-        hover = vehicle.params.hover_thrust_n / vehicle.params.thrust_max_n
-        self.logic.set_param("MPC_THR_HOVER", min(max(hover, 0.1), 0.8))
         self.local = ("127.0.0.1", local_port or default_local)
         self.remote = ("127.0.0.1", remote_port or default_remote)
         self.lockstep = lockstep
@@ -230,7 +227,7 @@ class MockPx4(asyncio.DatagramProtocol):
             raise ValueError("the vehicle flies another world, or on another clock")
         self.physics.vehicles.append(self)
         self.clock = self.physics.clock
-        self.rng = rng or np.random.default_rng(system_id)
+        rng = rng or np.random.default_rng(system_id)
         self.sink = _Sink()
         self.sink.peers.add(self.remote)
         self.tx = mavlink.MAVLink(self.sink, srcSystem=system_id, srcComponent=1)
@@ -238,25 +235,20 @@ class MockPx4(asyncio.DatagramProtocol):
         self.rx.robust_parsing = True
         self.rates = StreamRates()
         self.counters: Counter[str] = Counter()
-        self.estimator = VisionEstimator()  # PX4's EKF2, from vision and the IMU
+        self.firmware = Firmware(
+            vehicle, logic or FlightLogic(), rng, lambda: self.now,
+            lambda: self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
+            self.counters, faults, internal_mocap_hz,
+        )  # fmt: skip
+        self.firmware.on_sample = self._on_sample
+        self.logic = self.firmware.logic
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._announced: Announced | None = None  # the last HEARTBEAT's
         self._mavsdk_health = (False, False)  # local position ok, armable: as MAVSDK derives
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
-        self.internal_mocap_hz = internal_mocap_hz
-        self.faults: list[Fault] = list(faults)
-        self._thrust_losses: tuple[Fault, ...] = ()  # those acting on the motors now
-        self._frozen_sensors: HilSensor | None = None  # the last sample (imu_freeze repeats it)
-        self.internal_mocap_noise_m = 0.001
-        # The vehicle's sensors as PX4's simulator interface carries them (HIL_SENSOR);
-        # the magnetometer and barometer on a stream of their own, so the IMU's is as it was.
-        imu = Imu(ImuModel(), self.rng, vehicle.params.gravity_m_s2)
-        self.sensors = SensorSuite(imu, self.rng.spawn(1)[0])
-        self._imu_next_s = 0.0
         self._imu_queue: list[HilSensor] = []
-        self._accel = np.zeros(3)  # true world acceleration over the last tick
         self.mocap = mocap
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
         # The true state and its mock time, at truth_hz.
@@ -314,24 +306,32 @@ class MockPx4(asyncio.DatagramProtocol):
         """The swarm-clock instant of mock time ``t_mock_s`` (lockstep: the same)."""
         return t_mock_s if self.lockstep else time.time() - (self.now - t_mock_s)
 
-    def faults_active(self, kind: str) -> list[Fault]:
-        """The scheduled faults of ``kind`` in force now."""
-        if not self.faults:  # most flights: asked several times per vehicle and tick
-            return []
-        now = self.now
-        return [
-            f for f in self.faults if f.kind == kind and f.start_s <= now < f.start_s + f.duration_s
-        ]
+    @property
+    def faults(self) -> list[Fault]:
+        """The firmware's scheduled faults (mock time); assign to replace them."""
+        return self.firmware.faults
 
-    def fault_active(self, kind: str) -> Fault | None:
-        """The first scheduled fault of ``kind`` in force now, if any."""
-        active = self.faults_active(kind)
-        return active[0] if active else None
+    @faults.setter
+    def faults(self, faults: list[Fault]) -> None:
+        self.firmware.faults = list(faults)
+
+    @property
+    def sensors(self) -> SensorSuite:
+        return self.firmware.sensors
+
+    @property
+    def est_pos(self) -> np.ndarray:
+        return self.firmware.estimator.pos
+
+    @property
+    def est_vel(self) -> np.ndarray:
+        return self.firmware.estimator.vel
 
     def link_up(self) -> bool:
         if self.link_down_until == -math.inf and not self.faults:
             return True
-        return self.now >= self.link_down_until and self.fault_active("link_outage") is None
+        outage = self.firmware.fault_active("link_outage")
+        return self.now >= self.link_down_until and outage is None
 
     # --- receiving --------------------------------------------------------------------
 
@@ -384,7 +384,7 @@ class MockPx4(asyncio.DatagramProtocol):
         )
 
     def _command(self, command: int, p: list[float]) -> MavResult:
-        now, pos = self.now, self._pos_or_zero()
+        now, pos = self.now, self.firmware.pos_or_zero()
         if any(isinstance(v, float) and math.isinf(v) for v in p):
             return MavResult.DENIED
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -423,15 +423,11 @@ class MockPx4(asyncio.DatagramProtocol):
             return MavResult.DENIED
         injection = failure.interpret(self.system_id, self.now, p)
         if injection.clear:
-            self.clear_faults(injection.clear)
+            self.firmware.clear_faults(injection.clear)
         if injection.add is not None:
-            self.faults.append(injection.add)
+            self.firmware.faults.append(injection.add)
             log.warning("mock %d: injected %s", self.system_id, injection.add)
         return injection.result
-
-    def clear_faults(self, kinds: tuple[str, ...]) -> None:
-        """End every fault of ``kinds`` now (scheduled ones that have not begun included)."""
-        self.faults = [f for f in self.faults if f.kind not in kinds]
 
     def _on_set_attitude_target(self, msg: Any) -> None:
         if not self._for_me(msg):
@@ -474,38 +470,14 @@ class MockPx4(asyncio.DatagramProtocol):
         """Vision into the estimate, gated like EKF2 (:mod:`mock_px4.estimator`)."""
         self.vision_received += 1
         self._inputs.set()
-        self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
+        self.firmware.vision(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
 
     def _on_odometry(self, msg: Any) -> None:
         """ODOMETRY from a mocap bridge: position in a local NED or FRD world frame."""
         if msg.frame_id not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
             self.counters["rejected_odometry_frame"] += 1
             return
-        self._vision_sample(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
-
-    def _vision_sample(self, pos: np.ndarray) -> None:
-        if self.fault_active("mocap_dropout") is not None:
-            self.counters["dropped_mocap_dropout"] += 1
-            return
-        self._fuse_vision(pos)
-
-    def _fuse_vision(self, pos: np.ndarray) -> None:
-        """One vision sample into the estimate (:mod:`mock_px4.estimator`); a rejected
-        one is counted under its reason."""
-        now = self.now
-        outcome = self.estimator.fuse(pos, now, self.logic.position_valid(now))
-        if outcome.accepted:
-            self.logic.vision_received(now)
-        else:
-            self.counters[outcome.value] += 1
-
-    @property
-    def est_pos(self) -> np.ndarray:
-        return self.estimator.pos
-
-    @property
-    def est_vel(self) -> np.ndarray:
-        return self.estimator.vel
+        self.firmware.vision(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
 
     def _on_param_request_list(self, msg: Any) -> None:
         if self._for_me(msg):
@@ -545,9 +517,6 @@ class MockPx4(asyncio.DatagramProtocol):
         )
 
     # --- flying and streaming ---------------------------------------------------------
-
-    def _pos_or_zero(self) -> np.ndarray:
-        return self.estimator.pos_or_zero()
 
     async def world_step(self, step: Step) -> StepDone:
         """One granted lockstep step of a vehicle alone in its world: the app's inputs, then
@@ -646,10 +615,7 @@ class MockPx4(asyncio.DatagramProtocol):
     def after_physics(self, t_state: float) -> None:
         """What follows the physics at each wake-up: vision from truth, mocap frames due,
         the truth record, telemetry."""
-        if self.internal_mocap_hz > 0 and self.now >= self._next_due.get(-1, 0.0):
-            self._next_due[-1] = self.now + 1.0 / self.internal_mocap_hz
-            noisy = self.vehicle.pos + self.internal_mocap_noise_m * self.rng.standard_normal(3)
-            self._vision_sample(noisy)
+        self.firmware.internal_vision()
         self._release_mocap()
         if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
             self._next_due[-2] = self.now + 1.0 / self.truth_hz
@@ -670,56 +636,25 @@ class MockPx4(asyncio.DatagramProtocol):
             await asyncio.sleep(1.0 / hz if hz > 0 else 1.0)
 
     def before_tick(self, t: float) -> None:
-        """The physics tick at mock time ``t``, before the world moves (its environment
-        has set the tick's disturbances): motor faults into the world, the commander and
-        the outer loops."""
-        now = self.now
-        self.logic.update(now, self._pos_or_zero(), self.est_vel)
-        losses = tuple(self.faults_active("thrust_loss"))
-        if losses != self._thrust_losses:  # only when one starts or ends
-            efficiency = np.ones(4)
-            for loss in losses:  # several motors may be weak at once
-                efficiency[loss.motor - 1] *= 1.0 - loss.magnitude
-            self.vehicle.motor_efficiency = efficiency
-            self._thrust_losses = losses
-        if self.vehicle.inner.due:  # the firmware's setpoint changes only at the attitude rate
-            self.vehicle.command(self.logic.guidance(now), self._pos_or_zero(), self.est_vel)
+        """The physics tick at mock time ``t``, before the world moves: the firmware's."""
+        self.firmware.before_tick(t)
 
     def after_tick(self, t_next: float) -> None:
-        """The tick's end at mock time ``t_next``: the estimator and the sensors."""
-        self._accel = self.vehicle.accel.copy()
-        self.estimator.predict(self._accel, self.vehicle.h)  # EKF2 predicts on the IMU
-        self._sample_sensors(t_next)
-
-    def _sample_sensors(self, t: float) -> None:
-        """IMU samples at the HIGHRES_IMU rate and mocap frames, at physics instants, so a
-        late wake-up sends every sample it owes with its own timestamp."""
-        imu_hz = self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0)
-        if imu_hz > 0 and t >= self._imu_next_s:
-            period = 1.0 / imu_hz
-            self._imu_next_s = max(self._imu_next_s + period, t - period)
-            sample = self._sensor_sample(t)  # sampled regardless: Δv/Δt stay per period
-            if self.link_up():  # a cut link loses its messages; no burst when it returns
-                self._imu_queue.append(sample)
-                del self._imu_queue[:-64]
+        """The tick's end at mock time ``t_next``: the firmware's estimate and sensors, then
+        the lab's mocap, at physics instants."""
+        self.firmware.after_tick(t_next)
         mocap = self.mocap
-        if mocap is not None and mocap.capture_due(t):
+        if mocap is not None and mocap.capture_due(t_next):
             x = self.vehicle.x[0]
-            blacked_out = self.fault_active("mocap_dropout") is not None
-            mocap.capture(t, x[0:3].copy(), x[6:9].copy(), blacked_out)
+            blacked_out = self.firmware.fault_active("mocap_dropout") is not None
+            mocap.capture(t_next, x[0:3].copy(), x[6:9].copy(), blacked_out)
 
-    def _sensor_sample(self, t: float) -> HilSensor:
-        """The vehicle's HIL_SENSOR at mock time ``t``, as its firmware receives it: an
-        ``imu_freeze`` fault repeats the last sample (restamped), ``imu_noise`` scales the
-        IMU's noise."""
-        frozen = self._frozen_sensors
-        if self.fault_active("imu_freeze") is not None and frozen is not None:
-            return dataclasses.replace(frozen, time_usec=int(t * 1e6))
-        noise = self.fault_active("imu_noise")
-        gain = noise.magnitude if noise is not None else 1.0
-        sample = self.sensors.sample(t, self.vehicle.x[0], self._accel, gain)
-        self._frozen_sensors = sample
-        return sample
+    def _on_sample(self, sample: HilSensor) -> None:
+        """A sensor sample of the firmware's, streamed as HIGHRES_IMU with the step's
+        telemetry; a cut link loses it (no burst when it returns)."""
+        if self.link_up():
+            self._imu_queue.append(sample)
+            del self._imu_queue[:-64]
 
     def _release_mocap(self) -> None:
         if self.mocap is None:
@@ -801,7 +736,7 @@ class MockPx4(asyncio.DatagramProtocol):
         self.tx.attitude_quaternion_send(self._boot_ms(), *quat, p, -q, -r)  # FLU -> FRD
 
     def _send_local_position_ned(self) -> None:
-        p, v = frames.enu_to_ned(self._pos_or_zero()), frames.enu_to_ned(self.est_vel)
+        p, v = frames.enu_to_ned(self.firmware.pos_or_zero()), frames.enu_to_ned(self.est_vel)
         self.tx.local_position_ned_send(self._boot_ms(), *map(float, p), *map(float, v))
         self._mavsdk_health = (True, self._mavsdk_health[1])  # MAVSDK: "local position ok"
 
@@ -830,7 +765,7 @@ class MockPx4(asyncio.DatagramProtocol):
         """HIGHRES_IMU: the HIL_SENSOR's fields as they are (the same units, frames and
         update bits), as PX4 streams its sensors."""
         if sample is None:  # on request (MAV_CMD_REQUEST_MESSAGE)
-            sample = self._sensor_sample(self.now)
+            sample = self.firmware.sample(self.now)
         self.last_imu_us = max(self.last_imu_us, sample.time_usec)
         self.tx.highres_imu_send(
             sample.time_usec,

@@ -285,6 +285,50 @@ def test_an_endpoint_is_configured_in_its_constructor() -> None:
     vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
     fault = Fault(kind="imu_freeze", drone=2, start_s=1.0, duration_s=0.5)
     mock = MockPx4(2, vehicle, lockstep=True, faults=[fault], internal_mocap_hz=50.0)
-    assert mock.faults == [fault] and mock.internal_mocap_hz == 50.0 and mock.mocap is None
+    assert mock.faults == [fault] and mock.firmware.internal_mocap_hz == 50.0 and mock.mocap is None
     with pytest.raises(ValueError, match=r"internal_mocap_hz must be 0\.\.1000"):
         MockPx4(2, vehicle, lockstep=True, internal_mocap_hz=-1.0)
+
+
+def test_a_firmware_flies_its_vehicle_alone_on_a_fake_clock() -> None:
+    """The firmware without an endpoint: its own vision makes its estimate valid, it arms
+    and takes off in AUTO, its sensors come at the rate asked for, an ``imu_freeze`` fault
+    repeats the last sample and a ``thrust_loss`` weakens its motor in the world."""
+    from collections import Counter
+
+    from flightapp.config.schema import Fault
+    from mock_px4.autopilot import FlightLogic, MavResult
+    from mock_px4.firmware import Firmware
+    from mock_px4.hil import HilSensor
+
+    scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
+    vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
+    world, clock = vehicle.world, [0.0]
+    freeze = Fault(kind="imu_freeze", drone=1, start_s=3.0, duration_s=0.5)
+    weak = Fault(kind="thrust_loss", drone=1, start_s=3.0, duration_s=0.5, magnitude=0.2)
+    fw = Firmware(vehicle, FlightLogic(), np.random.default_rng(0), lambda: clock[0],
+                  lambda: 100.0, Counter(), [freeze, weak], internal_mocap_hz=50.0)  # fmt: skip
+    samples: list[HilSensor] = []
+    fw.on_sample = samples.append
+    took_off = False
+    for k in range(4 * 500):
+        clock[0] = k * world.h
+        if not took_off and fw.logic.can_arm(clock[0]):
+            assert fw.logic.command_arm(clock[0], True) is MavResult.ACCEPTED
+            assert fw.logic.command_takeoff(clock[0], fw.pos_or_zero(), 1.0) is MavResult.ACCEPTED
+            took_off = True
+        fw.before_tick(clock[0])
+        vehicle.inner.run()
+        world.step()
+        fw.after_tick((k + 1) * world.h)
+        fw.internal_vision()
+        if clock[0] == pytest.approx(3.2):
+            assert vehicle.motor_efficiency.tolist() == [0.8, 1.0, 1.0, 1.0]
+    assert took_off and world.x[0, 2] > 0.5 and fw.estimator.valid
+    stamps = np.array([s.time_usec for s in samples])
+    gaps = np.diff(stamps)  # on the 2 ms physics grid: 10 ms on average
+    assert len(samples) == pytest.approx(400, abs=1) and abs(gaps.mean() - 10_000) < 50
+    assert gaps.min() >= 7_999 and gaps.max() <= 12_001
+    frozen = [s for s in samples if 3.0 < s.t_s < 3.5]
+    assert len({(s.acc_frd_m_s2, s.gyro_frd_rad_s) for s in frozen}) == 1  # repeated
+    assert vehicle.motor_efficiency.tolist() == [1.0, 1.0, 1.0, 1.0]  # the loss ended
