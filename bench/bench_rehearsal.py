@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from speed import probe  # noqa: E402
+from timing import as_json  # noqa: E402
 
 from flightapp.flightlog import read_flight  # noqa: E402
 
@@ -176,7 +177,7 @@ def main() -> None:
         clean = [n for n, s in sweep.items() if s["cycles"] > 0 and s["deadline_misses"] == 0]
         out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
     out["speed_probe_after"] = probe()
-    print(json.dumps(out, indent=2))
+    print(as_json(out))
 
 
 if __name__ == "__main__":
