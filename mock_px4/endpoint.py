@@ -68,9 +68,11 @@ from mock_px4.autopilot import (
     Mode,
     OffboardSetpoint,
 )
+from mock_px4.faults import FaultSchedule
 from mock_px4.firmware import Firmware
 from mock_px4.hil import HilSensor
-from mock_px4.sensors import MocapEmulator, MocapFrame, SensorSuite
+from mock_px4.sensing import Sensing
+from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
@@ -235,13 +237,22 @@ class MockPx4(asyncio.DatagramProtocol):
         self.rx.robust_parsing = True
         self.rates = StreamRates()
         self.counters: Counter[str] = Counter()
+        self.fault_schedule = FaultSchedule(lambda: self.now, faults)  # the vehicle's, the world's
         self.firmware = Firmware(
-            vehicle, logic or FlightLogic(), rng, lambda: self.now,
-            lambda: self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
-            self.counters, faults, internal_mocap_hz,
+            vehicle, logic or FlightLogic(), rng, lambda: self.now, self.fault_schedule,
+            self.counters, internal_mocap_hz,
         )  # fmt: skip
-        self.firmware.on_sample = self._on_sample
         self.logic = self.firmware.logic
+        # The world senses the vehicle (its IMU, magnetometer and barometer as HIL_SENSOR,
+        # at the rate PX4 streams HIGHRES_IMU, the magnetometer and barometer on a stream of
+        # their own so that the IMU's is as it was) and hands each sample to this endpoint.
+        imu = Imu(ImuModel(), rng, vehicle.params.gravity_m_s2)
+        self.sensing = Sensing(
+            vehicle.index, SensorSuite(imu, rng.spawn(1)[0]), self.fault_schedule,
+            lambda: self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
+            self._on_sample, mocap,
+        )  # fmt: skip
+        self.physics.attach(self.sensing)
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._announced: Announced | None = None  # the last HEARTBEAT's
@@ -249,7 +260,6 @@ class MockPx4(asyncio.DatagramProtocol):
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
         self._imu_queue: list[HilSensor] = []
-        self.mocap = mocap
         self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
         # The true state and its mock time, at truth_hz.
         self.truth_sink: Callable[[np.ndarray, float], None] | None = None
@@ -308,16 +318,20 @@ class MockPx4(asyncio.DatagramProtocol):
 
     @property
     def faults(self) -> list[Fault]:
-        """The firmware's scheduled faults (mock time); assign to replace them."""
-        return self.firmware.faults
+        """The vehicle's scheduled faults (mock time); assign to replace them."""
+        return self.fault_schedule.faults
 
     @faults.setter
     def faults(self, faults: list[Fault]) -> None:
-        self.firmware.faults = list(faults)
+        self.fault_schedule.faults = list(faults)
 
     @property
     def sensors(self) -> SensorSuite:
-        return self.firmware.sensors
+        return self.sensing.suite
+
+    @property
+    def mocap(self) -> MocapEmulator | None:
+        return self.sensing.mocap
 
     @property
     def est_pos(self) -> np.ndarray:
@@ -330,7 +344,7 @@ class MockPx4(asyncio.DatagramProtocol):
     def link_up(self) -> bool:
         if self.link_down_until == -math.inf and not self.faults:
             return True
-        outage = self.firmware.fault_active("link_outage")
+        outage = self.fault_schedule.first("link_outage")
         return self.now >= self.link_down_until and outage is None
 
     # --- receiving --------------------------------------------------------------------
@@ -423,9 +437,9 @@ class MockPx4(asyncio.DatagramProtocol):
             return MavResult.DENIED
         injection = failure.interpret(self.system_id, self.now, p)
         if injection.clear:
-            self.firmware.clear_faults(injection.clear)
+            self.fault_schedule.clear(injection.clear)
         if injection.add is not None:
-            self.firmware.faults.append(injection.add)
+            self.fault_schedule.add(injection.add)
             log.warning("mock %d: injected %s", self.system_id, injection.add)
         return injection.result
 
@@ -640,17 +654,12 @@ class MockPx4(asyncio.DatagramProtocol):
         self.firmware.before_tick(t)
 
     def after_tick(self, t_next: float) -> None:
-        """The tick's end at mock time ``t_next``: the firmware's estimate and sensors, then
-        the lab's mocap, at physics instants."""
+        """The tick's end at mock time ``t_next``: the firmware's estimate (the world then
+        senses the vehicle, :meth:`_on_sample`)."""
         self.firmware.after_tick(t_next)
-        mocap = self.mocap
-        if mocap is not None and mocap.capture_due(t_next):
-            x = self.vehicle.x[0]
-            blacked_out = self.firmware.fault_active("mocap_dropout") is not None
-            mocap.capture(t_next, x[0:3].copy(), x[6:9].copy(), blacked_out)
 
     def _on_sample(self, sample: HilSensor) -> None:
-        """A sensor sample of the firmware's, streamed as HIGHRES_IMU with the step's
+        """A HIL_SENSOR sample from the world, streamed as HIGHRES_IMU with the step's
         telemetry; a cut link loses it (no burst when it returns)."""
         if self.link_up():
             self._imu_queue.append(sample)
@@ -765,7 +774,7 @@ class MockPx4(asyncio.DatagramProtocol):
         """HIGHRES_IMU: the HIL_SENSOR's fields as they are (the same units, frames and
         update bits), as PX4 streams its sensors."""
         if sample is None:  # on request (MAV_CMD_REQUEST_MESSAGE)
-            sample = self.firmware.sample(self.now)
+            sample = self.sensing.read(self.physics.world, self.now)
         self.last_imu_us = max(self.last_imu_us, sample.time_usec)
         self.tx.highres_imu_send(
             sample.time_usec,

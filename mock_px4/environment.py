@@ -1,7 +1,8 @@
 """What pushes on a world's vehicles besides their rotors (pure: no clock, no I/O).
 
 One :class:`Surroundings` per vehicle: the scenario's seeded sine force and torque, the lab's
-fans, weights released on elastic ropes, and the scenario's mass changes. Before every
+fans, weights released on elastic ropes, the scenario's mass changes, and a motor that a
+fault has weakened (``thrust_loss``, ``World.motor_efficiency``). Before every
 physics tick :meth:`Environment.apply` writes the tick's disturbances of every vehicle into
 the world's rows (``World.force_dist_n``, ``torque_dist_n_m``, ``mass_delta_kg``), the
 sines of the whole world evaluated at once. The firmware and the endpoint never see them,
@@ -19,6 +20,7 @@ from numpy.typing import NDArray
 from flightapp.control.trajectory import SineSignals
 from flightapp.model.disturbances import FanField, SuspendedMass
 from flightapp.sim.disturbance import Disturbance
+from mock_px4.faults import FaultSchedule
 from mock_px4.world import World
 
 Array = NDArray[np.float64]
@@ -32,6 +34,7 @@ class Surroundings:
     fans: FanField | None = None
     suspended: list[SuspendedMass] = field(default_factory=list)
     mass_delta_kg: Callable[[float], float] | None = None  # Δm(t)
+    faults: FaultSchedule | None = None  # its weak motors (``thrust_loss``)
 
 
 class Environment:
@@ -40,6 +43,7 @@ class Environment:
     def __init__(self, rows: Sequence[Surroundings]) -> None:
         self.rows = list(rows)
         self._stacked: tuple[tuple[int, ...], Disturbance] | None = None
+        self._losses: dict[int, tuple[object, ...]] = {}  # the thrust losses last applied
 
     @classmethod
     def still(cls, n: int) -> Environment:
@@ -69,3 +73,8 @@ class Environment:
                 world.force_dist_n[row] += weight.force(t)
             if s.mass_delta_kg is not None:
                 world.mass_delta_kg[row] = s.mass_delta_kg(t)
+            if s.faults is not None:
+                losses = tuple(s.faults.active("thrust_loss"))
+                if losses != self._losses.get(row, ()):  # only when one starts or ends
+                    world.motor_efficiency[row] = s.faults.motor_efficiency()
+                    self._losses[row] = losses

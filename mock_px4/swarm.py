@@ -9,7 +9,8 @@ integration in the middle (:meth:`Physics.tick`):
    attitude and thrust setpoint);
 2. ``InnerLoops.run``: every vehicle's attitude loop and mixer at once (motor commands);
 3. ``World.step``: motor model and plant for all vehicles at once;
-4. every vehicle's ``after_tick``: its estimator and sensors from its new true state.
+4. every vehicle's ``after_tick``: its estimator; then the world's sensing of every vehicle
+   (its HIL_SENSOR sample and the mocap's frame, when due) from its new true state.
 
 In real time :meth:`Physics.run` catches the ticks up with the wall clock every few
 milliseconds; in lockstep :meth:`Physics.advance_to` runs exactly the ticks of a granted
@@ -26,6 +27,7 @@ from collections.abc import Callable
 from typing import Protocol
 
 from mock_px4.environment import Environment
+from mock_px4.sensing import Sensing
 from mock_px4.vehicle import InnerLoops
 
 log = logging.getLogger(__name__)
@@ -71,6 +73,7 @@ class Physics:
         self.inner = inner
         self.world = inner.world
         self.environment = environment or Environment.still(self.world.n)
+        self.sensing: list[Sensing] = []
         self.lockstep = lockstep
         self.stepped = SteppedClock()
         self.clock: Callable[[], float] = self.stepped if lockstep else clock
@@ -86,6 +89,12 @@ class Physics:
     def start(self) -> None:
         self.t0 = self.clock()
 
+    def attach(self, sensing: Sensing) -> None:
+        """A vehicle joins the world: the world senses its row from now on, and its faults
+        act on its motors."""
+        self.sensing.append(sensing)
+        self.environment.rows[sensing.row].faults = sensing.faults
+
     def tick(self) -> None:
         h = self.world.h
         t = self.ticks * h
@@ -95,8 +104,11 @@ class Physics:
         self.inner.run()
         self.world.step()
         self.ticks += 1
+        t_next = self.ticks * h
         for v in self.vehicles:
-            v.after_tick(self.ticks * h)
+            v.after_tick(t_next)
+        for s in self.sensing:
+            s.after_tick(self.world, t_next)
 
     def after_physics(self, then: Callable[[int], None] | None = None) -> None:
         """Every vehicle's ``after_physics`` in turn; ``then(i)`` right after vehicle ``i``'s."""

@@ -291,25 +291,35 @@ def test_an_endpoint_is_configured_in_its_constructor() -> None:
 
 
 def test_a_firmware_flies_its_vehicle_alone_on_a_fake_clock() -> None:
-    """The firmware without an endpoint: its own vision makes its estimate valid, it arms
-    and takes off in AUTO, its sensors come at the rate asked for, an ``imu_freeze`` fault
-    repeats the last sample and a ``thrust_loss`` weakens its motor in the world."""
+    """The firmware and the world's parts around it, without an endpoint: its own vision
+    makes its estimate valid, it arms and takes off in AUTO; the world's sensing delivers
+    HIL_SENSOR samples at the rate asked for, an ``imu_freeze`` fault repeats the last one,
+    a ``thrust_loss`` weakens a motor in the world while it lasts."""
     from collections import Counter
 
     from flightapp.config.schema import Fault
     from mock_px4.autopilot import FlightLogic, MavResult
+    from mock_px4.environment import Environment
+    from mock_px4.faults import FaultSchedule
     from mock_px4.firmware import Firmware
     from mock_px4.hil import HilSensor
+    from mock_px4.sensing import Sensing
+    from mock_px4.sensors import Imu, ImuModel, SensorSuite
 
     scenario = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
     vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
     world, clock = vehicle.world, [0.0]
     freeze = Fault(kind="imu_freeze", drone=1, start_s=3.0, duration_s=0.5)
     weak = Fault(kind="thrust_loss", drone=1, start_s=3.0, duration_s=0.5, magnitude=0.2)
-    fw = Firmware(vehicle, FlightLogic(), np.random.default_rng(0), lambda: clock[0],
-                  lambda: 100.0, Counter(), [freeze, weak], internal_mocap_hz=50.0)  # fmt: skip
+    faults = FaultSchedule(lambda: clock[0], [freeze, weak])
+    rng = np.random.default_rng(0)
+    fw = Firmware(vehicle, FlightLogic(), rng, lambda: clock[0], faults, Counter(),
+                  internal_mocap_hz=50.0)  # fmt: skip
     samples: list[HilSensor] = []
-    fw.on_sample = samples.append
+    suite = SensorSuite(Imu(ImuModel(), rng, 9.8), rng.spawn(1)[0])
+    sensing = Sensing(0, suite, faults, lambda: 100.0, samples.append)
+    env = Environment.still(1)
+    env.rows[0].faults = faults
     took_off = False
     for k in range(4 * 500):
         clock[0] = k * world.h
@@ -317,10 +327,12 @@ def test_a_firmware_flies_its_vehicle_alone_on_a_fake_clock() -> None:
             assert fw.logic.command_arm(clock[0], True) is MavResult.ACCEPTED
             assert fw.logic.command_takeoff(clock[0], fw.pos_or_zero(), 1.0) is MavResult.ACCEPTED
             took_off = True
+        env.apply(world, clock[0])
         fw.before_tick(clock[0])
         vehicle.inner.run()
         world.step()
         fw.after_tick((k + 1) * world.h)
+        sensing.after_tick(world, (k + 1) * world.h)
         fw.internal_vision()
         if clock[0] == pytest.approx(3.2):
             assert vehicle.motor_efficiency.tolist() == [0.8, 1.0, 1.0, 1.0]
