@@ -303,7 +303,7 @@ def open_zenoh(mocks: list[MockPx4], args: argparse.Namespace) -> Any:
     for mock in mocks:
         if mock.mocap is not None:
             wall = mock.clock if mock.lockstep else time.time
-            mock.mocap_sink = MocapPublisher(
+            mock.sensing.mocap_sink = MocapPublisher(
                 session, args.swarm, mock.system_id, _now_of(mock), wall
             )
     return session
@@ -328,7 +328,7 @@ def _truth_log(mock: MockPx4, path: Path) -> FlightLog:
         record = {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]}
         truth.write("/truth", mock.wall_of(t_state), record)
 
-    mock.truth_sink = write
+    mock.sensing.truth_sink = write
     return truth
 
 

@@ -72,7 +72,7 @@ from mock_px4.faults import FaultSchedule
 from mock_px4.firmware import Firmware
 from mock_px4.hil import HilSensor
 from mock_px4.sensing import Sensing
-from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, SensorSuite
+from mock_px4.sensors import Imu, ImuModel, MocapEmulator, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
@@ -215,8 +215,8 @@ class MockPx4(asyncio.DatagramProtocol):
         """``faults``: this vehicle's scheduled faults (mock time; MAV_CMD_INJECT_FAILURE
         adds and clears more). ``internal_mocap_hz`` > 0: the vehicle's truth plus noise
         feeds its own estimate at that rate (no mocap needed to arm). ``mocap``: the lab's
-        motion capture, fed from truth; its frames go to :attr:`mocap_sink` once one is
-        connected (a Zenoh publisher)."""
+        motion capture, fed from truth; its frames go to the world's sensing's ``mocap_sink``
+        once one is connected (a Zenoh publisher)."""
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
         self.vehicle = vehicle
@@ -260,13 +260,8 @@ class MockPx4(asyncio.DatagramProtocol):
         self._mavsdk_on_ground = True  # the landed state of the last EXTENDED_SYS_STATE
         self.link_down_until = -math.inf  # fault injection: drop all traffic until then
         self._imu_queue: list[HilSensor] = []
-        self.mocap_sink: Callable[[MocapFrame], None] | None = None  # e.g. a Zenoh publisher
-        # The true state and its mock time, at truth_hz.
-        self.truth_sink: Callable[[np.ndarray, float], None] | None = None
-        self.truth_hz = 50.0
         # Lockstep: what reached us from the app, against what it said it sent.
         self.last_imu_us = 0  # stamp of the last HIGHRES_IMU sent
-        self.last_mocap_capture_s = -1.0  # capture time of the last pose published
         self.vision_received = 0
         self._setpoints_taken = 0
         self._last_setpoint_s = -math.inf
@@ -550,7 +545,7 @@ class MockPx4(asyncio.DatagramProtocol):
     def step_done(self, step: Step) -> StepDone:
         """This vehicle's report of a step its physics has run."""
         return StepDone(
-            Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.last_mocap_capture_s,
+            Role.WORLD, self.system_id, step.t_us, self.last_imu_us, self.sensing.last_capture_s,
             px4_flags=self.px4_flags,
         )  # fmt: skip
 
@@ -627,13 +622,9 @@ class MockPx4(asyncio.DatagramProtocol):
         )
 
     def after_physics(self, t_state: float) -> None:
-        """What follows the physics at each wake-up: vision from truth, mocap frames due,
-        the truth record, telemetry."""
+        """What follows the physics at each wake-up (after the world's mocap frames and truth
+        record): the firmware's own vision if it has one, then the telemetry due."""
         self.firmware.internal_vision()
-        self._release_mocap()
-        if self.truth_sink is not None and self.now >= self._next_due.get(-2, 0.0):
-            self._next_due[-2] = self.now + 1.0 / self.truth_hz
-            self.truth_sink(self.vehicle.x[0].copy(), t_state)  # the state's mock time
         if self.link_up():
             with self.sink.packed():
                 self._stream()
@@ -664,14 +655,6 @@ class MockPx4(asyncio.DatagramProtocol):
         if self.link_up():
             self._imu_queue.append(sample)
             del self._imu_queue[:-64]
-
-    def _release_mocap(self) -> None:
-        if self.mocap is None:
-            return
-        for frame in self.mocap.released(self.now):
-            if self.mocap_sink is not None:
-                self.mocap_sink(frame)
-                self.last_mocap_capture_s = frame.t_capture_s
 
     def _stream(self) -> None:
         now = self.now

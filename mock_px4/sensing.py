@@ -5,9 +5,11 @@ when a sample is due, at the rate its firmware asks for, and hands the sample, a
 :class:`~mock_px4.hil.HilSensor`, across the simulator interface (``deliver``); and the lab's
 motion capture (:class:`~mock_px4.sensors.MocapEmulator`) takes its frames of the vehicle.
 Both at physics instants, so a late wake-up still delivers every sample it owes with its own
-timestamp. Faults act here as on a real vehicle's sensors: ``imu_freeze`` repeats the last
-sample (restamped), ``imu_noise`` scales the IMU's noise, ``mocap_dropout`` blacks the
-vehicle out of the mocap.
+timestamp. After each wake-up's ticks (:meth:`Sensing.after_physics`) the mocap releases the
+frames whose latency has passed to ``mocap_sink`` (the lab's Zenoh stream) and the ground
+truth goes to ``truth_sink`` at :data:`TRUTH_HZ`. Faults act here as on a real vehicle's
+sensors: ``imu_freeze`` repeats the last sample (restamped), ``imu_noise`` scales the IMU's
+noise, ``mocap_dropout`` blacks the vehicle out of the mocap.
 """
 
 from __future__ import annotations
@@ -15,10 +17,14 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import numpy as np
+
 from mock_px4.faults import FaultSchedule
 from mock_px4.hil import HilSensor
-from mock_px4.sensors import MocapEmulator, SensorSuite
+from mock_px4.sensors import MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.world import World
+
+TRUTH_HZ = 50.0  # the ground truth's record rate
 
 
 class Sensing:
@@ -39,7 +45,11 @@ class Sensing:
         self.rate_hz = rate_hz
         self.deliver = deliver
         self.mocap = mocap
+        self.mocap_sink: Callable[[MocapFrame], None] | None = None  # connected later (Zenoh)
+        self.truth_sink: Callable[[np.ndarray, float], None] | None = None  # state, its time
+        self.last_capture_s = -1.0  # capture time of the last pose released to the sink
         self._next_s = 0.0
+        self._next_truth_s = 0.0
         self._frozen: HilSensor | None = None
 
     def after_tick(self, world: World, t_next: float) -> None:
@@ -55,6 +65,18 @@ class Sensing:
             x = world.x[self.row]
             blacked_out = self.faults.first("mocap_dropout") is not None
             mocap.capture(t_next, x[0:3].copy(), x[6:9].copy(), blacked_out)
+
+    def after_physics(self, world: World, now: float, t_state: float) -> None:
+        """After a wake-up's ticks, at mock time ``now`` (the state's is ``t_state``): the
+        mocap frames due, then the ground truth if its record is due."""
+        if self.mocap is not None:
+            for frame in self.mocap.released(now):
+                if self.mocap_sink is not None:
+                    self.mocap_sink(frame)
+                    self.last_capture_s = frame.t_capture_s
+        if self.truth_sink is not None and now >= self._next_truth_s:
+            self._next_truth_s = now + 1.0 / TRUTH_HZ
+            self.truth_sink(world.x[self.row].copy(), t_state)
 
     def read(self, world: World, t: float) -> HilSensor:
         """The vehicle's sensors at mock time ``t``, faults applied."""

@@ -113,7 +113,10 @@ class Physics:
     def after_physics(self, then: Callable[[int], None] | None = None) -> None:
         """Every vehicle's ``after_physics`` in turn; ``then(i)`` right after vehicle ``i``'s."""
         t_state = self.ticks * self.world.h
+        now = self.now
         for i, v in enumerate(self.vehicles):
+            if i < len(self.sensing):  # the world's part first: mocap frames, the truth
+                self.sensing[i].after_physics(self.world, now, t_state)
             v.after_physics(t_state)
             if then is not None:
                 then(i)

@@ -344,3 +344,33 @@ def test_a_firmware_flies_its_vehicle_alone_on_a_fake_clock() -> None:
     frozen = [s for s in samples if 3.0 < s.t_s < 3.5]
     assert len({(s.acc_frd_m_s2, s.gyro_frd_rad_s) for s in frozen}) == 1  # repeated
     assert vehicle.motor_efficiency.tolist() == [1.0, 1.0, 1.0, 1.0]  # the loss ended
+
+
+def test_the_worlds_sensing_releases_mocap_frames_after_their_latency_and_records_truth() -> None:
+    from mock_px4.faults import FaultSchedule
+    from mock_px4.sensing import TRUTH_HZ, Sensing
+    from mock_px4.sensors import Imu, ImuModel, MocapEmulator, MocapFrame, MocapModel, SensorSuite
+
+    world = World(PARAMS, 2)
+    world.x[1, 0:3] = [1.0, 2.0, 0.5]
+    rng, clock = np.random.default_rng(3), [0.0]
+    mocap = MocapEmulator(MocapModel(rate_hz=100.0, latency_s=0.006, latency_jitter_s=0.0),
+                          np.random.default_rng(4))  # fmt: skip
+    suite = SensorSuite(Imu(ImuModel(), rng, 9.8), rng.spawn(1)[0])
+    sensing = Sensing(1, suite, FaultSchedule(lambda: clock[0]), lambda: 0.0, lambda _: None, mocap)
+    frames: list[MocapFrame] = []
+    truth: list[tuple[list[float], float]] = []
+    sensing.mocap_sink = frames.append
+    sensing.truth_sink = lambda x, t: truth.append((x[0:3].tolist(), t))
+    for k in range(1, 501):  # 1 s of 2 ms ticks, a wake-up every 10 ms
+        clock[0] = k * world.h
+        sensing.after_tick(world, clock[0])
+        if k % 5 == 0:
+            sensing.after_physics(world, clock[0], clock[0])
+    assert len(frames) == pytest.approx(100, abs=1)  # 100 Hz, the last ones still in flight
+    assert all(f.t_release_s - f.t_capture_s == pytest.approx(0.006) for f in frames)
+    assert sensing.last_capture_s == frames[-1].t_capture_s
+    np.testing.assert_allclose(frames[-1].position_m, [1.0, 2.0, 0.5], atol=0.01)  # row 1's
+    gaps = np.diff([t for _, t in truth])  # at most TRUTH_HZ, on the wake-ups' 10 ms grid
+    assert truth[0][0] == [1.0, 2.0, 0.5] and len(truth) <= TRUTH_HZ
+    assert gaps.min() >= 1.0 / TRUTH_HZ - 1e-9 and gaps.max() <= 0.03 + 1e-9
