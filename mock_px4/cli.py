@@ -41,7 +41,7 @@ from flightapp.flightlog import FlightLog
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from flightapp.model.dynamics import VehicleParams
 from flightapp.sim.disturbance import Disturbance, MassSchedule
-from mock_px4.endpoint import MockPx4, sitl_ports
+from mock_px4.endpoint import EndpointTaskError, MockPx4, sitl_ports
 from mock_px4.environment import Environment, Surroundings
 from mock_px4.mocap_out import MocapPublisher
 from mock_px4.sensors import MocapEmulator, MocapModel
@@ -344,7 +344,10 @@ async def serve(
     physics: Physics, mocks: list[MockPx4], duration_s: float, session: Any = None,
     swarm: str = "lab",
 ) -> None:  # fmt: skip
-    """Run the world and its endpoints until signalled, ``duration_s`` or a failure."""
+    """Run the world and its endpoints until signalled, ``duration_s`` or a failure. Every
+    task of the world (the physics or the lockstep steps, each endpoint's heartbeat) belongs
+    to one TaskGroup: the first that fails stops them all, and the world says so in one line
+    (:class:`WorldError`)."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -352,54 +355,41 @@ async def serve(
             loop.add_signal_handler(sig, stop.set)
     started: list[MockPx4] = []
     try:
-        for mock in mocks:
-            await mock.start()
-            started.append(mock)
-            log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
-                     " (lockstep)" if mock.lockstep else "")  # fmt: skip
-        if physics.lockstep:
-            running = _serve_steps(physics, mocks, session, swarm, duration_s, stop)
-        else:
-            physics.start()
-            running = _serve_realtime(physics, duration_s, stop)
-        await _unless_a_task_fails(running, [t for m in mocks for t in m.tasks])
+        async with asyncio.TaskGroup() as group:
+            for mock in mocks:
+                await mock.start(group)
+                started.append(mock)
+                log.info("mock-px4 %d: %s -> %s%s", mock.system_id, mock.local, mock.remote,
+                         " (lockstep)" if mock.lockstep else "")  # fmt: skip
+            if physics.lockstep:
+                running = _serve_steps(physics, mocks, session, swarm, duration_s, stop)
+            else:
+                physics.start()
+                running = _serve_realtime(physics, duration_s, stop)
+            group.create_task(_then_stop(running, started), name="mock-world")
+    except* EndpointTaskError as failed:
+        raise WorldError(f"{failed.exceptions[0]}; every vehicle of this world stops") from None
+    except* WorldError as failed:
+        raise failed.exceptions[0] from None
+    except* OSError as failed:  # a socket that would not open
+        raise failed.exceptions[0] from None
     finally:
         for mock in started:
-            try:
+            with contextlib.suppress(Exception):  # its task's failure is the WorldError
                 await mock.stop()
-            except Exception:  # a task's failure, already reported as the WorldError
-                if not any(t.done() and not t.cancelled() for t in mock.tasks):
-                    raise
         if session is not None:
             session.close()
 
 
-async def _unless_a_task_fails(
-    running: Coroutine[Any, Any, None], tasks: list[asyncio.Task[None]]
-) -> None:
-    """Run ``running`` while watching the endpoints' own tasks (the lockstep heartbeat):
-    the first that raises stops the world with one line."""
-    main = asyncio.ensure_future(running)
-    guard = (
-        asyncio.ensure_future(asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION))
-        if tasks
-        else None
-    )
+async def _then_stop(running: Coroutine[Any, Any, None], mocks: list[MockPx4]) -> None:
+    """The world's run, then the end of its endpoints' tasks (their heartbeats run until
+    stopped), so that the group ends with it."""
     try:
-        await asyncio.wait(
-            {main} | ({guard} if guard else set()), return_when=asyncio.FIRST_COMPLETED
-        )
-        failed = [t for t in tasks if t.done() and not t.cancelled() and t.exception() is not None]
-        if failed:
-            exc = failed[0].exception()
-            raise WorldError(f"{failed[0].get_name()} failed ({type(exc).__name__}: {exc}); "
-                             "every vehicle of this world stops") from exc  # fmt: skip
-        await main
+        await running
     finally:
-        for future in (main, guard):
-            if future is not None and not future.done():
-                future.cancel()
-        await asyncio.gather(main, *([guard] if guard else []), return_exceptions=True)
+        for mock in mocks:
+            for task in mock.tasks:
+                task.cancel()
 
 
 async def _serve_realtime(physics: Physics, duration_s: float, stop: asyncio.Event) -> None:

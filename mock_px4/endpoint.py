@@ -45,7 +45,7 @@ import os
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Coroutine, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -272,7 +272,10 @@ class MockPx4(asyncio.DatagramProtocol):
 
     # --- life cycle -----------------------------------------------------------------------
 
-    async def start(self) -> None:
+    async def start(self, group: asyncio.TaskGroup | None = None) -> None:
+        """Open the socket and start this endpoint's task (the lockstep heartbeat, or alone
+        the physics), in ``group`` when a world's TaskGroup owns its tasks. A failure of the
+        task comes out of it as :class:`EndpointTaskError`, naming the task."""
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=self.local)
         self.sink.transport = transport
@@ -283,7 +286,9 @@ class MockPx4(asyncio.DatagramProtocol):
             run = self.physics.run
         else:
             return  # real time in a world of several: its Physics runs the ticks
-        self._tasks = [asyncio.create_task(run(), name=f"mock{self.system_id}-{run.__name__}")]
+        name = f"mock{self.system_id}-{run.__name__}"
+        spawn = group.create_task if group is not None else asyncio.create_task
+        self._tasks = [spawn(_reported(name, run()), name=name)]
 
     @property
     def tasks(self) -> list[asyncio.Task[None]]:
@@ -773,6 +778,17 @@ class MockPx4(asyncio.DatagramProtocol):
 
     def _boot_ms(self) -> int:
         return int(self.now * 1000) & 0xFFFFFFFF
+
+
+class EndpointTaskError(Exception):
+    """An endpoint's task raised: the message names the task and what it raised."""
+
+
+async def _reported(name: str, running: Coroutine[Any, Any, None]) -> None:
+    try:
+        await running
+    except Exception as exc:
+        raise EndpointTaskError(f"{name} failed ({type(exc).__name__}: {exc})") from exc
 
 
 def _from_mark(mark: SetpointMark) -> OffboardSetpoint:
