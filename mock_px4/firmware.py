@@ -26,6 +26,7 @@ import numpy as np
 from mock_px4.autopilot import FlightLogic
 from mock_px4.estimator import VisionEstimator
 from mock_px4.faults import FaultSchedule
+from mock_px4.sensing import DUE_TOL_S, next_due
 from mock_px4.vehicle import MockVehicle
 
 INTERNAL_MOCAP_NOISE_M = 0.001  # the firmware's own vision from truth (no mocap needed)
@@ -81,8 +82,9 @@ class Firmware:
     def internal_vision(self) -> None:
         """The firmware's own vision from truth plus noise, at ``internal_mocap_hz``."""
         now = self.now()
-        if self.internal_mocap_hz > 0 and now >= self._next_internal_vision_s:
-            self._next_internal_vision_s = now + 1.0 / self.internal_mocap_hz
+        if self.internal_mocap_hz > 0 and now >= self._next_internal_vision_s - DUE_TOL_S:
+            period = 1.0 / self.internal_mocap_hz
+            self._next_internal_vision_s = next_due(self._next_internal_vision_s, now, period)
             noisy = self.vehicle.pos + INTERNAL_MOCAP_NOISE_M * self.rng.standard_normal(3)
             self.vision(noisy)
 

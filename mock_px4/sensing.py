@@ -25,6 +25,14 @@ from mock_px4.sensors import MocapEmulator, MocapFrame, SensorSuite
 from mock_px4.world import World
 
 TRUTH_HZ = 50.0  # the ground truth's record rate
+DUE_TOL_S = 1e-9  # an instant on another grid, a rounding early, is on time
+
+
+def next_due(due_s: float, now_s: float, period_s: float) -> float:
+    """The next instant of a rate served at ``now_s`` (due at ``due_s``): one period on, in
+    phase, so that wake-ups on another grid (10 ms steps for a 50 Hz record) keep the rate;
+    after a gap longer than a period, a period from now (no burst to catch up)."""
+    return due_s + period_s if now_s - due_s < period_s else now_s + period_s
 
 
 class Sensing:
@@ -74,8 +82,8 @@ class Sensing:
                 if self.mocap_sink is not None:
                     self.mocap_sink(frame)
                     self.last_capture_s = frame.t_capture_s
-        if self.truth_sink is not None and now >= self._next_truth_s:
-            self._next_truth_s = now + 1.0 / TRUTH_HZ
+        if self.truth_sink is not None and now >= self._next_truth_s - DUE_TOL_S:
+            self._next_truth_s = next_due(self._next_truth_s, now, 1.0 / TRUTH_HZ)
             self.truth_sink(world.x[self.row].copy(), t_state)
 
     def read(self, world: World, t: float) -> HilSensor:

@@ -371,6 +371,7 @@ def test_the_worlds_sensing_releases_mocap_frames_after_their_latency_and_record
     assert all(f.t_release_s - f.t_capture_s == pytest.approx(0.006) for f in frames)
     assert sensing.last_capture_s == frames[-1].t_capture_s
     np.testing.assert_allclose(frames[-1].position_m, [1.0, 2.0, 0.5], atol=0.01)  # row 1's
-    gaps = np.diff([t for _, t in truth])  # at most TRUTH_HZ, on the wake-ups' 10 ms grid
-    assert truth[0][0] == [1.0, 2.0, 0.5] and len(truth) <= TRUTH_HZ
-    assert gaps.min() >= 1.0 / TRUTH_HZ - 1e-9 and gaps.max() <= 0.03 + 1e-9
+    # TRUTH_HZ in phase on the wake-ups' 10 ms grid (due at 0, first served at 10 ms)
+    gaps = np.diff([t for _, t in truth])
+    assert truth[0][0] == [1.0, 2.0, 0.5] and len(truth) == TRUTH_HZ + 1
+    np.testing.assert_allclose(gaps[1:], 1.0 / TRUTH_HZ, atol=1e-9)
