@@ -461,3 +461,28 @@ def test_save_refuses_invalid_policy(tmp_path: Path) -> None:
             fallback_gains=FALLBACK,
         )
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("adapted", [("k1", "k2", "k4"), ("k4",)])
+def test_one_drones_gains_are_its_row_of_the_batch(
+    tmp_path: Path, adapted: tuple[str, ...]
+) -> None:
+    """The flight app asks for one drone (1-D ``e``, ``ė``): the same gains as that drone's
+    row of a batched call (to rounding: BLAS may sum a (1, 6) product in another order than
+    a (3, 6) one), as (3,) vectors, the log's (1, 9) row, the base for the rest."""
+    pol = random_policy(tmp_path, 6)
+    base = SmcGains.of(2.0, 1.0, np.array([0.3, 0.4, 0.5]), 3.0)
+    rng = np.random.default_rng(8)
+    e, e_dot = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    batch = PolicyGainSource(pol, base, adapted)
+    src = PolicyGainSource(pol, base, adapted)
+    every = batch.gains(e, e_dot)
+    one = src.gains(e[1], e_dot[1])
+    for name in ("k1", "k2", "k3", "k4"):
+        got, want = getattr(one, name), getattr(every, name)[1]
+        assert got.shape == (3,)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=0.0)
+        if name not in adapted:
+            np.testing.assert_array_equal(got, getattr(base, name))
+    assert src.last_gains.shape == (1, 9)
+    np.testing.assert_allclose(src.last_gains[0], batch.last_gains[1], rtol=1e-12, atol=0.0)

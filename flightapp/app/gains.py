@@ -14,6 +14,7 @@ flight that must be the same on any machine), and it must not change the flight.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -29,7 +30,10 @@ DEFAULT_BUDGET_S = 0.005
 
 
 def _finite(g: SmcGains) -> bool:
-    return all(np.all(np.isfinite(np.asarray(v))) for v in (g.k1, g.k2, g.k3, g.k4))
+    """Every gain finite (on the twelve floats: eight numpy calls cost more)."""
+    return all(
+        math.isfinite(k) for v in (g.k1, g.k2, g.k3, g.k4) for k in np.ravel(v).tolist()
+    )
 
 
 class BudgetedGains:

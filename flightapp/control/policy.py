@@ -138,6 +138,10 @@ class GainPolicy:
     loop: str
     header: Mapping[str, Any]
     counters: FallbackCounters = field(default_factory=FallbackCounters)
+    _obs_std: Array = field(init=False, repr=False)  # sqrt(obs_var + 1e-8), once
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_obs_std", np.sqrt(self.obs_var + VAR_EPS))
 
     @property
     def nan_fallbacks(self) -> int:
@@ -190,7 +194,7 @@ class GainPolicy:
         """``clip((χ − mean) / sqrt(var + 1e-8), ±clip_obs)`` of ``obs`` (R, 6); NaN stays."""
         x = _obs_rows(obs)
         with np.errstate(invalid="ignore"):
-            z = (x - self.obs_mean) / np.sqrt(self.obs_var + VAR_EPS)
+            z = (x - self.obs_mean) / self._obs_std
         return np.clip(z, -self.clip_obs, self.clip_obs)
 
     def forward(self, z: Array) -> Array:
@@ -213,10 +217,15 @@ class GainPolicy:
         """
         z = self.normalise(obs)
         nan_rows = np.isnan(z).any(axis=1)
-        z[nan_rows] = 0.0
+        any_nan = bool(nan_rows.any())
+        if any_nan:
+            z[nan_rows] = 0.0
         with np.errstate(over="ignore", invalid="ignore"):
             g = np.maximum(self.forward(z), 0.0) + self.eps
-        bad_out = ~np.isfinite(g).all(axis=1) & ~nan_rows
+        finite = np.isfinite(g).all(axis=1)
+        if not any_nan and finite.all():  # every period in flight: nothing to replace
+            return g
+        bad_out = ~finite & ~nan_rows
         g[nan_rows | bad_out] = self.fallback_gains
         self._count(int(nan_rows.sum()), int(bad_out.sum()))
         return g
@@ -482,8 +491,10 @@ class PolicyGainSource:
 
     def gains(self, e: Array, e_dot: Array) -> SmcGains:
         one_row = np.ndim(e) == 1
-        e2, e_dot2 = np.atleast_2d(e), np.atleast_2d(e_dot)
-        g = self.policy.gains(np.concatenate([e2, e_dot2], axis=1))
+        if one_row:  # one drone (the flight app): its observation as one row, directly
+            g = self.policy.gains(np.concatenate((e, e_dot)).reshape(1, 2 * len(e)))
+        else:
+            g = self.policy.gains(np.concatenate([e, e_dot], axis=1))
         rows = g.shape[0]
         ks: dict[str, Array] = {}
         for j, name in enumerate(ADAPTABLE):
@@ -491,11 +502,14 @@ class PolicyGainSource:
                 ks[name] = g[:, 3 * j : 3 * j + 3]
             else:
                 ks[name] = np.broadcast_to(getattr(self.base, name), (rows, 3)).copy()
-        k3 = np.broadcast_to(self.base.k3, (rows, 3)).copy()
-        self.last_gains = np.concatenate([ks[k] for k in ADAPTABLE], axis=1)
+        # Every gain adapted (the deployed policies): the policy's rows are the log's already.
+        every = len(self.adapted) == len(ADAPTABLE)
+        self.last_gains = g if every else np.concatenate([ks[k] for k in ADAPTABLE], axis=1)
         if one_row:
             ks = {k: v[0] for k, v in ks.items()}
-            k3 = k3[0]
+            k3 = self.base.k3.copy()
+        else:
+            k3 = np.broadcast_to(self.base.k3, (rows, 3)).copy()
         return SmcGains(
             k1=ks["k1"], k2=ks["k2"], k3=k3, k4=ks["k4"], sign_boundary=self.base.sign_boundary
         )
