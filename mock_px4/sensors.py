@@ -216,9 +216,11 @@ class SensorSuite:
         roll, pitch, yaw = x[6:9].tolist()
         north, east, down = EARTH_FIELD_NED_GAUSS
         bx, by, bz = frames.world_to_body(roll, pitch, yaw, (east, north, -down))  # ENU -> FLU
-        nx, ny, nz = (m.mag_noise_gauss * self.rng.standard_normal(3)).tolist()
+        nx, ny, nz, n_p = self.rng.standard_normal(4).tolist()  # one draw for both sensors
+        g = m.mag_noise_gauss
+        nx, ny, nz = g * nx, g * ny, g * nz
         alt = m.home_alt_amsl_m + float(x[2])
-        pressure = isa_pressure_pa(alt) + m.pressure_noise_pa * float(self.rng.standard_normal())
+        pressure = isa_pressure_pa(alt) + m.pressure_noise_pa * n_p
         return HilSensor(
             time_usec=int(t_s * 1e6),
             acc_frd_m_s2=(ax, -ay, -az),

@@ -266,7 +266,7 @@ class MockVehicle:
         held until the next one."""
         assert self._rho_d_prev is not None
         self._since_change_s += dt_att
-        if np.array_equal(rho_d, self._rho_d_prev):
+        if rho_d.tolist() == self._rho_d_prev.tolist():  # (np.array_equal: 5x the cost)
             # Unchanged for longer than the last update interval: the setpoint is steady.
             if self._since_change_s > self._update_interval_s + 0.5 * dt_att:
                 self._rho_d_dot = np.zeros_like(rho_d)
