@@ -29,6 +29,9 @@ def test_euler_matrix_quaternion_round_trips() -> None:
     np.testing.assert_allclose(frames.quat_wxyz_to_matrix(q), r, atol=1e-12)
     for one, m in zip(q[:50] * 1.7, r[:50], strict=True):  # one quaternion: the float path
         np.testing.assert_allclose(frames.quat_wxyz_to_matrix(one), m, atol=1e-12)
+    for bad in (np.zeros(4), np.array([np.nan, 0.0, 0.0, 1.0])):  # data, not an exception
+        with np.errstate(invalid="ignore", divide="ignore"):
+            assert np.isnan(frames.quat_wxyz_to_matrix(bad)).all()
     np.testing.assert_allclose(
         frames.quat_ned_to_euler_enu(frames.euler_enu_to_quat_ned(rho)), rho, atol=1e-12
     )

@@ -161,6 +161,9 @@ def quat_wxyz_to_matrix(q: Array) -> Array:
     if q.shape == (4,):
         w, x, y, z = q.tolist()
         n = math.sqrt(w * w + x * x + y * y + z * z)
+        if not n > 0.0:  # zero or NaN: the array path's NaN matrix (data, not an exception)
+            nan_matrix: Array = quat_wxyz_to_matrix(q[None])[0]
+            return nan_matrix
         w, x, y, z = w / n, x / n, y / n, z / n
         return np.array([
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
