@@ -1,10 +1,11 @@
 """The mock autopilot on the wire: one PX4-like MAVLink 2 endpoint per vehicle (asyncio).
 
-Wiring: the vehicle's :class:`~mock_px4.firmware.Firmware` (commander, outer loops, estimate,
-sensors, failure injection) flies it in the world, and this module speaks MAVLink
-(pymavlink) over UDP on loopback for it by the PX4 SITL convention (vehicle N sends from
-``14580 + N`` to ``14540 + N``): commands, parameters, setpoints and vision in; telemetry and
-the firmware's sensor samples (HIGHRES_IMU) out. It converts frames only here (ENU/FLU
+Wiring (``docs/mock.md``): the vehicle's :class:`~mock_px4.firmware.Firmware` (commander,
+outer loops, estimate) flies it, the world senses it (:class:`~mock_px4.sensing.Sensing`) and
+applies its faults, and this module speaks MAVLink (pymavlink) over UDP on loopback for it by
+the PX4 SITL convention (vehicle N sends from ``14580 + N`` to ``14540 + N``): commands,
+parameters, setpoints and vision in; telemetry and the world's sensor samples (HIGHRES_IMU)
+out. It converts frames only here (ENU/FLU
 inside, NED/FRD on the wire; :mod:`flightapp.model.frames`).
 
 What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
@@ -227,7 +228,6 @@ class MockPx4(asyncio.DatagramProtocol):
         self.physics = physics if physics is not None else Physics(vehicle.inner, lockstep, clock)
         if self.physics.world is not vehicle.world or self.physics.lockstep != lockstep:
             raise ValueError("the vehicle flies another world, or on another clock")
-        self.physics.vehicles.append(self)
         self.clock = self.physics.clock
         rng = rng or np.random.default_rng(system_id)
         self.sink = _Sink()
@@ -252,7 +252,7 @@ class MockPx4(asyncio.DatagramProtocol):
             lambda: self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
             self._on_sample, mocap,
         )  # fmt: skip
-        self.physics.attach(self.sensing)
+        self.physics.attach(self, self.sensing)  # last: a failed construction joins no world
         self._next_due: dict[int, float] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._announced: Announced | None = None  # the last HEARTBEAT's

@@ -89,9 +89,11 @@ class Physics:
     def start(self) -> None:
         self.t0 = self.clock()
 
-    def attach(self, sensing: Sensing) -> None:
-        """A vehicle joins the world: the world senses its row from now on, and its faults
-        act on its motors."""
+    def attach(self, vehicle: Vehicle, sensing: Sensing) -> None:
+        """A vehicle joins the world: it takes part in every tick, the world senses its row
+        from now on (``sensing``, kept in step with :attr:`vehicles`), and its faults act on
+        its motors."""
+        self.vehicles.append(vehicle)
         self.sensing.append(sensing)
         self.environment.rows[sensing.row].faults = sensing.faults
 
@@ -114,9 +116,8 @@ class Physics:
         """Every vehicle's ``after_physics`` in turn; ``then(i)`` right after vehicle ``i``'s."""
         t_state = self.ticks * self.world.h
         now = self.now
-        for i, v in enumerate(self.vehicles):
-            if i < len(self.sensing):  # the world's part first: mocap frames, the truth
-                self.sensing[i].after_physics(self.world, now, t_state)
+        for i, (v, sensed) in enumerate(zip(self.vehicles, self.sensing, strict=True)):
+            sensed.after_physics(self.world, now, t_state)  # the world's part first: mocap, truth
             v.after_physics(t_state)
             if then is not None:
                 then(i)
