@@ -215,6 +215,7 @@ class StepDone:
 Body = NeighbourState | MocapPose | Command | Step | StepDone
 
 _STATE = struct.Struct("<12fBdHI")
+_STATE_VECTORS = struct.Struct("<12f")  # η, η̇, u, z3: the head of a STATE body
 _MOCAP = struct.Struct("<Hd7f")
 _COMMAND = struct.Struct("<BHd")
 _MARK = "IB4f"
@@ -327,6 +328,12 @@ def decode(data: bytes) -> tuple[Header, Body]:
     if kind is Kind.DONE:
         return header, _done(fields)
     return header, _command(fields)
+
+
+def state_floats(data: bytes) -> tuple[float, ...]:
+    """η, η̇, u and z3 of a STATE message that :func:`decode` accepted, as 12 plain floats
+    (the neighbour table checks them on every state; four ``tolist()`` calls cost more)."""
+    return _STATE_VECTORS.unpack_from(data, HEADER.size)
 
 
 def _finite(values: tuple[float, ...], what: str) -> Array:

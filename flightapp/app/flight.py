@@ -39,7 +39,7 @@ from comms.bridge import ThreadBridge
 from comms.link import NeighbourLink
 from comms.payloads import Command, CommandCode, MocapPose, NeighbourState, Status
 from comms.session import Endpoints, open_session
-from comms.table import LinkLimits, NeighbourTable
+from comms.table import LinkLimits, NeighbourTable, Plausibility
 from flightapp.app.aio import unless_stopped
 from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
@@ -61,6 +61,20 @@ OFFBOARD_PRIME = 6  # setpoints at 20 Hz before asking for OFFBOARD
 PX4_SILENT_S = 0.3  # no IMU from PX4 for this long: the link is down
 ESTIMATE_LOST_S = 0.2  # formation periods without a filter state before landing
 LEFT_OFFBOARD_S = 0.5  # PX4 out of OFFBOARD this long in formation: its failsafe has it
+
+
+def neighbour_plausibility(safety: SafetyConfig) -> Plausibility:
+    """What a neighbour's state must satisfy to be believed: this drone's own fence and
+    envelope, which every drone of the swarm flies with (``comms/table.py`` for the margin
+    and factors beyond them)."""
+    fence = safety.fence
+    return Plausibility(
+        fence_xy=tuple((float(x), float(y)) for x, y in fence.polygon_xy.tolist()),
+        floor_m=float(fence.floor_m),
+        ceiling_m=float(fence.ceiling_m),
+        speed_max_m_s=safety.speed_max_m_s,
+        accel_max_m_s2=safety.accel_max_m_s2,
+    )
 
 
 class Sustained:
@@ -209,6 +223,7 @@ class FlightApp:
             members,
             frozenset(self.controller.listens_to),
             LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
+            neighbour_plausibility(self.cfg.safety),
         )
         link = NeighbourLink(session, self.cfg.swarm, table, self.clock, held=self.cfg.sim_time)
         self._link, self._px4 = link, px4
