@@ -67,7 +67,7 @@ def write(tmp_path: Path, **changes: object) -> Path:
         ({"polygon_m": [[0, 0], [1, 0], [0, 1]]}, "one of box or polygon_m"),
         ({"box": {"x_m": [2, 1], "y_m": [0, 1]}}, "box"),
         ({"ceiling_m": -1.0}, "ceiling_m"),
-        ({"margin_m": 2.0}, "box"),
+        ({"margin_m": 2.0}, "margin_m: leaves no room between floor_m and ceiling_m"),
         ({"action": "explode"}, "action"),
         ({"limits": {"tilt_max_deg": 95}}, "limits.tilt_max_deg"),
         ({"surprise": 1}, "surprise"),

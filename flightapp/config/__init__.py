@@ -11,6 +11,7 @@ from flightapp.config.build import (
     load_formation,
     load_geofence,
     load_scenario,
+    load_tuned_gains,
     load_vehicle,
     smc_gains,
 )
@@ -26,6 +27,7 @@ __all__ = [
     "load_formation",
     "load_geofence",
     "load_scenario",
+    "load_tuned_gains",
     "load_vehicle",
     "smc_gains",
 ]

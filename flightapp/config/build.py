@@ -10,7 +10,8 @@ import numpy as np
 
 from flightapp.config import schema
 from flightapp.config.errors import ConfigError
-from flightapp.config.loader import load
+from flightapp.config.loader import load, read_json, validate
+from flightapp.config.paths import resolve
 from flightapp.control.fntsmc import SmcGains
 from flightapp.control.ftdo import FtdoParams
 from flightapp.control.graph import Graph, GraphError, make_graph
@@ -72,8 +73,10 @@ def _path_signal(p: schema.Path3) -> SineSignals:
     return SineSignals(offset, amp, omega, phase)
 
 
-def load_formation(path: Path) -> FormationConfig:
-    """Load a graph file and check Assumption 1, sizes and ids."""
+def load_formation(path: Path | str) -> FormationConfig:
+    """Load a graph file and check Assumption 1, sizes and ids; a bare name (``p1`` or
+    ``p1.yaml``) is looked for as :func:`flightapp.config.paths.resolve` says."""
+    path = resolve(path, "graphs")
     f = load(schema.GraphFile, path)
     n = len(f.drone_ids)
     if len(set(f.drone_ids)) != n:
@@ -112,7 +115,8 @@ def load_formation(path: Path) -> FormationConfig:
     )
 
 
-def load_vehicle(path: Path) -> VehicleParams:
+def load_vehicle(path: Path | str) -> VehicleParams:
+    path = resolve(path, "vehicles")
     v = load(schema.VehicleFile, path)
     i, t = v.inertia_kg_m2, v.torque_max_n_m
     return VehicleParams(
@@ -130,7 +134,8 @@ def load_vehicle(path: Path) -> VehicleParams:
     )
 
 
-def load_geofence(path: Path) -> SafetyConfig:
+def load_geofence(path: Path | str) -> SafetyConfig:
+    path = resolve(path, "geofence")
     g = load(schema.GeofenceFile, path)
     if g.box is not None:
         corners = [(g.box.x_m[0], g.box.y_m[0]), (g.box.x_m[1], g.box.y_m[0])]
@@ -140,8 +145,11 @@ def load_geofence(path: Path) -> SafetyConfig:
         corners = list(g.polygon_m)
     try:
         fence = Fence(np.array(corners, dtype=np.float64), g.floor_m, g.ceiling_m, g.margin_m)
-    except FenceError as exc:
-        raise ConfigError(path, "box" if g.box is not None else "polygon_m", str(exc)) from None
+    except FenceError as exc:  # the schema checks all of these first; kept as a backstop
+        text = str(exc)
+        key = next((k for k in ("ceiling_m", "margin_m") if text.startswith(k)), "")
+        key = key or ("box" if g.box is not None else "polygon_m")
+        raise ConfigError(path, key, text) from None
     return SafetyConfig(
         path=path,
         name=g.name,
@@ -183,8 +191,10 @@ def _check_masses(path: Path, changes: list[schema.MassChange], mass_kg: float) 
                 )
 
 
-def load_scenario(path: Path) -> Scenario:
-    """Load a scenario and the graph and vehicle files it names (paths relative to it)."""
+def load_scenario(path: Path | str) -> Scenario:
+    """Load a scenario and the graph and vehicle files it names (paths relative to it); a
+    bare name is looked for as :func:`flightapp.config.paths.resolve` says."""
+    path = resolve(path, "scenarios")
     spec = load(schema.ScenarioFile, path)
     formation = load_formation(_referenced(path, "graph", spec.graph))
     vehicle = load_vehicle(_referenced(path, "vehicle", spec.vehicle))
@@ -208,10 +218,34 @@ def load_scenario(path: Path) -> Scenario:
     _check_masses(path, spec.mass_changes, vehicle.mass_kg)
     if spec.dt_s * 10 > spec.duration_s:
         raise ConfigError(path, "duration_s", "must be at least 10 * dt_s")
+    steps = spec.duration_s / spec.dt_s
+    if steps * len(ids) > schema.MAX_SAMPLES:
+        raise ConfigError(
+            path,
+            "dt_s",
+            f"duration_s / dt_s = {steps:.4g} steps for {len(ids)} drones is more than "
+            f"{schema.MAX_SAMPLES} samples (the simulator's arrays would not fit in memory)",
+        )
+    for name, dist in (("force_n", spec.disturbances.force_n),
+                       ("torque_n_m", spec.disturbances.torque_n_m)):  # fmt: skip
+        if dist.amp_max > 0 and dist.period_min_s < 2 * spec.dt_s:
+            raise ConfigError(
+                path,
+                f"disturbances.{name}.period_min_s",
+                f"must be at least 2 * dt_s ({2 * spec.dt_s:g} s): faster than the step samples",
+            )
     return Scenario(path=path, spec=spec, formation=formation, vehicle=vehicle)
 
 
-def smc_gains(s: schema.Smc) -> SmcGains:
+def load_tuned_gains(path: Path) -> SmcGains:
+    """A CMA-ES gain file (``deploy/policies/position_cmaes.json``): its ``k1`` … ``k4`` and
+    ``sign_boundary`` validated like a scenario's (finite, > 0, ``sign_boundary`` >= 0)."""
+    data = read_json(path)
+    spec = validate(schema.TunedGainsFile, data, path)
+    return smc_gains(spec)
+
+
+def smc_gains(s: schema.Smc | schema.TunedGainsFile) -> SmcGains:
     return SmcGains.of(
         np.asarray(s.k1), np.asarray(s.k2), np.asarray(s.k3), np.asarray(s.k4), s.sign_boundary
     )

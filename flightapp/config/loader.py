@@ -9,12 +9,14 @@ other (``make lint``'s import contract keeps pydantic in this module).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Final, TypeVar
 
 import yaml
 from pydantic import TypeAdapter, ValidationError
 
-from flightapp.config.errors import ConfigError
+from flightapp.config.errors import ConfigError, FieldError
+from flightapp.config.schema import PREDICATE_RULES
+from flightapp.control.policy import parse_json
 
 M = TypeVar("M")
 
@@ -30,22 +32,139 @@ def _adapter(model: type[Any]) -> TypeAdapter[Any]:
     return adapter
 
 
-def read_yaml(path: Path) -> Any:
-    """Parse a YAML file; a missing file or bad syntax becomes a :class:`ConfigError`."""
+# Bounds of every file this edge reads (summarised in README.md): the
+# shipped configs are 1-2 kB and 5 levels deep, a policy header 3 kB; far beyond either is a
+# mistake or an attack, refused before it costs memory or Python's recursion limit.
+MAX_BYTES: Final = 1 << 20  # 1 MiB of text
+MAX_DEPTH: Final = 64  # nested mappings and lists
+MAX_NODES: Final = 1 << 20  # values after expanding YAML aliases (``*name``)
+
+
+def read_text(path: Path, limit: int = MAX_BYTES) -> str:
+    """A file's text, at most ``limit`` bytes of UTF-8, or a :class:`ConfigError`."""
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            raw = f.read(limit + 1)
     except FileNotFoundError:
         raise ConfigError(path, "", "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(path, "", "cannot read file (a folder, not a file)") from None
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from None
+    if len(raw) > limit:
+        raise ConfigError(path, "", f"file is larger than {limit} bytes")
+    try:
+        return raw.decode("utf-8")
     except UnicodeDecodeError:
         raise ConfigError(path, "", "not UTF-8 text") from None
-    except OSError as exc:
-        raise ConfigError(path, "", f"cannot read file ({exc.strerror})") from None
+
+
+class _TooLargeError(Exception):
+    """A YAML document deeper than MAX_DEPTH or larger than MAX_NODES once expanded."""
+
+
+# libyaml's parser when PyYAML has it (ten times faster); the depth is checked on its event
+# stream, which is flat, before anything recursive composes the document.
+_Loader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_OPEN = (yaml.SequenceStartEvent, yaml.MappingStartEvent)
+_CLOSE = (yaml.SequenceEndEvent, yaml.MappingEndEvent)
+
+
+def _check_depth(text: str) -> None:
+    depth = 0
+    for event in yaml.parse(text, Loader=_Loader):
+        if isinstance(event, _OPEN):
+            depth += 1
+            if depth > MAX_DEPTH:
+                mark = event.start_mark
+                where = f" at line {mark.line + 1}" if mark is not None else ""
+                raise _TooLargeError(f"nested deeper than {MAX_DEPTH} levels{where}")
+        elif isinstance(event, _CLOSE):
+            depth -= 1
+
+
+def _load_bounded(text: str) -> Any:
+    """PyYAML's safe load, refusing before constructing anything a document nested deeper
+    than :data:`MAX_DEPTH` or expanding (an alias counted each time it is used) to more than
+    :data:`MAX_NODES` values; a recursive alias is refused too."""
+    _check_depth(text)
+    loader = _Loader(text)
     try:
-        return yaml.safe_load(text)
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_expanded(node)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def _check_expanded(root: yaml.Node) -> None:
+    """Depth and value count of ``root`` with every alias expanded, without recursion."""
+    size: dict[int, tuple[int, int]] = {}  # id(node) -> (values, depth), once done
+    open_: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        children: list[yaml.Node] = []
+        if isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        if done:
+            open_.discard(key)
+            kids = [size[id(c)] for c in children]
+            count = 1 + sum(k[0] for k in kids)
+            nests = isinstance(node, yaml.CollectionNode)
+            depth = nests + max((k[1] for k in kids), default=0)
+            if count > MAX_NODES:
+                raise _TooLargeError(f"expands to more than {MAX_NODES} values (YAML aliases)")
+            if depth > MAX_DEPTH:
+                raise _TooLargeError(f"nested deeper than {MAX_DEPTH} levels (YAML aliases)")
+            size[key] = (count, depth)
+            continue
+        if key in size:
+            continue
+        if key in open_:
+            raise _TooLargeError("a YAML alias refers to itself (a recursive structure)")
+        open_.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in size)
+
+
+def parse_yaml(text: str, path: Path) -> Any:
+    """Parse YAML text within the bounds above; any failure is a :class:`ConfigError`."""
+    try:
+        return _load_bounded(text)
+    except _TooLargeError as exc:
+        raise ConfigError(path, "", f"not accepted YAML: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = str(getattr(exc, "problem", "") or "")
+        if "nesting depth" in problem:  # libyaml's own bound (1000), met before ours
+            raise ConfigError(path, "", f"nested deeper than {MAX_DEPTH} levels{where}") from None
         raise ConfigError(path, "", f"not valid YAML{where}") from None
+    except (ValueError, OverflowError, RecursionError) as exc:
+        # e.g. an integer of more than 4300 digits (Python's int() limit)
+        raise ConfigError(path, "", f"not accepted YAML: {exc}") from None
+
+
+def read_yaml(path: Path) -> Any:
+    """Parse a YAML file (at most :data:`MAX_BYTES`, nested at most :data:`MAX_DEPTH`
+    deep); a missing file, bad syntax or a bound exceeded becomes a :class:`ConfigError`."""
+    return parse_yaml(read_text(path), path)
+
+
+def read_json(path: Path) -> Any:
+    """Parse a JSON file within the same bounds as :func:`read_yaml`."""
+    try:
+        return parse_json(read_text(path), max_depth=MAX_DEPTH)
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(path, "", f"not valid JSON: {exc}") from None
 
 
 # Errors that only say "wrong type"; for a union, another branch's error is more telling.
@@ -108,6 +227,12 @@ def validate(model: type[M], data: Any, path: Path) -> M:
             }
         key = format_location(loc)
         rule = _rule(err)
+        cause = err.get("ctx", {}).get("error")
+        if err["type"] == "value_error" and isinstance(cause, FieldError):
+            # A __post_init__ check about one key of the record: name that key.
+            sep = "" if not key or cause.key.startswith("[") else "."
+            key = f"{key}{sep}{cause.key}"
+            raise ConfigError(path, key, rule) from None
         if err["type"] in _TYPE_ERRORS:
             # Every branch of a union rejected the value's type: name all accepted kinds.
             kinds = [
@@ -133,6 +258,9 @@ def _rule(err: Any) -> str:
         return "must be a finite number (not NaN or inf)"
     if kind == "missing":
         return "required key is missing"
+    if kind == "predicate_failed":
+        name = str(err["msg"]).split("'")[1] if "'" in str(err["msg"]) else ""
+        return PREDICATE_RULES.get(name, "invalid value")
     if kind in {"dataclass_type", "dict_type"}:
         return "must be a mapping of keys to values"
     cause = err.get("ctx", {}).get("error")

@@ -8,10 +8,15 @@ reads a file; constructing one in code runs the ``__post_init__`` checks too.
 
 from __future__ import annotations
 
+import math
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal, TypeVar, dataclass_transform
+from typing import Annotated, Any, Final, Literal, TypeVar, dataclass_transform
 
-from annotated_types import Ge, Gt, Le, Len, Lt, MaxLen
+from annotated_types import Ge, Gt, Le, Len, Lt, MaxLen, Predicate
+
+from flightapp.config.errors import FieldError
 
 T = TypeVar("T")
 # How the loader validates every schema below: unknown keys, NaN and ±inf are rejected.
@@ -29,7 +34,59 @@ def record(cls: type[T]) -> type[T]:
 Positive = Annotated[float, Gt(0.0)]
 NonNegative = Annotated[float, Ge(0.0)]
 Vec3Positive = tuple[Positive, Positive, Positive]
-Gain = Positive | Vec3Positive
+MAX_GAIN: Final = 1.0e6  # a control gain: beyond it the law's output overflows, not flies
+GainValue = Annotated[float, Gt(0.0), Le(MAX_GAIN)]
+Gain = GainValue | tuple[GainValue, GainValue, GainValue]
+
+# --- physical bounds (summarised in README.md) --------------------------------------------
+# Past these a value is a typo or an attack, not a vehicle, a lab or a flight; each keeps
+# the arithmetic downstream finite and the arrays the simulator allocates small.
+CONTROL_RATE_HZ: Final = 100.0  # the flight app's loop
+# A formation signal faster than 5 Hz is beyond any quadrotor's position loop (of order
+# 1 Hz of bandwidth), and would leave fewer than 20 steps of the 100 Hz loop per period
+# (half the control rate, 50 Hz, is only where sampling breaks down altogether).
+MAX_SIGNAL_HZ: Final = 5.0
+MAX_EXTENT_M: Final = 10_000.0  # |coordinate|, amplitude, offset: larger than any arena
+MAX_TIME_S: Final = 86_400.0  # a start, end or duration in a file: one day
+# Faults, bounded alike in a file and in MAV_CMD_INJECT_FAILURE (mock_px4.failure): the
+# longest one command may ask for, the longest the mock may be deaf (nothing can clear a
+# link outage, so it must end on its own soon), the most the IMU's noise may be multiplied.
+FAULT_DURATION_MAX_S: Final = 3600.0
+LINK_OUTAGE_MAX_S: Final = 60.0
+IMU_NOISE_GAIN_MAX: Final = 100.0
+MAX_MASS_KG: Final = 1_000.0
+MAX_GRAVITY_M_S2: Final = 30.0  # Jupiter's is 24.8
+MAX_INERTIA_KG_M2: Final = 1_000.0
+MAX_FORCE_N: Final = 1.0e5
+MAX_SPEED_M_S: Final = 343.0  # the speed of sound
+MAX_ACCEL_M_S2: Final = 1_000.0
+# Simulated samples (steps × drones): the simulator records 33 float64 per drone and step,
+# so 2^23 samples is 2.2 GB of arrays; a scenario that needs more is refused before any
+# array is allocated (duration_s 3600 at dt_s 0.01 for 23 drones still fits).
+MAX_SAMPLES: Final = 1 << 23
+MAX_POLYGON_VERTICES: Final = 256
+
+Metres = Annotated[float, Ge(-MAX_EXTENT_M), Le(MAX_EXTENT_M)]
+Length = Annotated[float, Gt(0.0), Le(MAX_EXTENT_M)]
+Seconds = Annotated[float, Ge(0.0), Le(MAX_TIME_S)]
+Duration = Annotated[float, Gt(0.0), Le(MAX_TIME_S)]
+Force = Annotated[float, Ge(0.0), Le(MAX_FORCE_N)]
+_NAME = re.compile(r"^[^/\\\x00-\x1f\x7f.][^/\\\x00-\x1f\x7f]{0,63}$")
+# A record's name: logs and file names carry it, so 1-64 characters, no path separator,
+# no control character, not starting with a dot.
+NAME_RULE: Final = (
+    "must be 1-64 characters, no '/', '\\' or control character, not starting with '.'"
+)
+
+
+def is_name(text: str) -> bool:
+    return bool(_NAME.match(text))
+
+
+Name = Annotated[str, Predicate(is_name)]
+# The rule each Predicate's function stands for, in the loader's one-line messages.
+PREDICATE_RULES: dict[str, str] = {"is_name": NAME_RULE}
+FileRef = Annotated[str, Len(1, 4096)]  # a file named in a file, relative to it
 
 
 # --- graphs and formations -------------------------------------------------------------
@@ -37,18 +94,18 @@ Gain = Positive | Vec3Positive
 
 @record
 class Sine:
-    amp: float
-    freq_hz: NonNegative
+    amp: Metres
+    freq_hz: Annotated[float, Ge(0.0), Le(MAX_SIGNAL_HZ)]
     phase_deg: float = 0.0
 
 
 @record
 class Axis:
-    offset: float = 0.0
+    offset: Metres = 0.0
     sines: Annotated[list[Sine], MaxLen(16)] = field(default_factory=list)
 
 
-AxisSpec = float | Axis
+AxisSpec = Metres | Axis
 
 
 @record
@@ -63,30 +120,32 @@ class Path3:
 @record
 class Formation:
     leader: Path3
-    offsets: list[Path3]
+    offsets: Annotated[list[Path3], MaxLen(64)]
 
 
 @record
 class GraphFile:
-    name: str
+    name: Name
     drone_ids: Annotated[list[Annotated[int, Ge(1), Le(255)]], Len(1, 64)]
-    adjacency: list[list[int]]
-    leader_links: list[int]
+    adjacency: Annotated[list[Annotated[list[int], MaxLen(64)]], MaxLen(64)]
+    leader_links: Annotated[list[int], MaxLen(64)]
     formation: Formation
 
+
+Inertia = Annotated[float, Gt(0.0), Le(MAX_INERTIA_KG_M2)]
 
 # --- vehicles ------------------------------------------------------------------------
 
 
 @record
 class VehicleFile:
-    name: str
-    mass_kg: Positive
-    inertia_kg_m2: Vec3Positive
-    drag_trans_n_s_m: NonNegative
-    drag_rot_n_m_s: NonNegative
-    gravity_m_s2: Positive = 9.8
-    thrust_max_n: Positive
+    name: Name
+    mass_kg: Annotated[float, Gt(0.0), Le(MAX_MASS_KG)]
+    inertia_kg_m2: tuple[Inertia, Inertia, Inertia]
+    drag_trans_n_s_m: Annotated[float, Ge(0.0), Le(MAX_FORCE_N)]
+    drag_rot_n_m_s: Annotated[float, Ge(0.0), Le(MAX_FORCE_N)]
+    gravity_m_s2: Annotated[float, Gt(0.0), Le(MAX_GRAVITY_M_S2)] = 9.8
+    thrust_max_n: Annotated[float, Gt(0.0), Le(MAX_FORCE_N)]
     torque_max_n_m: Vec3Positive
     motor_time_constant_s: Annotated[float, Ge(0.0), Le(0.5)] = 0.02
     arm_length_m: Annotated[float, Gt(0.0), Le(2.0)] = 0.15  # quad-X, centre to motor
@@ -96,6 +155,38 @@ class VehicleFile:
     def __post_init__(self) -> None:
         if self.thrust_max_n <= self.mass_kg * self.gravity_m_s2:
             raise ValueError("thrust_max_n must exceed the hover thrust mass_kg * gravity_m_s2")
+        problem = inertia_problem(self.inertia_kg_m2)
+        if problem:
+            raise FieldError("inertia_kg_m2", problem)
+        # No layout of rotors turns more than all their thrust at arm's length into a roll or
+        # pitch torque, or more than thrust × yaw_moment_per_thrust_m into yaw.
+        t = self.torque_max_n_m
+        roll_pitch = self.thrust_max_n * self.arm_length_m
+        yaw = self.thrust_max_n * self.yaw_moment_per_thrust_m
+        for axis, value, bound, what in (
+            (0, t[0], roll_pitch, "thrust_max_n * arm_length_m"),
+            (1, t[1], roll_pitch, "thrust_max_n * arm_length_m"),
+            (2, t[2], yaw, "thrust_max_n * yaw_moment_per_thrust_m"),
+        ):
+            if value > bound:
+                raise FieldError(
+                    f"torque_max_n_m[{axis}]",
+                    f"{value:g} N m is more than the rotors can give ({what} = {bound:g})",
+                )  # fmt: skip
+
+
+def inertia_problem(j: Sequence[float]) -> str | None:
+    """A rigid body's principal moments obey the triangle inequality ``J_i <= J_j + J_k``
+    (``J_x + J_y = 2∫z² dm + ∫(x² + y²) dm >= J_z``); equality is a flat plate."""
+    for i, axis in enumerate("xyz"):
+        others = [j[k] for k in range(3) if k != i]
+        if j[i] > (others[0] + others[1]) * (1.0 + 1e-9):
+            a, b = ("xyz"[k] for k in range(3) if k != i)
+            return (
+                f"J_{axis} {j[i]:g} > J_{a} + J_{b} = {others[0] + others[1]:g}: no rigid body "
+                "has such principal moments (triangle inequality)"
+            )
+    return None
 
 
 # --- scenarios -----------------------------------------------------------------------
@@ -106,9 +197,9 @@ class SineDisturbance:
     """Per drone and axis, ``sines_per_axis`` sines with amplitude U(0, amp_max),
     period U(period_min_s, period_max_s) and phase U(0, 2π), drawn from the run's seed."""
 
-    amp_max: NonNegative = 0.0
-    period_min_s: Positive = 2.0
-    period_max_s: Positive = 4.0
+    amp_max: Force = 0.0
+    period_min_s: Duration = 2.0
+    period_max_s: Duration = 4.0
     sines_per_axis: Annotated[int, Ge(1), Le(8)] = 1
 
     def __post_init__(self) -> None:
@@ -124,10 +215,10 @@ class Disturbances:
 
 @record
 class MassChange:
-    drones: Annotated[list[Annotated[int, Ge(1)]], Len(1)]
-    start_s: NonNegative
-    end_s: Positive
-    delta_kg: float
+    drones: Annotated[list[Annotated[int, Ge(1)]], Len(1, 64)]
+    start_s: Seconds
+    end_s: Duration
+    delta_kg: Annotated[float, Ge(-MAX_MASS_KG), Le(MAX_MASS_KG)]
 
     def __post_init__(self) -> None:
         if self.end_s <= self.start_s:
@@ -139,7 +230,7 @@ class Initial:
     """Start at the formation (``η_d(0) + v_i(0)``) plus a seeded offset of at most
     ``spread_m``; at rest, or moving with the reference when ``match_reference_velocity``."""
 
-    spread_m: NonNegative = 0.0
+    spread_m: Annotated[float, Ge(0.0), Le(MAX_EXTENT_M)] = 0.0
     match_reference_velocity: bool = True
 
 
@@ -149,16 +240,29 @@ class Smc:
     k2: Gain
     k3: Gain
     k4: Gain
-    sign_boundary: NonNegative = 0.05
+    sign_boundary: Annotated[float, Ge(0.0), Le(MAX_GAIN)] = 0.05
+
+
+@dataclass(frozen=True, kw_only=True)
+class TunedGainsFile:
+    """The gains of a CMA-ES result file; its other keys (history, command) are provenance."""
+
+    __pydantic_config__ = {**STRICT, "extra": "ignore"}  # noqa: RUF012
+    k1: Gain
+    k2: Gain
+    k3: Gain
+    k4: Gain
+    sign_boundary: Annotated[float, Ge(0.0), Le(MAX_GAIN)]
 
 
 @record
 class Ftdo:
-    omega: Vec3Positive = (4.0, 4.0, 4.0)
-    switch_threshold: Positive = 0.5
+    omega: tuple[GainValue, GainValue, GainValue] = (4.0, 4.0, 4.0)
+    switch_threshold: GainValue = 0.5
 
 
-Triple = tuple[NonNegative, NonNegative, NonNegative]
+PidGain = Annotated[float, Ge(0.0), Le(MAX_GAIN)]
+Triple = tuple[PidGain, PidGain, PidGain]
 
 
 @record
@@ -189,10 +293,12 @@ class Control:
     attitude: Smc
     translational_ftdo: Ftdo = Ftdo()
     attitude_ftdo: Ftdo = Ftdo(omega=(3.5, 3.4, 4.0))
-    accel_limit_m_s2: Positive = 9.8
+    accel_limit_m_s2: Annotated[float, Gt(0.0), Le(MAX_ACCEL_M_S2)] = 9.8
     tilt_max_deg: Annotated[float, Gt(0.0), Lt(90.0)] = 60.0
-    position_policy: str | None = None  # relative to the scenario; default deploy/policies/position
-    speed_max_m_s: Positive = 12.0  # PX4 MPC_XY_VEL_MAX default; the paper flew with 3
+    # relative to the scenario; default deploy/policies/position
+    position_policy: FileRef | None = None
+    # PX4 MPC_XY_VEL_MAX default; the paper flew with 3
+    speed_max_m_s: Annotated[float, Gt(0.0), Le(MAX_SPEED_M_S)] = 12.0
     pid: Pid = Pid()
 
 
@@ -217,25 +323,27 @@ class Fault:
 
     kind: FaultKind
     drone: Annotated[int, Ge(1)]
-    start_s: NonNegative
-    duration_s: Positive
-    magnitude: NonNegative = 1.0
+    start_s: Seconds
+    duration_s: Duration
+    magnitude: Annotated[float, Ge(0.0), Le(IMU_NOISE_GAIN_MAX)] = 1.0
     motor: Annotated[int, Ge(1), Le(4)] = 1
 
     def __post_init__(self) -> None:
         if self.kind == "thrust_loss" and self.magnitude > 1.0:
             raise ValueError("magnitude of a thrust_loss must be <= 1 (a fraction of thrust)")
+        if self.duration_s > FAULT_DURATION_MAX_S:
+            raise FieldError("duration_s", f"a fault lasts at most {FAULT_DURATION_MAX_S:g} s")
 
 
 @record
 class FanSpec:
     """A lab fan for the mock autopilot (see ``flightapp.model.disturbances.FanField``)."""
 
-    position_m: tuple[float, float, float]
-    direction: tuple[float, float]
-    force_n: NonNegative
-    width_m: Positive = 0.5
-    reach_m: Positive = 3.0
+    position_m: tuple[Metres, Metres, Metres]
+    direction: tuple[Metres, Metres]
+    force_n: Force
+    width_m: Length = 0.5
+    reach_m: Length = 3.0
 
     def __post_init__(self) -> None:
         if self.direction[0] == 0.0 and self.direction[1] == 0.0:
@@ -247,28 +355,29 @@ class SuspendedMassSpec:
     """A weight on an elastic rope released under ``drone`` at ``start_s`` (mock only)."""
 
     drone: Annotated[int, Ge(1)]
-    mass_kg: Positive
-    start_s: NonNegative
-    stiffness_hz: Positive = 2.0
+    mass_kg: Annotated[float, Gt(0.0), Le(MAX_MASS_KG)]
+    start_s: Seconds
+    # A rope stiffer than half the control rate oscillates faster than any loop sees.
+    stiffness_hz: Annotated[float, Gt(0.0), Le(CONTROL_RATE_HZ / 2)] = 2.0
     damping: Annotated[float, Gt(0.0), Le(1.0)] = 0.2
 
 
 @record
 class ScenarioFile:
-    name: str
-    graph: str
-    vehicle: str
+    name: Name
+    graph: FileRef
+    vehicle: FileRef
     duration_s: Annotated[float, Gt(0.0), Le(3600.0)]
     dt_s: Annotated[float, Gt(0.0), Le(0.1)]
     attitude_substeps: Annotated[int, Ge(1), Le(20)] = 1
     neighbour_u: Literal["delayed"] = "delayed"
     initial: Initial = Initial()
     disturbances: Disturbances = Disturbances()
-    mass_changes: list[MassChange] = field(default_factory=list)
-    faults: list[Fault] = field(default_factory=list)
-    fans: list[FanSpec] = field(default_factory=list)
+    mass_changes: Annotated[list[MassChange], MaxLen(256)] = field(default_factory=list)
+    faults: Annotated[list[Fault], MaxLen(256)] = field(default_factory=list)
+    fans: Annotated[list[FanSpec], MaxLen(64)] = field(default_factory=list)
     fan_turbulence: Annotated[float, Ge(0.0), Le(1.0)] = 0.2
-    suspended_masses: list[SuspendedMassSpec] = field(default_factory=list)
+    suspended_masses: Annotated[list[SuspendedMassSpec], MaxLen(64)] = field(default_factory=list)
     control: Control
     metrics: Metrics = Metrics()
 
@@ -278,20 +387,21 @@ class ScenarioFile:
 
 @record
 class BoxFence:
-    x_m: tuple[float, float]
-    y_m: tuple[float, float]
+    x_m: tuple[Metres, Metres]
+    y_m: tuple[Metres, Metres]
 
     def __post_init__(self) -> None:
-        if not (self.x_m[0] < self.x_m[1] and self.y_m[0] < self.y_m[1]):
-            raise ValueError("each of x_m, y_m must be [min, max] with min < max")
+        for key, (lo, hi) in (("x_m", self.x_m), ("y_m", self.y_m)):
+            if not lo < hi:
+                raise FieldError(key, f"must be [min, max] with min < max, not [{lo:g}, {hi:g}]")
 
 
 @record
 class Limits:
     """The paper's flight envelope (Section 6): 3 m/s, 2 g, tilt π/3."""
 
-    speed_max_m_s: Positive = 3.0
-    accel_max_m_s2: Positive = 19.6
+    speed_max_m_s: Annotated[float, Gt(0.0), Le(MAX_SPEED_M_S)] = 3.0
+    accel_max_m_s2: Annotated[float, Gt(0.0), Le(MAX_ACCEL_M_S2)] = 19.6
     tilt_max_deg: Annotated[float, Gt(0.0), Lt(90.0)] = 60.0
 
 
@@ -300,26 +410,100 @@ class NeighbourPolicy:
     """A neighbour stale for ``hold_after_s``: hold in place; still gone after ``land_after_s``
     of holding: land. If it returns while holding, the formation resumes."""
 
-    stale_after_s: Positive = 0.3
-    land_after_s: Positive = 5.0
+    stale_after_s: Duration = 0.3
+    land_after_s: Duration = 5.0
 
 
 @record
 class GeofenceFile:
-    name: str
+    name: Name
     box: BoxFence | None = None
-    polygon_m: list[tuple[float, float]] | None = None
-    floor_m: float = 0.0
-    ceiling_m: Positive
-    margin_m: NonNegative = 0.3
-    brake_accel_m_s2: Positive = 3.0
+    polygon_m: Annotated[list[tuple[Metres, Metres]], MaxLen(MAX_POLYGON_VERTICES)] | None = None
+    floor_m: Metres = 0.0
+    ceiling_m: Annotated[float, Gt(0.0), Le(MAX_EXTENT_M)]
+    margin_m: Annotated[float, Ge(0.0), Le(MAX_EXTENT_M)] = 0.3
+    brake_accel_m_s2: Annotated[float, Gt(0.0), Le(MAX_ACCEL_M_S2)] = 3.0
     action: Literal["hold", "land"] = "hold"
     limits: Limits = Limits()
-    mocap_timeout_s: Positive = 0.5
+    mocap_timeout_s: Duration = 0.5
     neighbours: NeighbourPolicy = NeighbourPolicy()
 
     def __post_init__(self) -> None:
         if (self.box is None) == (self.polygon_m is None):
             raise ValueError("give exactly one of box or polygon_m")
-        if self.polygon_m is not None and len(self.polygon_m) < 3:
-            raise ValueError("polygon_m needs at least 3 vertices")
+        if self.polygon_m is not None:
+            problem = polygon_problem(self.polygon_m)
+            if problem:
+                raise FieldError("polygon_m", problem)
+        if not self.ceiling_m > self.floor_m:
+            raise FieldError(
+                "ceiling_m", f"must be above floor_m ({self.ceiling_m:g} <= {self.floor_m:g})"
+            )
+        if self.ceiling_m - self.floor_m <= 2 * self.margin_m:
+            raise FieldError("margin_m", "leaves no room between floor_m and ceiling_m")
+        if self.box is not None:
+            for key, (lo, hi) in (("x_m", self.box.x_m), ("y_m", self.box.y_m)):
+                if hi - lo <= 2 * self.margin_m:
+                    raise FieldError("margin_m", f"leaves no room inside box.{key}")
+
+
+def _cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _on_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> bool:
+    """``p``, collinear with ``a b``, lies within the segment's bounding box."""
+    in_x = min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
+    return in_x and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
+
+
+def _segments_meet(
+    a: tuple[float, float], b: tuple[float, float], c: tuple[float, float], d: tuple[float, float]
+) -> bool:
+    d1, d2, d3, d4 = _cross(c, d, a), _cross(c, d, b), _cross(a, b, c), _cross(a, b, d)
+    if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and 0 not in (d1, d2, d3, d4):
+        return True
+    return (
+        (d1 == 0 and _on_segment(a, c, d))
+        or (d2 == 0 and _on_segment(b, c, d))
+        or (d3 == 0 and _on_segment(c, a, b))
+        or (d4 == 0 and _on_segment(d, a, b))
+    )
+
+
+def polygon_problem(points: Sequence[tuple[float, float]]) -> str | None:
+    """Why ``points`` is not a simple polygon with area (``None`` when it is): fewer than 3
+    vertices, a vertex given twice (the polygon closes itself: do not repeat the first),
+    two edges that cross or touch, or no area."""
+    pts = [(float(x), float(y)) for x, y in points]
+    n = len(pts)
+    if n < 3:
+        return "needs at least 3 vertices"
+    seen: dict[tuple[float, float], int] = {}
+    for i, p in enumerate(pts):
+        if p in seen:
+            hint = " (the polygon closes itself)" if seen[p] == 0 and i == n - 1 else ""
+            return f"vertex {i} {list(p)} repeats vertex {seen[p]}{hint}"
+        seen[p] = i
+    if all(_cross(pts[0], pts[1], p) == 0 for p in pts[2:]):
+        return "has no area (its vertices are on one line)"
+    for i in range(n):
+        a, b = pts[i], pts[(i + 1) % n]
+        for j in range(i + 1, n):
+            c, d = pts[j], pts[(j + 1) % n]
+            if j == i + 1 or (i == 0 and j == n - 1):
+                # Adjacent edges share a vertex; they must not fold back onto each other.
+                shared, other, far = (b, a, d) if j == i + 1 else (a, b, c)
+                if _cross(shared, other, far) == 0 and _on_segment(far, shared, other):
+                    return f"edges {i} and {j} overlap: the polygon must be simple"
+                if _cross(shared, other, far) == 0 and _on_segment(other, shared, far):
+                    return f"edges {i} and {j} overlap: the polygon must be simple"
+                continue
+            if _segments_meet(a, b, c, d):
+                return f"edges {i} and {j} cross or touch: the polygon must be simple"
+    area = 0.5 * math.fsum(
+        pts[k][0] * pts[(k + 1) % n][1] - pts[(k + 1) % n][0] * pts[k][1] for k in range(n)
+    )
+    if abs(area) < 1e-6:
+        return "has no area"
+    return None

@@ -42,15 +42,18 @@ Every problem with either file raises :class:`PolicyFormatError`, one line namin
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
+import re
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Final
-from zipfile import BadZipFile
+from zipfile import BadZipFile, ZipFile
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -160,7 +163,8 @@ class GainPolicy:
         """
         json_path, npz_path = policy_paths(path)
         header = _read_header(json_path)
-        arrays = _read_arrays(npz_path)
+        sizes = _check_header(header, json_path)["layer_sizes"]
+        arrays = _read_arrays(npz_path, expected_shapes(sizes))
         policy = GainPolicy.from_parts(header, arrays, json_path, npz_path)
         if loop is not None and policy.loop != loop:
             raise PolicyFormatError(json_path, f"loop is {policy.loop!r}, expected {loop!r}")
@@ -252,23 +256,128 @@ def _obs_rows(obs: ArrayLike) -> Array:
 # --------------------------------------------------------------------------- reading files
 
 
-def _read_header(json_path: Path) -> Any:
-    try:
-        text = json_path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise PolicyFormatError(json_path, "header file not found") from None
-    except (OSError, ValueError) as err:
-        raise PolicyFormatError(json_path, f"cannot read header: {err}") from None
+# Bounds of what a policy file may claim, checked before anything is allocated: the
+# shipped policies are 3 kB of header and 7 065 parameters ([6, 64, 64, 32, 9]); an MLP
+# evaluated every 10 ms on a companion computer's CPU stays far below these.
+MAX_HEADER_BYTES: Final = 1 << 20  # 1 MiB of JSON
+MAX_JSON_DEPTH: Final = 64  # nested objects and arrays
+MAX_LAYERS: Final = 32
+MAX_WIDTH: Final = 4096  # units in one layer
+MAX_PARAMETERS: Final = 1 << 22  # weights + biases, 32 MiB as float64
+MAX_NPZ_BYTES: Final = 64 << 20
+
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def json_depth(text: str, limit: int) -> int:
+    """Nesting depth of JSON ``text`` (strings skipped), counting no further than
+    ``limit + 1``: a linear scan, so that a deep document is refused before ``json`` recurses."""
+    depth = deepest = 0
+    for m in _BRACKET.finditer(_STRING.sub('""', text)):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > deepest:
+            deepest = depth
+            if deepest > limit:
+                break
+    return deepest
+
+
+def parse_json(text: str, max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """``json.loads`` of a document nested at most ``max_depth`` deep; ``ValueError`` (one
+    line) for a deeper one, bad syntax or a number Python will not convert."""
+    if json_depth(text, max_depth) > max_depth:
+        raise ValueError(f"nested deeper than {max_depth} levels")
     try:
         return json.loads(text)
     except json.JSONDecodeError as err:
+        raise ValueError(str(err)) from None
+    except (ValueError, RecursionError) as err:  # e.g. an int of more than 4300 digits
+        raise ValueError(str(err).split("\n", 1)[0]) from None
+
+
+def _read_header(json_path: Path) -> Any:
+    try:
+        with json_path.open("rb") as f:
+            raw = f.read(MAX_HEADER_BYTES + 1)
+    except FileNotFoundError:
+        raise PolicyFormatError(json_path, "header file not found") from None
+    except OSError as err:
+        raise PolicyFormatError(json_path, f"cannot read header: {err}") from None
+    if len(raw) > MAX_HEADER_BYTES:
+        raise PolicyFormatError(json_path, f"header is larger than {MAX_HEADER_BYTES} bytes")
+    try:
+        return parse_json(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise PolicyFormatError(json_path, "cannot read header: not UTF-8 text") from None
+    except ValueError as err:
         raise PolicyFormatError(json_path, f"invalid JSON: {err}") from None
 
 
-def _read_arrays(npz_path: Path) -> dict[str, Array]:
+def expected_shapes(sizes: Sequence[int]) -> dict[str, tuple[int, ...]]:
+    """The arrays ``layer_sizes`` needs: ``w{i}`` (out, in) and ``b{i}`` (out,)."""
+    out: dict[str, tuple[int, ...]] = {}
+    for i in range(len(sizes) - 1):
+        out[f"w{i}"] = (sizes[i + 1], sizes[i])
+        out[f"b{i}"] = (sizes[i + 1],)
+    return out
+
+
+def _npy_header(zf: ZipFile, member: str) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype an .npz member claims, read from its .npy header alone."""
+    with zf.open(member) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version in ((2, 0), (3, 0)):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+    return tuple(shape), dtype
+
+
+def _check_npz_headers(npz_path: Path, expected: Mapping[str, tuple[int, ...]] | None) -> None:
+    """Before any array is read: the archive holds exactly the arrays ``expected``, each
+    with that shape and a plain numeric dtype (or, without ``expected``, at most
+    :data:`MAX_PARAMETERS` values in all)."""
+    if npz_path.stat().st_size > MAX_NPZ_BYTES:
+        raise PolicyFormatError(npz_path, f"weights file is larger than {MAX_NPZ_BYTES} bytes")
+    with ZipFile(npz_path) as zf:
+        members = zf.namelist()
+        if len(members) > 2 * MAX_LAYERS or not all(n.endswith(".npy") for n in members):
+            raise PolicyFormatError(npz_path, "not an .npz of at most 64 .npy arrays")
+        names = {n[: -len(".npy")] for n in members}
+        if expected is not None and names != set(expected):
+            missing, extra = sorted(set(expected) - names), sorted(names - set(expected))
+            raise PolicyFormatError(
+                npz_path,
+                f"arrays must be {sorted(expected)} (missing {missing}, unexpected {extra})",
+            )
+        total = 0
+        for member in members:
+            name = member[: -len(".npy")]
+            shape, dtype = _npy_header(zf, member)
+            if dtype.kind not in "fiu" or dtype.itemsize > 8 or dtype.hasobject:
+                raise PolicyFormatError(npz_path, f"{name}: dtype {dtype} is not numeric")
+            if expected is not None and shape != expected[name]:
+                raise PolicyFormatError(
+                    npz_path, f"{name}: shape {shape} (from its header), layer_sizes need "
+                    f"{expected[name]}"
+                )  # fmt: skip
+            total += math.prod(shape)
+            if total > MAX_PARAMETERS:
+                raise PolicyFormatError(
+                    npz_path, f"arrays claim more than {MAX_PARAMETERS} values in all"
+                )
+
+
+def _read_arrays(
+    npz_path: Path, expected: Mapping[str, tuple[int, ...]] | None = None
+) -> dict[str, Array]:
     if not npz_path.is_file():
         raise PolicyFormatError(npz_path, "weights file not found")
     try:
+        _check_npz_headers(npz_path, expected)
         # Opened here, not by np.load: np.load leaks its handle when the zip is corrupt.
         with npz_path.open("rb") as f:
             data = np.load(f, allow_pickle=False)
@@ -276,10 +385,11 @@ def _read_arrays(npz_path: Path) -> dict[str, Array]:
                 raise PolicyFormatError(npz_path, "not an .npz archive (a single .npy array?)")
             with data:
                 return {name: np.asarray(data[name]) for name in data.files}
-    except (BadZipFile, OSError, EOFError, KeyError, ValueError) as err:
+    except (BadZipFile, OSError, EOFError, KeyError, ValueError, zlib.error) as err:
         if isinstance(err, PolicyFormatError):
             raise
-        raise PolicyFormatError(npz_path, f"cannot read weights: {err}") from None
+        problem = str(err).split("\n", 1)[0]
+        raise PolicyFormatError(npz_path, f"cannot read weights: {problem}") from None
 
 
 # --------------------------------------------------------------------------- validation
@@ -346,6 +456,10 @@ def _check_sizes(value: Any, fail: Callable[[str], PolicyFormatError]) -> list[i
         or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in value)
     ):
         raise fail(f"layer_sizes: need a list of >= 2 positive ints, got {value!r}")
+    if len(value) > MAX_LAYERS + 1 or max(value) > MAX_WIDTH:
+        raise fail(f"layer_sizes: at most {MAX_LAYERS} layers of at most {MAX_WIDTH} units")
+    if sum(a * b + b for a, b in itertools.pairwise(value)) > MAX_PARAMETERS:
+        raise fail(f"layer_sizes: more than {MAX_PARAMETERS} parameters")
     if value[0] != OBS_DIM:
         raise fail(f"layer_sizes: {value[0]} inputs, the observation [e, ė] has {OBS_DIM}")
     if value[-1] != ACT_DIM:

@@ -7,21 +7,33 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
-from annotated_types import Ge, Gt, Le, Lt
+from annotated_types import Ge, Gt, Le, Lt, MaxLen
 
+from comms.keys import KeyExprError, check_swarm
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
 from flightapp.config.build import FormationConfig, Scenario
+from flightapp.config.errors import FieldError
 from flightapp.config.loader import load
-from flightapp.config.schema import NonNegative, Positive, record
+from flightapp.config.paths import resolve
+from flightapp.config.schema import (
+    FAULT_DURATION_MAX_S,
+    LINK_OUTAGE_MAX_S,
+    MAX_TIME_S,
+    Duration,
+    FileRef,
+    Name,
+    Seconds,
+    record,
+)
 from flightapp.safety.limits import SafetyConfig
 
 
 @record
 class MocapSpec:
     rate_hz: Annotated[float, Gt(0.0), Le(1000.0)] = 200.0
-    noise_mm: NonNegative = 1.0
-    latency_ms: NonNegative = 6.0
-    jitter_ms: NonNegative = 2.0
+    noise_mm: Annotated[float, Ge(0.0), Le(1000.0)] = 1.0
+    latency_ms: Annotated[float, Ge(0.0), Le(10_000.0)] = 6.0
+    jitter_ms: Annotated[float, Ge(0.0), Le(10_000.0)] = 2.0
     dropout: Annotated[float, Ge(0.0), Lt(1.0)] = 0.0
 
 
@@ -39,34 +51,46 @@ class FaultSpec:
 
     kind: Literal["kill_app", "interrupt_app", "pause_app", "mocap_blackout", "link_outage"]
     drone: Annotated[int, Ge(1)]
-    at_s: NonNegative
-    duration_s: Positive = 1.0
+    at_s: Seconds
+    duration_s: Duration = 1.0
+
+    def __post_init__(self) -> None:
+        # The last two are MAV_CMD_INJECT_FAILURE, which the mock bounds (mock_px4.failure).
+        longest = LINK_OUTAGE_MAX_S if self.kind == "link_outage" else FAULT_DURATION_MAX_S
+        if self.duration_s > longest:
+            raise FieldError("duration_s", f"a {self.kind} lasts at most {longest:g} s")
 
 
 @record
 class RehearsalFile:
     """In lockstep ``start_timeout_s`` and ``total_timeout_s`` count simulated seconds."""
 
-    name: str
-    graph: str
-    scenario: str
-    geofence: str = "../geofence.yaml"
-    swarm: str = "rehearsal"
-    duration_s: Positive = 40.0
-    seed: int = 0
+    name: Name
+    graph: FileRef
+    scenario: FileRef
+    geofence: FileRef = "../geofence.yaml"
+    swarm: str = "rehearsal"  # goes into Zenoh key expressions: comms.keys.check_swarm
+    duration_s: Annotated[float, Gt(0.0), Le(3600.0)] = 40.0
+    seed: Annotated[int, Ge(0), Lt(2**63)] = 0
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     policy: bool = True
     mocap: MocapSpec = MocapSpec()
-    faults: list[FaultSpec] = field(default_factory=list)
-    start_timeout_s: Positive = 120.0
-    total_timeout_s: Positive = 300.0
+    faults: Annotated[list[FaultSpec], MaxLen(256)] = field(default_factory=list)
+    start_timeout_s: Duration = 120.0
+    total_timeout_s: Duration = 300.0
     # lockstep: every process on the swarm clock's simulated time (any machine, any load);
     # realtime: wall clock, as in flight (hardware in the loop; needs spare CPU).
     time: Literal["lockstep", "realtime"] = "lockstep"
     # Lockstep's upper bound of simulated over wall seconds; 0 = as fast as the machine goes.
-    speed_factor: NonNegative = 1.0
+    speed_factor: Annotated[float, Ge(0.0), Le(MAX_TIME_S)] = 1.0
     # Lockstep: wall seconds a live member may take for one step before it counts as gone.
     member_timeout_s: Annotated[float, Gt(0.0), Le(600.0)] = 5.0
+
+    def __post_init__(self) -> None:
+        try:
+            check_swarm(self.swarm)
+        except KeyExprError as exc:
+            raise FieldError("swarm", str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -88,7 +112,10 @@ def _ref(path: Path, key: str, name: str) -> Path:
     return ref
 
 
-def load_rehearsal(path: Path) -> Rehearsal:
+def load_rehearsal(path: Path | str) -> Rehearsal:
+    """Load a rehearsal and every file it names (relative to it); a bare name (``p1``) is
+    looked for as :func:`flightapp.config.paths.resolve` says."""
+    path = resolve(path, "rehearsals")
     spec = load(RehearsalFile, path)
     graph_path = _ref(path, "graph", spec.graph)
     scenario_path = _ref(path, "scenario", spec.scenario)

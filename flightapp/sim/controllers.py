@@ -7,16 +7,13 @@ A controller is a translational law plus an attitude law (both from
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from flightapp.config import Scenario, ftdo_params, smc_gains
+from flightapp.config import ConfigError, Scenario, ftdo_params, load_tuned_gains, smc_gains
 from flightapp.control.consensus import ConsensusRows
-from flightapp.control.fntsmc import SmcExponents, SmcGains
+from flightapp.control.fntsmc import SmcExponents
 from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.loops import (
     AttitudeLaw,
@@ -111,16 +108,10 @@ def tuned_controller(scenario: Scenario) -> Controller:
     """FNTSMC + FTDO with the CMA-ES constant translational gains."""
     path = tuned_gains_path(scenario)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        gains = SmcGains.of(
-            np.asarray(data["k1"]),
-            np.asarray(data["k2"]),
-            np.asarray(data["k3"]),
-            np.asarray(data["k4"]),
-            float(data["sign_boundary"]),
-        )
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise PolicyFormatError(path, f"not a CMA-ES gain file ({exc})") from None
+        gains = load_tuned_gains(path)  # bounded read, finite gains > 0, sign_boundary >= 0
+    except ConfigError as exc:
+        where = f"{exc.key}: " if exc.key else ""
+        raise PolicyFormatError(path, f"not a CMA-ES gain file ({where}{exc.rule})") from None
     return smc_controller(scenario, True, translational_gains=ConstantGains(gains))
 
 

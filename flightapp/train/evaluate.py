@@ -7,7 +7,6 @@ policy, through the training environments (so the cost is the training reward).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.config import Scenario, smc_gains
+from flightapp.config import Scenario, load_tuned_gains, smc_gains
 from flightapp.control.fntsmc import SmcGains
 from flightapp.control.policy import GainPolicy
 from flightapp.train.envs import (
@@ -93,10 +92,7 @@ def gain_sources(scenario: Scenario, loop: str, policy_dir: Path) -> dict[str, A
     }
     cma_path = policy_dir / "position_cmaes.json"
     if loop == "position" and cma_path.is_file():
-        d = json.loads(cma_path.read_text(encoding="utf-8"))
-        g = SmcGains.of(
-            np.asarray(d["k1"]), np.asarray(d["k2"]), np.asarray(d["k3"]), np.asarray(d["k4"])
-        )
+        g = load_tuned_gains(cma_path)  # ConfigError if bad
         sources["CMA-ES constants"] = constant_fn(g, eps)
     if (policy_dir / f"{loop}.json").is_file():
         sources["DRL policy"] = policy_fn(GainPolicy.load(policy_dir / loop, loop=loop))
