@@ -20,11 +20,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import signal
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,34 +31,56 @@ from comms.link import NeighbourLink
 from comms.payloads import NeighbourState, Status
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from comms.table import LinkLimits, NeighbourTable
+from flightapp.config import args as args_
+
+PROG = "python -m flightapp.peer"
 
 
-def _ids(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers") from None
-
-
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
-        prog="python -m flightapp.peer", description=__doc__.splitlines()[0]
+def build_parser() -> argparse.ArgumentParser:
+    p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--swarm", type=args_.swarm_name, default="test")
+    p.add_argument("--id", type=args_.drone_id, required=True)
+    p.add_argument(
+        "--members", type=args_.drone_ids, required=True, help="all drone ids of the graph"
     )
-    p.add_argument("--swarm", default="test")
-    p.add_argument("--id", type=int, required=True)
-    p.add_argument("--members", type=_ids, required=True, help="all drone ids of the graph")
-    p.add_argument("--listens", type=_ids, default=[], help="ids this drone listens to")
-    p.add_argument("--listen-port", type=int, required=True)
-    p.add_argument("--connect", type=_ids, default=[], help="ports of peers to connect to")
-    p.add_argument("--hz", type=float, default=100.0)
-    p.add_argument("--duration", type=float, default=5.0, help="seconds; 0 = until SIGTERM")
-    p.add_argument("--stale-after", type=float, default=0.2)
-    p.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
+    p.add_argument(
+        "--listens",
+        type=args_.optional_list(args_.drone_ids),
+        default=[],
+        help="ids this drone listens to",
+    )
+    p.add_argument("--listen-port", type=args_.port(), required=True)
+    p.add_argument(
+        "--connect",
+        type=args_.optional_list(args_.port_list),
+        default=[],
+        help="ports of peers to connect to",
+    )
+    p.add_argument("--hz", type=args_.rate_hz(1000.0), default=100.0, help="0 < Hz <= 1000")
+    p.add_argument(
+        "--duration",
+        type=args_.duration(allow_zero=True),
+        default=5.0,
+        help="seconds; 0 = until SIGTERM",
+    )
+    p.add_argument("--stale-after", type=args_.duration(3600.0), default=0.2)
+    p.add_argument("--zenoh-config", type=args_.path, default=LOOPBACK_CONFIG)
     p.add_argument(
         "--protocol", choices=("tcp", "tls"), default="tcp", help="link protocol of the endpoints"
     )
-    p.add_argument("--report", type=Path, default=None)
-    return p.parse_args(argv)
+    p.add_argument("--report", type=args_.output_file, default=None)
+    return p
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line, checked: :class:`~flightapp.config.args.UsageError` if it is bad."""
+    args = build_parser().parse_args(argv)
+    if args.id not in args.members:
+        raise args_.UsageError(f"argument --members: {args.members} does not hold --id {args.id}")
+    strangers = sorted(set(args.listens) - set(args.members))
+    if strangers:
+        raise args_.UsageError(f"argument --listens: {strangers} are not --members")
+    return args
 
 
 def synthetic_state(drone: int, t_s: float) -> NeighbourState:
@@ -125,17 +145,20 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
     try:
+        args = parse_args(argv)
         report = asyncio.run(run(args))
-    except ZenohConfigError as exc:
-        print(f"flightapp.peer: {exc}", file=sys.stderr)
-        return 2
-    text = json.dumps(report, indent=2)
-    if args.report is not None:
-        args.report.write_text(text)
-    else:
+    except (args_.UsageError, ZenohConfigError) as exc:
+        return args_.fail(PROG, exc)
+    text = args_.dumps(report, indent=2)
+    if args.report is None:
         print(text)
+        return 0
+    try:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(text)
+    except OSError as exc:
+        return args_.fail(PROG, f"argument --report: cannot write {args.report} ({exc.strerror})")
     return 0
 
 

@@ -23,7 +23,6 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import math
 import signal
 import sys
 import time
@@ -37,6 +36,8 @@ from comms.lockstep import Member, StepMember, us_to_s
 from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, Scenario, load_scenario, load_vehicle
+from flightapp.config import args as args_
+from flightapp.config.args import UsageError
 from flightapp.flightlog import FlightLog
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from flightapp.model.dynamics import VehicleParams
@@ -50,60 +51,107 @@ from mock_px4.vehicle import InnerLoops, MockVehicle, MockVehicleConfig, attitud
 
 ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("mock_px4")
+PROG = "mock-px4"
+MAX_PHYSICS_HZ = 10_000
+"""Highest physics or attitude-loop rate, Hz."""
+MAX_START_M = 1000.0
+"""Largest start coordinate, m (from home)."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ValueError(message)
+def _start(text: str) -> np.ndarray:
+    """``x,y,z`` in m (ENU, from home): three finite numbers, |each| <= 1000, z >= 0."""
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not x,y,z") from None
+    if (
+        values.shape != (3,)
+        or not np.all(np.isfinite(values))
+        or values[2] < 0
+        or np.any(np.abs(values) > MAX_START_M)
+    ):
+        raise argparse.ArgumentTypeError(
+            f"'{text}' must be three finite numbers within {MAX_START_M:g} m, with z >= 0"
+        )
+    return values
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="mock-px4", description=__doc__.splitlines()[0])
+    p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
     ids = p.add_mutually_exclusive_group(required=True)
-    ids.add_argument("--id", type=int, help="MAVLink system id (1..250)")
-    ids.add_argument("--ids", help="several vehicles in one world: 1-8, 1,3,5 or 1-3,7")
-    p.add_argument("--scenario", type=Path, default=ROOT / "deploy/scenarios/p1.yaml")
-    p.add_argument("--vehicle", type=Path, help="vehicle file (default: the scenario's)")
+    ids.add_argument("--id", type=args_.drone_id, help="MAVLink system id (1..250)")
+    ids.add_argument(
+        "--ids", type=args_.drone_ids, help="several vehicles in one world: 1-8, 1,3,5 or 1-3,7"
+    )
+    p.add_argument("--scenario", type=args_.path, default=ROOT / "deploy/scenarios/p1.yaml")
+    p.add_argument("--vehicle", type=args_.path, help="vehicle file (default: the scenario's)")
     p.add_argument("--attitude-law", choices=("fntsmc", "pid"), default="fntsmc")
-    p.add_argument("--physics-hz", type=int, default=500)
-    p.add_argument("--attitude-hz", type=int, default=250)
-    p.add_argument("--local-port", help="UDP port(s) to send from (default 14580+id)")
-    p.add_argument("--remote-port", help="UDP port(s) to send to (default 14540+id)")
+    hz = args_.integer(1, MAX_PHYSICS_HZ)
+    p.add_argument("--physics-hz", type=hz, default=500, help=f"1..{MAX_PHYSICS_HZ}")
+    p.add_argument("--attitude-hz", type=hz, default=250, help="divides --physics-hz")
+    p.add_argument(
+        "--local-port", type=args_.port_list, help="UDP port(s) to send from (default 14580+id)"
+    )
+    p.add_argument(
+        "--remote-port", type=args_.port_list, help="UDP port(s) to send to (default 14540+id)"
+    )
     p.add_argument(
         "--start",
         action="append",
+        type=_start,
         help="start position x,y,z in m (ENU, from home); once per vehicle (default 0,0,0)",
     )
-    p.add_argument("--seed", default="0", help="seed(s) of the disturbance draws")
+    p.add_argument(
+        "--seed",
+        type=args_.int_list(0, args_.MAX_SEED, ranges=False, what="seeds"),
+        default="0",
+        help="seed(s) of the disturbance draws",
+    )
     p.add_argument(
         "--internal-mocap-hz",
-        type=float,
+        type=args_.non_negative(1000.0, "Hz"),
         default=0.0,
-        help="feed the vehicle's own truth (1 mm noise) as vision at this rate; "
+        help="feed the vehicle's own truth (1 mm noise) as vision at this rate (0..1000); "
         "0: vision only from MAVLink (VISION_POSITION_ESTIMATE)",
     )
     mocap = p.add_argument_group("motion capture on Zenoh (what the flight app reads)")
     mocap.add_argument("--mocap-zenoh", action="store_true", help="publish this body's pose")
-    mocap.add_argument("--swarm", default="lab", help="swarm name in the key expressions")
-    mocap.add_argument("--zenoh-listen", type=int, help="TCP port on 127.0.0.1 to listen on")
     mocap.add_argument(
-        "--zenoh-connect", default="", help="comma-separated TCP ports of peers to connect to"
+        "--swarm", type=args_.swarm_name, default="lab", help="swarm name in the key expressions"
     )
-    mocap.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
-    mocap.add_argument("--mocap-hz", type=float, default=200.0)
-    mocap.add_argument("--mocap-noise-mm", type=float, default=1.0)
-    mocap.add_argument("--mocap-latency-ms", type=float, default=6.0)
-    mocap.add_argument("--mocap-jitter-ms", type=float, default=2.0)
     mocap.add_argument(
-        "--mocap-dropout", type=float, default=0.0, help="probability of losing each frame"
+        "--zenoh-listen", type=args_.port(), help="TCP port on 127.0.0.1 to listen on"
+    )
+    mocap.add_argument(
+        "--zenoh-connect",
+        type=args_.optional_list(args_.port_list),
+        default=[],
+        help="comma-separated TCP ports of peers to connect to",
+    )
+    mocap.add_argument("--zenoh-config", type=args_.path, default=LOOPBACK_CONFIG)
+    mocap.add_argument("--mocap-hz", type=args_.rate_hz(1000.0), default=200.0)
+    mocap.add_argument("--mocap-noise-mm", type=args_.non_negative(1000.0, "mm"), default=1.0)
+    mocap.add_argument("--mocap-latency-ms", type=args_.non_negative(10_000.0, "ms"), default=6.0)
+    mocap.add_argument(
+        "--mocap-jitter-ms",
+        type=args_.non_negative(10_000.0, "ms"),
+        default=2.0,
+        help="at most --mocap-latency-ms",
+    )
+    mocap.add_argument(
+        "--mocap-dropout",
+        type=args_.number(0.0, 1.0, high_open=True),
+        default=0.0,
+        help="probability of losing each frame, [0, 1)",
     )
     p.add_argument(
         "--truth-log",
+        type=args_.output_pattern,
         help="record the true state (50 Hz) to this MCAP file ({id} in it: one per vehicle)",
     )
     p.add_argument(
         "--duration",
-        type=float,
+        type=args_.duration(allow_zero=True),
         default=0.0,
         help="stop after this many s (0: run until signalled)",
     )
@@ -114,70 +162,52 @@ def build_parser() -> argparse.ArgumentParser:
         "needs --zenoh-listen); --duration then counts simulated seconds",
     )
     p.add_argument(
-        "--profile", type=Path, help="write cProfile statistics (main thread CPU) here at exit"
+        "--profile",
+        type=args_.output_file,
+        help="write cProfile statistics (main thread CPU) here at exit",
     )
     return p
 
 
-def _start(text: str) -> np.ndarray:
-    try:
-        values = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        raise ValueError(f"argument --start: '{text}' is not x,y,z") from None
-    if values.shape != (3,) or not np.all(np.isfinite(values)) or values[2] < 0:
-        raise ValueError(f"argument --start: '{text}' must be three finite numbers with z >= 0")
-    return values
-
-
 def parse_ids(text: str) -> list[int]:
     """``1-4`` / ``1,3,5`` / ``1-3,7``: distinct MAVLink system ids, in the order given."""
-    ids: list[int] = []
-    for part in text.split(","):
-        first, dash, last = part.strip().partition("-")
-        try:
-            span = range(int(first), int(last) + 1) if dash else range(int(first), int(first) + 1)
-        except ValueError:
-            raise ValueError(f"argument --ids: '{text}' is not a list like 1-4 or 1,3,5") from None
-        ids.extend(span)
-    if not ids or len(set(ids)) != len(ids):
-        raise ValueError(f"argument --ids: '{text}' names no vehicle or one twice")
-    if not all(1 <= i <= 250 for i in ids):
-        raise ValueError("argument --ids: ids must be 1..250")
+    try:
+        ids: list[int] = args_.drone_ids(text)
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"argument --ids: {exc}") from None
     return ids
 
 
-def _ints(name: str, text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",")]
-    except ValueError:
-        raise ValueError(f"argument --{name}: '{text}' is not a list of integers") from None
-
-
-def _per_vehicle(name: str, text: str | None, n: int) -> list[int | None]:
-    """One integer per vehicle from a comma list (``None``: the default of each)."""
-    if text is None:
+def _per_vehicle(name: str, values: list[int] | None, n: int) -> list[int | None]:
+    """One integer per vehicle (``None``: the default of each)."""
+    if values is None:
         return [None] * n
-    values = _ints(name, text)
     if len(values) != n:
-        raise ValueError(f"argument --{name}: {len(values)} values for {n} vehicles")
+        raise UsageError(f"argument --{name}: {len(values)} values for {n} vehicles")
     return list(values)
 
 
-def _udp_ports(name: str, text: str | None, n: int) -> list[int | None]:
-    ports = _per_vehicle(name, text, n)
-    for port in ports:
-        if port is not None and not 1024 <= port <= 65535:
-            raise ValueError(f"argument --{name}: must be 1024..65535")
-    return ports
-
-
-def _seeds(text: str, n: int) -> list[int]:
-    values = _ints("seed", text)
+def _seeds(values: list[int], n: int) -> list[int]:
     if len(values) == 1:
+        if values[0] + n - 1 > args_.MAX_SEED:
+            raise UsageError(f"argument --seed: {values[0]} + {n - 1} is above {args_.MAX_SEED}")
         return [values[0] + k for k in range(n)]
     if len(values) != n:
-        raise ValueError(f"argument --seed: {len(values)} seeds for {n} vehicles")
+        raise UsageError(f"argument --seed: {len(values)} seeds for {n} vehicles")
     return values
+
+
+def _check_rates(args: argparse.Namespace) -> None:
+    if args.physics_hz % args.attitude_hz != 0:
+        raise UsageError(
+            f"argument --attitude-hz: {args.attitude_hz} does not divide "
+            f"--physics-hz {args.physics_hz}"
+        )
+    if args.mocap_jitter_ms > args.mocap_latency_ms:
+        raise UsageError(
+            f"argument --mocap-jitter-ms: {args.mocap_jitter_ms:g} is above "
+            f"--mocap-latency-ms {args.mocap_latency_ms:g}"
+        )
 
 
 def build(
@@ -185,21 +215,17 @@ def build(
 ) -> tuple[Physics, list[MockPx4]]:
     """The world and one endpoint per vehicle, from the command line (``clock``: the real
     time of the physics, unless ``--sim-time``)."""
-    if args.ids is not None:
-        ids = parse_ids(args.ids)
-    elif not 1 <= args.id <= 250:
-        raise ValueError("argument --id: must be 1..250")
-    else:
-        ids = [args.id]
+    ids: list[int] = args.ids if args.ids is not None else [args.id]
     n = len(ids)
-    locals_ = _udp_ports("local-port", args.local_port, n)
-    remotes = _udp_ports("remote-port", args.remote_port, n)
+    locals_ = _per_vehicle("local-port", args.local_port, n)
+    remotes = _per_vehicle("remote-port", args.remote_port, n)
     seeds = _seeds(args.seed, n)
-    starts = [_start(t) for t in (args.start or ["0,0,0"] * n)]
+    starts = args.start or [np.zeros(3)] * n
     if len(starts) != n:
-        raise ValueError(f"argument --start: {len(starts)} given for {n} vehicles")
+        raise UsageError(f"argument --start: {len(starts)} given for {n} vehicles")
     if n > 1 and args.truth_log is not None and "{id}" not in args.truth_log:
-        raise ValueError("argument --truth-log: with several vehicles, name the file with {id}")
+        raise UsageError("argument --truth-log: with several vehicles, name the file with {id}")
+    _check_rates(args)
     scenario = load_scenario(args.scenario)
     params = load_vehicle(args.vehicle) if args.vehicle else scenario.vehicle
     config = MockVehicleConfig(
@@ -208,12 +234,8 @@ def build(
         attitude_law=args.attitude_law,
         motor_time_constant_s=params.motor_time_constant_s,
     )
-    if not 0.0 <= args.internal_mocap_hz <= 1000.0:
-        raise ValueError("argument --internal-mocap-hz: must be 0..1000")
     if args.sim_time and args.zenoh_listen is None:
-        raise ValueError("argument --sim-time: needs --zenoh-listen PORT")
-    if not (math.isfinite(args.duration) and args.duration >= 0):
-        raise ValueError("argument --duration: must be a finite number >= 0")
+        raise UsageError("argument --sim-time: needs --zenoh-listen PORT")
     inner = InnerLoops(
         attitude_law(scenario, args.attitude_law, n), config.world(params, n), config
     )
@@ -277,7 +299,7 @@ def surroundings(scenario: Scenario, drone: int, seed: int, params: VehicleParam
 
 def _mocap_model(args: argparse.Namespace) -> MocapModel:
     if args.zenoh_listen is None:
-        raise ValueError("argument --mocap-zenoh: needs --zenoh-listen PORT")
+        raise UsageError("argument --mocap-zenoh: needs --zenoh-listen PORT")
     return MocapModel(
         rate_hz=args.mocap_hz,
         position_noise_m=args.mocap_noise_mm * 1e-3,
@@ -287,18 +309,11 @@ def _mocap_model(args: argparse.Namespace) -> MocapModel:
     )
 
 
-def _ports(text: str) -> list[int]:
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"argument --zenoh-connect: '{text}' is not a list of ports") from None
-
-
 def open_zenoh(mocks: list[MockPx4], args: argparse.Namespace) -> Any:
     """The one Zenoh session of the mocap outputs and the swarm clock (None if neither)."""
     if not args.mocap_zenoh and not args.sim_time:
         return None
-    endpoints = loopback(args.zenoh_listen, _ports(args.zenoh_connect))
+    endpoints = loopback(args.zenoh_listen, args.zenoh_connect)
     session = open_session(endpoints, args.zenoh_config)
     for mock in mocks:
         if mock.mocap is not None:
@@ -477,9 +492,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         physics, mocks = build(args)
         session = open_zenoh(mocks, args)
         truths = open_truth_logs(mocks, args.truth_log)
-    except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:
-        print(f"mock-px4: error: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:  # UsageError too
+        return args_.fail(PROG, exc)
     try:
         running = serve(physics, mocks, args.duration, session, args.swarm)
         if args.profile is None:
@@ -493,12 +507,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 finally:
                     profiler.dump_stats(args.profile)
     except WorldError as exc:
-        print(f"mock-px4: error: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {args_.one_line(exc)}", file=sys.stderr)
         return 1
     except OSError as exc:
-        print(f"mock-px4: error: cannot open UDP ({exc.strerror}): {_ports_of(mocks)}",
-              file=sys.stderr)  # fmt: skip
-        return 2
+        return args_.fail(PROG, f"cannot open UDP ({exc.strerror}): {_ports_of(mocks)}")
     finally:
         for truth in truths:
             truth.close()

@@ -111,7 +111,7 @@ def test_cmaes_smoke(tmp_path: Path) -> None:
 def test_cmaes_bad_episode_length_is_one_line(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
     from flightapp.train import cmaes
 
-    with pytest.raises(SystemExit) as exit_:
-        cmaes.main(["--episode-s", bad])
+    assert cmaes.main(["--episode-s", bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert exit_.value.code == 2 and "--episode-s" in err[-1], err
+    assert len(err) == 1 and "--episode-s" in err[0], err
+    assert err[0].startswith("python -m flightapp.train.cmaes: error: argument --episode-s: ")

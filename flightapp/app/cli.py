@@ -21,55 +21,77 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from comms.keys import KeyExprError, check_swarm
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, make_config
 from flightapp.app import simloop
 from flightapp.app.flight import AppConfig, FlightApp
 from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
+from flightapp.config import args as args_
+from flightapp.config.args import UsageError
 from flightapp.control.policy import GainPolicy, PolicyFormatError, PolicyGainSource
 
 ROOT = Path(__file__).resolve().parents[2]
 log = logging.getLogger("flightapp")
-
-
-class UsageError(ValueError):
-    """A bad command line or config: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
+PROG = "flightapp"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="flightapp", description=__doc__.splitlines()[0])
-    p.add_argument("--id", type=int, required=True, help="this drone's id in the graph")
-    p.add_argument("--graph", type=Path, required=True, help="graph + formation file")
-    p.add_argument("--scenario", type=Path, help="gains and airframe (default: by graph name)")
-    p.add_argument("--geofence", type=Path, default=ROOT / "deploy" / "geofence.yaml")
-    p.add_argument("--policies", type=Path, default=ROOT / "deploy" / "policies")
+    p = args_.Parser(prog="flightapp", description=__doc__.splitlines()[0])
+    p.add_argument("--id", type=args_.drone_id, required=True, help="this drone's id in the graph")
+    p.add_argument("--graph", type=args_.path, required=True, help="graph + formation file")
+    p.add_argument(
+        "--scenario", type=args_.path, help="gains and airframe (default: by graph name)"
+    )
+    p.add_argument("--geofence", type=args_.path, default=ROOT / "deploy" / "geofence.yaml")
+    p.add_argument("--policies", type=args_.path, default=ROOT / "deploy" / "policies")
     p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
-    p.add_argument("--px4", help="MAVSDK URL (default udpin://127.0.0.1:14540+id)")
-    p.add_argument("--connect-timeout", type=float, default=5.0, help="s per try for PX4")
-    p.add_argument("--connect-attempts", type=int, default=3, help="tries before giving up")
-    p.add_argument("--swarm", default="lab")
-    p.add_argument("--zenoh-listen", type=int, help="TCP port (default 7400+id)")
-    p.add_argument("--zenoh-connect", default="", help="host:port,... of peers (or ports)")
-    p.add_argument("--zenoh-config", type=Path, default=LOOPBACK_CONFIG)
-    p.add_argument("--log-dir", type=Path, help="flight log folder (default logs/<time>/)")
-    p.add_argument("--duration", type=float, help="formation seconds (default: scenario's)")
-    p.add_argument("--barrier-timeout", type=float, default=60.0)
-    p.add_argument("--start-timeout", type=float, default=120.0)
+    p.add_argument(
+        "--px4", type=args_.px4_url, help="MAVSDK URL (default udpin://127.0.0.1:14540+id)"
+    )
+    p.add_argument(
+        "--connect-timeout", type=args_.duration(3600.0), default=5.0, help="s per try for PX4"
+    )
+    p.add_argument(
+        "--connect-attempts", type=args_.integer(1, 1000), default=3, help="tries before giving up"
+    )
+    p.add_argument("--swarm", type=args_.swarm_name, default="lab")
+    p.add_argument("--zenoh-listen", type=args_.port(), help="TCP port (default 7400+id)")
+    p.add_argument(
+        "--zenoh-connect",
+        type=args_.endpoint_list,
+        default=[],
+        help="host:port,... of peers (or ports)",
+    )
+    p.add_argument("--zenoh-config", type=args_.path, default=LOOPBACK_CONFIG)
+    p.add_argument(
+        "--log-dir", type=args_.output_dir, help="flight log folder (default logs/<time>/)"
+    )
+    p.add_argument(
+        "--duration", type=args_.duration(), help="formation seconds (default: scenario's)"
+    )
+    p.add_argument("--barrier-timeout", type=args_.duration(), default=60.0)
+    p.add_argument("--start-timeout", type=args_.duration(), default=120.0)
     p.add_argument(
         "--sim-time",
         action="store_true",
         help="rehearsal only: run on the swarm clock's simulated time (lockstep, over Zenoh "
         "swarm/<swarm>/clock/step); in flight the app keeps the wall clock",
     )
-    p.add_argument("--profile", type=Path, help="write cProfile statistics here at exit")
+    p.add_argument(
+        "--profile", type=args_.output_file, help="write cProfile statistics here at exit"
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     return p
+
+
+def _log_dir(args: argparse.Namespace) -> Path:
+    """``--log-dir``, or ``logs/<time>/`` checked writable as ``--log-dir`` would be."""
+    if args.log_dir is not None:
+        return Path(args.log_dir)
+    try:
+        return args_.output_dir(str(ROOT / "logs" / time.strftime("%Y%m%d-%H%M%S")))
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"argument --log-dir: {exc}") from None
 
 
 def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
@@ -99,32 +121,22 @@ def build_config(args: argparse.Namespace) -> AppConfig:
             f"not {safety.fence.margin_m} m inside the fence of {args.geofence}"
         )
     policy, policy_info = _policy(args, smc_gains(scenario.spec.control.translational))
-    try:
-        swarm = check_swarm(args.swarm)
-    except KeyExprError as exc:
-        raise UsageError(f"argument --swarm: {exc}") from None
     listen = args.zenoh_listen or 7400 + args.id
-    if not 1024 <= listen <= 65535:
-        raise UsageError("argument --zenoh-listen: must be 1024..65535")
-    connect = tuple(endpoint(t) for t in args.zenoh_connect.split(",") if t.strip())
+    connect = tuple(endpoint(t) for t in args.zenoh_connect)
     zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
     make_config(zenoh, args.zenoh_config)  # ZenohConfigError if the file is bad
-    if not (args.connect_timeout > 0 and args.connect_attempts >= 1):
-        raise UsageError("arguments --connect-timeout/--connect-attempts: must be > 0 and ≥ 1")
     duration = args.duration if args.duration is not None else scenario.spec.duration_s
-    if not duration > 0:
-        raise UsageError("argument --duration: must be > 0")
-    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_dir = _log_dir(args)
     texts = {
         "argv": " ".join(sys.argv),
-        "graph": args.graph.read_text(),
-        "scenario": scenario_path.read_text(),
-        "geofence": args.geofence.read_text(),
+        "graph": formation.path.read_text(),  # the file the name resolved to
+        "scenario": scenario.path.read_text(),
+        "geofence": safety.path.read_text(),
         "policy": policy_info,
     }
     return AppConfig(
         drone_id=args.id,
-        swarm=swarm,
+        swarm=args.swarm,
         formation=formation,
         scenario=scenario,
         safety=safety,
@@ -132,7 +144,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         px4_url=args.px4 or f"udpin://127.0.0.1:{14540 + args.id}",
         zenoh=zenoh,
         zenoh_config=args.zenoh_config,
-        log_path=(args.log_dir or ROOT / "logs" / stamp) / f"drone{args.id}.mcap",
+        log_path=log_dir / f"drone{args.id}.mcap",
         config_texts=texts,
         duration_s=duration,
         barrier_timeout_s=args.barrier_timeout,
@@ -160,8 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         cfg = build_config(args)
     except (UsageError, ConfigError, PolicyFormatError, ZenohConfigError, OSError) as exc:
-        print(f"flightapp: error: {exc}", file=sys.stderr)
-        return 2
+        return args_.fail(PROG, exc)
     try:
         if args.profile is None:
             return _run(cfg)
@@ -174,8 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         profiler.dump_stats(args.profile)
         return code
     except ZenohConfigError as exc:  # e.g. its listen port taken since it was checked
-        print(f"flightapp: error: {exc}", file=sys.stderr)
-        return 2
+        return args_.fail(PROG, exc)
 
 
 def _run(cfg: AppConfig) -> int:

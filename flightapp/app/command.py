@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from comms import keys, payloads
 from comms.payloads import Command, CommandCode
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, open_session
+from flightapp.config import args as args_
 
 
 def send(
@@ -44,24 +45,47 @@ def send(
     publisher.undeclare()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="flightapp-command", description=__doc__.splitlines()[0])
+PROG = "flightapp-command"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("command", choices=[c.name.lower() for c in CommandCode])
-    p.add_argument("--swarm", default="lab")
-    p.add_argument("--drone", type=int, default=0, help="one drone (default: all)")
-    p.add_argument("--in", dest="in_s", type=float, default=1.0, help="START: seconds from now")
-    p.add_argument("--connect", default="", help="ports or host:port of swarm members")
-    p.add_argument("--listen", type=int, default=0, help="own TCP port (0: none)")
-    p.add_argument("--repeat", type=int, default=5)
-    args = p.parse_args(argv)
+    p.add_argument("--swarm", type=args_.swarm_name, default="lab")
+    p.add_argument(
+        "--drone",
+        type=args_.integer(0, args_.MAX_DRONE_ID),
+        default=0,
+        help="one drone (default 0: all)",
+    )
+    p.add_argument(
+        "--in",
+        dest="in_s",
+        type=args_.non_negative(3600.0, "s"),
+        default=1.0,
+        help="START: seconds from now (0..3600)",
+    )
+    p.add_argument(
+        "--connect",
+        type=args_.endpoint_list,
+        default=[],
+        help="ports or host:port of swarm members",
+    )
+    p.add_argument(
+        "--listen", type=args_.port(allow_zero=True), default=0, help="own TCP port (0: none)"
+    )
+    p.add_argument("--repeat", type=args_.integer(1, 100), default=5, help="times sent")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     try:
-        keys.check_swarm(args.swarm)
-        connect = tuple(endpoint(t) for t in args.connect.split(",") if t.strip())
+        args = build_parser().parse_args(argv)
+        connect = tuple(endpoint(t) for t in args.connect)
         listen = (f"tcp/127.0.0.1:{args.listen}",) if args.listen else ()
         session = open_session(Endpoints(listen=listen, connect=connect), LOOPBACK_CONFIG)
-    except (keys.KeyExprError, ZenohConfigError) as exc:
-        print(f"flightapp-command: error: {exc}", file=sys.stderr)
-        return 2
+    except (args_.UsageError, ZenohConfigError) as exc:
+        return args_.fail(PROG, exc)
     code = CommandCode[args.command.upper()]
     t0 = time.time() + args.in_s if code is CommandCode.START else 0.0
     time.sleep(0.5)  # let the links come up

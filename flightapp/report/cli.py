@@ -9,41 +9,33 @@ Writes ``metrics.json``, ``report.md`` and the figures ``fig15_…`` to ``fig18_
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
 
+from flightapp.config import args as args_
+from flightapp.config.args import UsageError
 from flightapp.flightlog import FlightLogError, json_ready
 from flightapp.report.logs import ReportError, load_logdir
 from flightapp.report.markdown import render
 from flightapp.report.metrics import swarm_metrics
 
-EXIT_USAGE = 2
+EXIT_USAGE = args_.EXIT_USAGE
 PROG = "flightapp-report"
 log = logging.getLogger("flightapp.report")
 
 
-class UsageError(Exception):
-    """A command-line value is wrong; the message is the one line shown to the user."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Report on one swarm flight's MCAP logs.")
-    p.add_argument("logdir", type=Path, help="folder with drone<N>.mcap (and truth<N>.mcap)")
-    p.add_argument("--out", type=Path, help="output folder (default: LOGDIR/report)")
+    p = args_.Parser(prog=PROG, description="Report on one swarm flight's MCAP logs.")
+    p.add_argument("logdir", type=args_.path, help="folder with drone<N>.mcap (and truth<N>.mcap)")
+    p.add_argument("--out", type=args_.output_dir, help="output folder (default: LOGDIR/report)")
     p.add_argument(
         "--threshold",
-        type=float,
+        type=args_.positive(100.0, "m"),
         default=0.1,
-        help="convergence threshold on every ‖e_i‖, m (default 0.1)",
+        help="convergence threshold on every ‖e_i‖, m (default 0.1; at most 100)",
     )
     p.add_argument("--no-figures", action="store_true", help="metrics and report.md only")
     return p
@@ -60,7 +52,7 @@ def report(logdir: Path, out: Path, threshold_m: float, figures: bool = True) ->
 
             total = metrics["total"]["consensus"]
             write_figures(drones, threshold_m, total and total["convergence_time_s"], out)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", "utf-8")
+        (out / "metrics.json").write_text(args_.dumps(metrics, indent=2) + "\n", "utf-8")
         (out / "report.md").write_text(render(metrics, logdir, figures), "utf-8")
     except OSError as exc:
         where = exc.filename or out
@@ -72,20 +64,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     try:
         args = build_parser().parse_args(argv)
-        if not args.threshold > 0:
-            raise UsageError(f"argument --threshold: must be > 0, not {args.threshold}")
         out = args.out or args.logdir / "report"
         metrics = report(args.logdir, out, args.threshold, figures=not args.no_figures)
     except (UsageError, ReportError, FlightLogError) as exc:
-        one_line = str(exc).replace("\r", "\\r").replace("\n", "\\n")
-        print(f"{PROG}: error: {one_line}", file=sys.stderr)
-        return EXIT_USAGE
+        return args_.fail(PROG, exc)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
     for warning in metrics["warnings"]:
         log.warning("%s", warning)
-    print(json.dumps(metrics, indent=2))
+    print(args_.dumps(metrics, indent=2))
     return 0
 
 

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from flightapp.config import args as args_
 from flightapp.config import load_scenario
 from flightapp.sim import controllers
-from flightapp.sim.compare import compare_table, parse_seeds, run_many
+from flightapp.sim.compare import compare_table, run_many
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ("s1", "s2")
@@ -136,16 +139,30 @@ def build(seeds: list[int], jobs: int) -> str:
     return "\n".join(sections)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description="Regenerate docs/results.md")
-    parser.add_argument("--seeds", default="0-9")
-    parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
-    args = parser.parse_args()
-    text = build(parse_seeds(args.seeds), args.jobs)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text, encoding="utf-8")
+PROG = "python -m flightapp.report.results"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = args_.Parser(prog=PROG, description="Regenerate docs/results.md")
+    parser.add_argument("--seeds", type=args_.seed_list, default="0-9")
+    parser.add_argument("--jobs", type=args_.integer(1, 256), default=2)
+    parser.add_argument("--out", type=args_.output_file, default=ROOT / "docs" / "results.md")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except args_.UsageError as exc:
+        return args_.fail(PROG, exc)
+    text = build(args.seeds, args.jobs)
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        return args_.fail(PROG, f"argument --out: cannot write {args.out} ({exc.strerror})")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -7,62 +7,64 @@ Bad input (missing or invalid config, unknown controller, bad seed list) prints 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from flightapp.config import ConfigError, Scenario, load_scenario
+from flightapp.config import args as args_
+from flightapp.config.args import UsageError
 from flightapp.control.policy import PolicyFormatError
 from flightapp.sim import controllers
-from flightapp.sim.compare import SeedListError, compare_table, parse_seeds, run_many
+from flightapp.sim.compare import SeedListError, compare_table, run_many
 from flightapp.sim.metrics import summarize
 from flightapp.sim.runner import simulate
 
-EXIT_USAGE = 2
+EXIT_USAGE = args_.EXIT_USAGE
+PROG = "flightapp-sim"
 log = logging.getLogger("flightapp.sim")
 
 
-class UsageError(Exception):
-    """A command-line value is wrong; the message is the one line shown to the user."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="flightapp-sim", description="Offline formation simulator (paper Algorithm 2)."
-    )
+    p = args_.Parser(prog=PROG, description="Offline formation simulator (paper Algorithm 2).")
     sub = p.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scenario with one controller")
-    run.add_argument("scenario", type=Path, help="scenario file, e.g. deploy/scenarios/s1.yaml")
+    run.add_argument(
+        "scenario", type=args_.path, help="scenario file, e.g. deploy/scenarios/s1.yaml"
+    )
     run.add_argument(
         "--controller", default="fntsmc-ftdo", help=f"one of: {', '.join(controllers.REGISTRY)}"
     )
-    run.add_argument("--seed", type=int, default=0, help="seed of the disturbance draws")
+    run.add_argument("--seed", type=args_.seed, default=0, help="seed of the disturbance draws")
     run.add_argument("--json", action="store_true", help="print the scores as one JSON object")
     run.add_argument(
-        "--plots", type=Path, help="write Fig. 6/7/8 counterparts as PNG into this folder"
+        "--plots",
+        type=args_.output_dir,
+        help="write Fig. 6/7/8 counterparts as PNG into this folder",
     )
     cmp_ = sub.add_parser(
         "compare", help="every controller on the same seeded draws, Table 3/4 style"
     )
-    cmp_.add_argument("scenario", type=Path)
-    cmp_.add_argument("--seeds", default="0-9", help="seeds, e.g. 0-9 or 0,3,5")
+    cmp_.add_argument("scenario", type=args_.path)
+    cmp_.add_argument(
+        "--seeds",
+        type=args_.seed_list,
+        default="0-9",
+        help=f"seeds, e.g. 0-9 or 0,3,5 (at most {args_.MAX_LIST_COUNT})",
+    )
     cmp_.add_argument(
         "--controllers",
         default=None,
         help="comma-separated controller names (default: every controller available)",
     )
-    cmp_.add_argument("--out", type=Path, help="also write the Markdown table to this file")
     cmp_.add_argument(
-        "--plots", type=Path, help="write plots of the first seed for every controller"
+        "--out", type=args_.output_file, help="also write the Markdown table to this file"
     )
-    cmp_.add_argument("--jobs", type=int, default=1, help="worker processes")
+    cmp_.add_argument(
+        "--plots", type=args_.output_dir, help="write plots of the first seed for every controller"
+    )
+    cmp_.add_argument("--jobs", type=args_.integer(1, 256), default=1, help="worker processes")
     return p
 
 
@@ -71,11 +73,6 @@ def _check_controllers(names: Sequence[str]) -> None:
         raise UsageError("argument --controllers: must name at least one controller")
     for name in names:
         controllers.get(name)
-
-
-def _check_seed(seed: int) -> None:
-    if seed < 0:
-        raise UsageError(f"argument --seed: must be a non-negative integer, not {seed}")
 
 
 def _output_dir(folder: Path, flag: str) -> None:
@@ -94,7 +91,6 @@ def _write_error(flag: str, exc: OSError) -> UsageError:
 
 def cmd_run(args: argparse.Namespace) -> int:
     _check_controllers([args.controller])
-    _check_seed(args.seed)
     scenario = load_scenario(args.scenario)
     _check_available(scenario, [args.controller])
     if args.plots:
@@ -109,7 +105,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise _write_error("--plots", exc) from None
     if args.json:
-        print(json.dumps(scores))
+        print(args_.dumps(scores))  # strict JSON: a diverged run's scores are null
     else:
         for key, value in scores.items():
             print(f"{key:>24}: {value}")
@@ -128,9 +124,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     names = [n.strip() for n in (args.controllers or "").split(",") if n.strip()]
     if explicit:
         _check_controllers(names)
-    seeds = parse_seeds(args.seeds)
-    if args.jobs < 1:
-        raise UsageError("argument --jobs: must be >= 1")
+    seeds = args.seeds
     scenario = load_scenario(args.scenario)
     if explicit:
         _check_available(scenario, names)
@@ -172,11 +166,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         PolicyFormatError,
         controllers.UnknownControllerError,
     ) as exc:
-        one_line = str(exc).replace("\r", "\\r").replace("\n", "\\n")
-        print(f"flightapp-sim: error: {one_line}", file=sys.stderr)
-        return EXIT_USAGE
+        return args_.fail(PROG, exc)
     except KeyboardInterrupt:
-        print("flightapp-sim: interrupted", file=sys.stderr)
+        print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
 
 

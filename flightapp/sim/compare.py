@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -11,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from flightapp.config import Scenario, load_scenario
+from flightapp.config.args import seed_list
 from flightapp.sim import controllers
 from flightapp.sim.metrics import summarize
 from flightapp.sim.runner import simulate_seeds
@@ -21,24 +23,13 @@ class SeedListError(ValueError):
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0-9"`` → 0..9; ``"0,3,5"``; ``"0-2,7"``. Seeds are non-negative integers."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                lo, hi = (int(p) for p in part.split("-", 1))
-                if hi < lo:
-                    raise ValueError
-                seeds.extend(range(lo, hi + 1))
-            else:
-                seeds.append(int(part))
-        except ValueError:
-            raise SeedListError(
-                f"argument --seeds: '{text}' is not a list like 0-9 or 0,3,5"
-            ) from None
-    if not seeds or min(seeds) < 0:
-        raise SeedListError(f"argument --seeds: '{text}' must name non-negative seeds")
+    """``"0-9"`` → 0..9; ``"0,3,5"``; ``"0-2,7"``: the command line's seed list
+    (:data:`flightapp.config.args.seed_list`: non-negative, at most
+    :data:`~flightapp.config.args.MAX_LIST_COUNT`, counted before a range is expanded)."""
+    try:
+        seeds: list[int] = seed_list(text)
+    except argparse.ArgumentTypeError as exc:
+        raise SeedListError(f"argument --seeds: {exc}") from None
     return seeds
 
 

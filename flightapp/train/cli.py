@@ -24,23 +24,25 @@ from pathlib import Path
 import numpy as np
 
 from flightapp.config import ConfigError, load_scenario, smc_gains
+from flightapp.config import args as args_
 from flightapp.train import ppo
 from flightapp.train.envs import AttitudeLoopEnv, EnvConfig, PositionLoopEnv, attitude_env_config
 from flightapp.train.export import export_actor
 
 ROOT = Path(__file__).resolve().parents[2]
-EXIT_USAGE = 2
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ValueError(message)
+EXIT_USAGE = args_.EXIT_USAGE
+PROG = "flightapp-train"
+MAX_BUFFER_STEPS = 10_000_000
+"""Most transitions one rollout buffer holds (``--envs`` × ``--rollout-steps``): checked
+before anything is allocated."""
+MAX_LAYERS, MAX_WIDTH = 16, 4096
+"""Most hidden layers and widest layer of ``--hidden-sizes``."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     base = ppo.build_arg_parser()
-    p = _Parser(
-        prog="flightapp-train",
+    p = args_.Parser(
+        prog=PROG,
         description=__doc__.splitlines()[0],
         parents=[base],
         add_help=True,
@@ -49,13 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", choices=("position", "attitude"), required=True)
     p.add_argument(
         "--scenario",
-        type=Path,
+        type=args_.path,
         default=ROOT / "deploy/scenarios/s1.yaml",
         help="vehicle, constant gains, observers and limits come from this scenario",
     )
-    p.add_argument("--envs", type=int, default=16, help="episodes stepped together (K)")
-    p.add_argument("--out", type=Path, help="run folder (default runs/<loop>)")
-    p.add_argument("--export", type=Path, help="policy stem (default deploy/policies/<loop>)")
+    p.add_argument(
+        "--envs", type=args_.integer(1, 4096), default=16, help="episodes stepped together (K)"
+    )
+    p.add_argument("--out", type=args_.output_dir, help="run folder (default runs/<loop>)")
+    p.add_argument(
+        "--export", type=args_.output_file, help="policy stem (default deploy/policies/<loop>)"
+    )
     p.add_argument("--resume", action="store_true", help="continue from <out>/checkpoint.pt")
     p.add_argument(
         "--warm-start",
@@ -66,6 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _ppo_config(args: argparse.Namespace) -> ppo.PPOConfig:
+    """The PPO settings of the command line; a field's broken rule names its option."""
+    fields = {f.name for f in dataclasses.fields(ppo.PPOConfig)}
+    values = {k: v for k, v in vars(args).items() if k in fields}
+    if isinstance(values.get("hidden_sizes"), list):
+        values["hidden_sizes"] = tuple(values["hidden_sizes"])
+    widths = values.get("hidden_sizes", ())
+    if len(widths) > MAX_LAYERS or any(w > MAX_WIDTH for w in widths):
+        raise args_.UsageError(
+            f"argument --hidden-sizes: at most {MAX_LAYERS} layers of at most {MAX_WIDTH}"
+        )
+    try:
+        return ppo.PPOConfig(**values)
+    except ValueError as exc:  # "PPOConfig.<field>: <rule>, got <value>"
+        field, _, rule = str(exc).removeprefix("PPOConfig.").partition(": ")
+        raise args_.UsageError(f"argument --{field.replace('_', '-')}: {rule}") from None
+
+
 def env_config(loop: str, envs: int) -> EnvConfig:
     return EnvConfig(num_envs=envs) if loop == "position" else attitude_env_config(num_envs=envs)
 
@@ -74,23 +98,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
-        fields = {f.name for f in dataclasses.fields(ppo.PPOConfig)}
-        values = {k: v for k, v in vars(args).items() if k in fields}
-        if isinstance(values.get("hidden_sizes"), list):
-            values["hidden_sizes"] = tuple(values["hidden_sizes"])
-        config = ppo.PPOConfig(**values)
-        if args.envs < 1:
-            raise ValueError("argument --envs: must be >= 1")
+        config = _ppo_config(args)
+        if args.envs * config.rollout_steps > MAX_BUFFER_STEPS:
+            raise args_.UsageError(
+                f"argument --rollout-steps: {config.rollout_steps} x --envs {args.envs} "
+                f"transitions in one buffer; at most {MAX_BUFFER_STEPS}"
+            )
         scenario = load_scenario(args.scenario)
-    except (ValueError, ConfigError) as exc:
-        print(f"flightapp-train: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    out = args.out or ROOT / "runs" / args.loop
-    export = args.export or ROOT / "deploy" / "policies" / args.loop
-    checkpoint = out / ppo.CHECKPOINT_NAME
-    if args.resume and not checkpoint.is_file():
-        print(f"flightapp-train: error: --resume: no checkpoint at {checkpoint}", file=sys.stderr)
-        return EXIT_USAGE
+        out = args.out or ROOT / "runs" / args.loop
+        export = args.export or ROOT / "deploy" / "policies" / args.loop
+        checkpoint = out / ppo.CHECKPOINT_NAME
+        if args.resume and not checkpoint.is_file():
+            raise args_.UsageError(f"argument --resume: no checkpoint at {checkpoint}")
+    except (args_.UsageError, ConfigError) as exc:
+        return args_.fail(PROG, exc)
     cfg = env_config(args.loop, args.envs)
     env_cls = PositionLoopEnv if args.loop == "position" else AttitudeLoopEnv
     control = scenario.spec.control

@@ -13,8 +13,7 @@ new ones. The result is written as ``deploy/policies/position_cmaes.json`` and f
 from __future__ import annotations
 
 import argparse
-import json
-import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,8 @@ from typing import Any
 import cma
 import numpy as np
 
-from flightapp.config import Scenario, load_scenario, smc_gains
+from flightapp.config import ConfigError, Scenario, load_scenario, smc_gains
+from flightapp.config import args as args_
 from flightapp.train.envs import EnvConfig, PositionLoopEnv, action_to_gains, constant_action
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -90,38 +90,49 @@ def search(
     }
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0 s, got {text}")
-    return value
+PROG = "python -m flightapp.train.cmaes"
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", type=Path, default=ROOT / "deploy/scenarios/s1.yaml")
-    p.add_argument("--episodes", type=int, default=6000, help="budget, as N_m of the PPO run")
-    p.add_argument("--batch", type=int, default=16, help="episodes per candidate")
-    p.add_argument("--seed", type=int, default=0)
+def build_parser() -> argparse.ArgumentParser:
+    p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", type=args_.path, default=ROOT / "deploy/scenarios/s1.yaml")
     p.add_argument(
-        "--episode-s", type=_seconds, default=10.0,
+        "--episodes",
+        type=args_.integer(1, 10**8),
+        default=6000,
+        help="budget, as N_m of the PPO run",
+    )
+    p.add_argument(
+        "--batch", type=args_.integer(1, 4096), default=16, help="episodes per candidate"
+    )
+    p.add_argument("--seed", type=args_.seed, default=0)
+    p.add_argument(
+        "--episode-s", type=args_.duration(3600.0), default=10.0,
         help="simulated seconds per episode (the PPO run's 10; shorter for a quick try)",
     )  # fmt: skip
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = p.parse_args(argv)
-    scenario = load_scenario(args.scenario)
+    p.add_argument("--out", type=args_.output_file, default=DEFAULT_OUT)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        scenario = load_scenario(args.scenario)
+    except (args_.UsageError, ConfigError) as exc:
+        return args_.fail(PROG, exc)
     result = search(scenario, args.episodes, args.batch, args.seed, args.episode_s)
     result["command"] = (
         f"python -m flightapp.train.cmaes --episodes {args.episodes} --batch {args.batch} "
         f"--seed {args.seed} --episode-s {args.episode_s:g}"
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    print(json.dumps({k: v for k, v in result.items() if k != "history"}))
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(args_.dumps(result, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        return args_.fail(PROG, f"argument --out: cannot write {args.out} ({exc.strerror})")
+    print(args_.dumps({k: v for k, v in result.items() if k != "history"}))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -21,6 +21,7 @@ import argparse
 import ast
 import csv
 import dataclasses
+import functools
 import inspect
 import itertools
 import logging
@@ -39,6 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from flightapp.config import args as args_
 from flightapp.train.env_api import Array, BatchedEnv
 from flightapp.train.normalize import RunningMeanStd
 
@@ -172,6 +174,12 @@ class PPOConfig:
 
 def config_field_help(cls: type = PPOConfig) -> dict[str, str]:
     """Each dataclass field's docstring (the string literal under it), by field name."""
+    return dict(_field_help(cls))
+
+
+@functools.cache
+def _field_help(cls: type) -> dict[str, str]:
+    """:func:`config_field_help`, read from the source once per class."""
     class_def = ast.parse(inspect.getsource(cls)).body[0]
     body = class_def.body if isinstance(class_def, ast.ClassDef) else []
     helps: dict[str, str] = {}
@@ -183,9 +191,17 @@ def config_field_help(cls: type = PPOConfig) -> dict[str, str]:
     return helps
 
 
+CLI_MAX_INT = 10**9
+"""Largest integer a PPO setting takes on the command line."""
+CLI_MAX_ABS_FLOAT = 1e6
+"""Largest magnitude of a real PPO setting on the command line (rates, weights, stds)."""
+
+
 def build_arg_parser(prog: str | None = None) -> argparse.ArgumentParser:
-    """``--field`` options for every PPOConfig field, with the field docstrings as help."""
-    parser = argparse.ArgumentParser(prog=prog, description=PPOConfig.__doc__)
+    """``--field`` options for every PPOConfig field, with the field docstrings as help.
+    Every number is finite and bounded at parse time (the field's own rule is
+    :meth:`PPOConfig.__post_init__`'s)."""
+    parser = args_.Parser(prog=prog, description=PPOConfig.__doc__)
     helps = config_field_help()
     hints = typing.get_type_hints(PPOConfig)
     for f in dataclasses.fields(PPOConfig):
@@ -196,8 +212,9 @@ def build_arg_parser(prog: str | None = None) -> argparse.ArgumentParser:
             action = argparse.BooleanOptionalAction
             parser.add_argument(flag, dest=f.name, action=action, default=f.default, help=text)
         else:
+            convert = args_.seed if f.name == "seed" else _cli_converter(kind)
             parser.add_argument(
-                flag, dest=f.name, type=kind, nargs=nargs, default=f.default, help=text
+                flag, dest=f.name, type=convert, nargs=nargs, default=f.default, help=text
             )
     return parser
 
@@ -218,6 +235,15 @@ def _cli_type(hint: Any) -> tuple[Callable[[str], Any], str | None]:
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         return args[0], None
     return hint, None
+
+
+def _cli_converter(kind: Callable[[str], Any]) -> Callable[[str], Any]:
+    """The shared, bounded converter of a field's type (``int`` or ``float``)."""
+    if kind is int:
+        return args_.integer(0, CLI_MAX_INT)
+    if kind is float:
+        return args_.number(-CLI_MAX_ABS_FLOAT, CLI_MAX_ABS_FLOAT)
+    return kind
 
 
 def exploration_std(config: PPOConfig, stage_episodes: int) -> float:
