@@ -102,6 +102,8 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "EKF2_EV_DELAY": (0.0, 300.0),
     "SYS_FAILURE_EN": (0.0, 1.0),
 }
+# PX4's INT32 parameters (an enum, a bitmask or a boolean): whole numbers only.
+PARAM_INTEGER = frozenset({"COM_OBL_RC_ACT", "GF_ACTION", "EKF2_EV_CTRL", "SYS_FAILURE_EN"})
 POSITION_VALID_S = 0.5  # vision older than this: no local position (EKF2 fusion timeout)
 TOUCHDOWN_ALT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.2
@@ -391,11 +393,12 @@ class FlightLogic:
     # --- parameters ---------------------------------------------------------------------
 
     def set_param(self, name: str, value: float) -> bool:
-        """Set a known parameter within its range; False (and unchanged) otherwise."""
+        """Set a known parameter within its range (:data:`PARAM_RANGES`; a whole number for
+        the :data:`PARAM_INTEGER` ones); False (and unchanged) otherwise."""
         if name not in self.params or not math.isfinite(value):
             return False
         lo, hi = PARAM_RANGES.get(name, (-math.inf, math.inf))
-        if not lo <= value <= hi:
+        if not lo <= value <= hi or (name in PARAM_INTEGER and value != round(value)):
             return False
         self.params[name] = float(value)
         return True

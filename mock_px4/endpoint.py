@@ -19,8 +19,22 @@ What MAVSDK and a ground station rely on (facts checked against MAVSDK 4.1.0):
 * MAVSDK re-sends the last offboard setpoint at 20 Hz on its own, so ``COM_OF_LOSS_T``
   only fires when the companion process dies or the link drops.
 
-Bad frames never stop it. They are parsed robustly, and what is dropped is counted in
-:attr:`MockPx4.counters`.
+Bad input never stops it, and is never carried over (``docs/mock.md``, "Bad input"):
+
+* Each UDP datagram is parsed on its own (:func:`parse_datagram`), as PX4 reads one
+  datagram at a time: a truncated frame or a stray ``0xFD`` cannot swallow the frame of the
+  next datagram. What is dropped is counted in :attr:`MockPx4.counters` under its reason
+  (``rejected_bad_prefix``, ``rejected_bad_frame``, ``rejected_crc``,
+  ``rejected_unknown_msg``; ``rejected_datagram`` for a datagram without one valid frame).
+* A sender becomes a telemetry peer only once it has sent a valid frame for this system
+  (its ``target_system`` ours or 0, or a message with no target, such as HEARTBEAT). Besides
+  the configured remote (always served) at most :data:`PEERS_MAX` peers are served; a new
+  one beyond that evicts the least recently heard (``peer_evicted``).
+* Every number a command or setpoint carries is range-checked: PX4's own rules where PX4
+  has them (SET_MESSAGE_INTERVAL, INJECT_FAILURE's unit, type and instance, parameter
+  ranges), otherwise a bound documented here or in :mod:`mock_px4.failure`; a refused
+  command is acked ``DENIED`` (``FAILED`` where PX4 says so, ``UNSUPPORTED`` for a command
+  the mock does not know) and changes nothing.
 
 Two clocks. In real time the physics catches up with the wall clock every few ms. In
 **lockstep** (``lockstep=True``) the swarm clock drives it: :meth:`MockPx4.world_step`
@@ -45,7 +59,7 @@ import math
 import os
 import struct
 import time
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Coroutine, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -143,6 +157,68 @@ class StreamRates:
 
 
 DATAGRAM_MAX = 1200  # bytes of MAVLink packed into one UDP datagram (under any MTU)
+PEERS_MAX = 8  # telemetry peers served besides the configured remote (least recently heard go)
+
+# Bounds of what a command or setpoint may ask (a value outside is refused, nothing changes).
+INTERVAL_MAX_US = 60e6  # SET_MESSAGE_INTERVAL: at least one message a minute
+RATE_MAX_HZ = 1000.0  # a faster interval is served at this rate (PX4: what its link allows)
+TAKEOFF_ALT_MAX_M = 100.0  # MAV_CMD_NAV_TAKEOFF param7, as MIS_TAKEOFF_ALT's range
+POSITION_MAX_M = 10_000.0  # setpoints and vision, per axis (GF_MAX_HOR_DIST's range)
+VELOCITY_MAX_M_S = 20.0  # velocity setpoints, per axis (PX4's MPC_XY_VEL_MAX maximum)
+QUAT_NORM_TOL = 0.5  # an attitude quaternion's norm within 1 ± this
+
+
+def parse_datagram(mav: mavlink.MAVLink, data: bytes) -> tuple[list[Any], list[str]]:
+    """The valid MAVLink frames of one UDP datagram, and the reason for each piece that was
+    not one: ``bad_prefix`` (bytes before any frame marker, or between frames),
+    ``bad_frame`` (a marker whose frame is cut short or malformed), ``crc`` (a whole frame
+    with a wrong checksum), ``unknown_msg`` (a message id this dialect does not know).
+
+    Nothing is kept from one datagram to the next (pymavlink's stream parser would keep a
+    truncated frame's bytes and take the next datagram's frame for their tail). After a
+    piece that is not a frame the scan goes on at the byte after its marker, so a valid frame
+    behind a stray marker is still found. ``mav`` only decodes (:meth:`MAVLink.decode` is
+    stateless without signing)."""
+    messages: list[Any] = []
+    rejected: list[str] = []
+    n, i, clean = len(data), 0, True
+    while i < n:
+        j2, j1 = data.find(V2, i), data.find(V1, i)
+        j = min(j2, j1) if j2 >= 0 and j1 >= 0 else max(j2, j1)
+        if j < 0:
+            if clean:
+                rejected.append("bad_prefix")
+            break
+        if j > i and clean:
+            rejected.append("bad_prefix")
+        v2 = data[j] == mavlink.PROTOCOL_MARKER_V2
+        header = mavlink.HEADER_LEN_V2 if v2 else mavlink.HEADER_LEN_V1
+        length = header + 2
+        if j + 2 < n:
+            length += data[j + 1]
+            flags = data[j + 2] if v2 else 0
+            if flags & mavlink.MAVLINK_IFLAG_SIGNED:
+                length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+        if j + length > n or (v2 and j + 2 < n and data[j + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED):
+            rejected.append("bad_frame")
+            i, clean = j + 1, False
+            continue
+        try:
+            msg = mav.decode(bytearray(data[j : j + length]))
+        except mavlink.MAVError as exc:
+            rejected.append("crc" if "CRC" in exc.message else "bad_frame")
+            i, clean = j + 1, False
+            continue
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            rejected.append("unknown_msg")
+            i, clean = j + 1, False
+            continue
+        messages.append(msg)
+        i, clean = j + length, True
+    return messages, rejected
+
+
+V1, V2 = bytes([mavlink.PROTOCOL_MARKER_V1]), bytes([mavlink.PROTOCOL_MARKER_V2])
 
 
 class _Sink:
@@ -232,9 +308,10 @@ class MockPx4(asyncio.DatagramProtocol):
         rng = rng or np.random.default_rng(system_id)
         self.sink = _Sink()
         self.sink.peers.add(self.remote)
+        # Ground stations heard from (a valid frame for this system), least recent first.
+        self._heard: OrderedDict[tuple[str, int], None] = OrderedDict()
         self.tx = mavlink.MAVLink(self.sink, srcSystem=system_id, srcComponent=1)
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
+        self.rx = mavlink.MAVLink(None)  # decodes one frame at a time: parse_datagram
         self.rates = StreamRates()
         self.counters: Counter[str] = Counter()
         self.fault_schedule = FaultSchedule(lambda: self.now, faults)  # the vehicle's, the world's
@@ -354,25 +431,46 @@ class MockPx4(asyncio.DatagramProtocol):
         if not self.link_up():
             self.counters["dropped_link_down"] += 1
             return
-        if addr != self.remote and addr not in self.sink.peers:
-            self.sink.peers.add(addr)  # a ground station that talked to us gets telemetry
-        try:
-            messages = self.rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on malformed input; count, never crash
-            self.counters["parse_error"] += 1
+        messages, rejected = parse_datagram(self.rx, data)
+        for reason in rejected:
+            self.counters[f"rejected_{reason}"] += 1
+        if not messages:
+            self.counters["rejected_datagram"] += 1
             return
         for msg in messages:
+            if getattr(msg, "target_system", 0) in (0, self.system_id):
+                self._heard_from(addr)  # before the handler: its answer goes there too
             try:
                 self._handle(msg)
             except Exception:
                 self.counters["handler_error"] += 1
                 log.debug("dropped %s", msg.get_type(), exc_info=True)
 
+    @property
+    def peers(self) -> list[tuple[str, int]]:
+        """Where telemetry goes: the configured remote, then the ground stations heard
+        from, least recently heard first (at most :data:`PEERS_MAX` of them)."""
+        return [self.remote, *self._heard]
+
+    def _heard_from(self, addr: tuple[str, int]) -> None:
+        """A valid frame for this system came from ``addr``: a peer from now on, the most
+        recently heard; beyond :data:`PEERS_MAX` the least recently heard one leaves."""
+        if addr == self.remote:
+            return
+        if addr in self._heard:
+            self._heard.move_to_end(addr)
+            return
+        if len(self._heard) >= PEERS_MAX:
+            gone, _ = self._heard.popitem(last=False)
+            self.counters["peer_evicted"] += 1
+            log.info("mock %d: %s:%d no longer gets telemetry (%d peers at most)",
+                     self.system_id, *gone, PEERS_MAX)  # fmt: skip
+        self._heard[addr] = None
+        self.counters["peer_added"] += 1
+        self.sink.peers = {self.remote, *self._heard}
+
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
-        if kind == "BAD_DATA":
-            self.counters["bad_data"] += 1
-            return
         self.counters[f"rx_{kind}"] += 1
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
@@ -388,51 +486,81 @@ class MockPx4(asyncio.DatagramProtocol):
     def _on_command_long(self, msg: Any) -> None:
         if not self._for_me(msg):
             return
-        result = self._command(
-            int(msg.command),
-            [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7],
-        )
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._answer(msg, p)
+
+    def _on_command_int(self, msg: Any) -> None:
+        """COMMAND_INT as PX4 reads it: ``x`` and ``y`` are param5 and param6 × 10⁷."""
+        if not self._for_me(msg):
+            return
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z]
+        self._answer(msg, p)
+
+    def _answer(self, msg: Any, p: list[float]) -> None:
+        result = self._command(int(msg.command), [float(v) for v in p])
+        if result is not MavResult.ACCEPTED:
+            self.counters[f"command_{result.name.lower()}"] += 1
         self._heartbeat_if_changed()  # before the ack: MAVSDK has the news when the call returns
         self.tx.command_ack_send(
             msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
 
     def _command(self, command: int, p: list[float]) -> MavResult:
-        now, pos = self.now, self.firmware.pos_or_zero()
-        if any(isinstance(v, float) and math.isinf(v) for v in p):
-            return MavResult.DENIED
-        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
-                return MavResult.DENIED
-            return self.logic.command_arm(now, p[0] == 1.0, force=p[1] == 21196.0)
-        if command == mavlink.MAV_CMD_DO_SET_MODE:
-            if not all(math.isfinite(v) for v in p[:3]):
-                return MavResult.DENIED
-            mode = Mode.from_numbers(int(p[1]), int(p[2]))
-            return self.logic.command_set_mode(now, mode, pos)
-        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt = p[6] if math.isfinite(p[6]) else None
-            return self.logic.command_takeoff(now, pos, alt)
-        if command == mavlink.MAV_CMD_NAV_LAND:
-            return self.logic.command_land(now, pos)
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-                return MavResult.DENIED
-            msg_id, interval_us = int(p[0]), p[1]
-            if interval_us == -1:
-                self.rates.rates[msg_id] = 0.0
-            elif interval_us > 0:
-                self.rates.rates[msg_id] = min(1e6 / interval_us, 1000.0)
-            return MavResult.ACCEPTED
-        if command == mavlink.MAV_CMD_INJECT_FAILURE:
-            return self._inject_failure(p)
-        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            if not math.isfinite(p[0]):
-                return MavResult.DENIED
-            return MavResult.ACCEPTED if self._send_once(int(p[0])) else MavResult.UNSUPPORTED
-        return MavResult.UNSUPPORTED
+        """The MAV_RESULT of one command (7 float params); a refused one changes nothing.
+        Only the params a command reads are checked (PX4 ignores the others)."""
+        handler = COMMANDS.get(command)
+        return MavResult.UNSUPPORTED if handler is None else handler(self, p)
 
-    def _inject_failure(self, p: list[float]) -> MavResult:
+    def _cmd_arm(self, p: list[float]) -> MavResult:
+        if p[0] not in (0.0, 1.0):  # NaN, inf and every other number included
+            return MavResult.DENIED
+        return self.logic.command_arm(self.now, p[0] == 1.0, force=p[1] == 21196.0)
+
+    def _cmd_set_mode(self, p: list[float]) -> MavResult:
+        numbers = [failure.px4_int(v, 0, 255) for v in p[:3]]  # uint8 each, as on the wire
+        if None in numbers:
+            return MavResult.DENIED
+        _, main, sub = numbers
+        assert main is not None and sub is not None
+        mode = Mode.from_numbers(main, sub)
+        return self.logic.command_set_mode(self.now, mode, self.firmware.pos_or_zero())
+
+    def _cmd_takeoff(self, p: list[float]) -> MavResult:
+        alt = p[6]
+        if not (math.isnan(alt) or 0.0 <= alt <= TAKEOFF_ALT_MAX_M):
+            return MavResult.DENIED
+        pos = self.firmware.pos_or_zero()
+        return self.logic.command_takeoff(self.now, pos, None if math.isnan(alt) else alt)
+
+    def _cmd_land(self, p: list[float]) -> MavResult:
+        return self.logic.command_land(self.now, self.firmware.pos_or_zero())
+
+    def _cmd_set_message_interval(self, p: list[float]) -> MavResult:
+        """As PX4's: param1 the message id, param2 the interval in µs, < 0 stops the
+        stream, 0 restores its default rate; HEARTBEAT and a message the mock does not
+        stream fail (PX4: FAILED, its heartbeat is not the ground station's to change). An
+        id that is not a whole number, a non-finite interval or one longer than
+        :data:`INTERVAL_MAX_US` is denied (PX4 keeps an interval in µs as an int)."""
+        msg_id, interval_us = failure.px4_int(p[0], 0, 0xFFFFFF), p[1]
+        if msg_id is None or not -INTERVAL_MAX_US <= interval_us <= INTERVAL_MAX_US:
+            return MavResult.DENIED  # NaN fails the comparison too
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT or msg_id not in SENDERS:
+            return MavResult.FAILED
+        if interval_us < 0:
+            self.rates.rates[msg_id] = 0.0
+        elif interval_us == 0:
+            self.rates.rates[msg_id] = StreamRates().rates.get(msg_id, 0.0)
+        else:
+            self.rates.rates[msg_id] = min(1e6 / interval_us, RATE_MAX_HZ)
+        return MavResult.ACCEPTED
+
+    def _cmd_request_message(self, p: list[float]) -> MavResult:
+        msg_id = failure.px4_int(p[0], 0, 0xFFFFFF)
+        if msg_id is None:
+            return MavResult.DENIED
+        return MavResult.ACCEPTED if self._send_once(msg_id) else MavResult.UNSUPPORTED
+
+    def _cmd_inject_failure(self, p: list[float]) -> MavResult:
         if self.logic.params["SYS_FAILURE_EN"] != 1.0:
             return MavResult.DENIED
         injection = failure.interpret(self.system_id, self.now, p)
@@ -448,7 +576,7 @@ class MockPx4(asyncio.DatagramProtocol):
             return
         w, x, y, z = (float(v) for v in msg.q)
         norm = math.sqrt(w * w + x * x + y * y + z * z)  # nan if any is
-        if not (norm > 0.5 and math.isfinite(norm) and 0.0 <= msg.thrust <= 1.0):
+        if not (abs(norm - 1.0) < QUAT_NORM_TOL and 0.0 <= msg.thrust <= 1.0):
             self.counters["rejected_setpoint"] += 1
             return
         ned = frames.quat_wxyz_to_euler(w, x, y, z)  # rad, NED/FRD
@@ -466,12 +594,16 @@ class MockPx4(asyncio.DatagramProtocol):
     def _on_set_position_target_local_ned(self, msg: Any) -> None:
         if not self._for_me(msg):
             return
-        pos = frames.ned_to_enu(np.array([msg.x, msg.y, msg.z]))
-        vel = frames.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
-        if not np.all(np.isfinite(pos)):
+        ned_pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+        ned_vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        ned_vel[np.isnan(ned_vel)] = 0.0  # NaN: no feed-forward (MAVSDK's unused fields)
+        if not (
+            np.all(np.abs(ned_pos) <= POSITION_MAX_M)  # NaN fails the comparison too
+            and np.all(np.abs(ned_vel) <= VELOCITY_MAX_M_S)
+        ):
             self.counters["rejected_setpoint"] += 1
             return
-        vel = np.where(np.isfinite(vel), vel, 0.0)
+        pos, vel = frames.ned_to_enu(ned_pos), frames.ned_to_enu(ned_vel)
         sp = OffboardSetpoint(self.now, GuidanceKind.POSITION, pos=pos, vel=vel)
         if self.lockstep:
             ned = (float(msg.x), float(msg.y), float(msg.z), math.degrees(msg.yaw))
@@ -484,14 +616,23 @@ class MockPx4(asyncio.DatagramProtocol):
         """Vision into the estimate, gated like EKF2 (:mod:`mock_px4.estimator`)."""
         self.vision_received += 1
         self._inputs.set()
-        self.firmware.vision(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
+        self._vision(msg.x, msg.y, msg.z)
 
     def _on_odometry(self, msg: Any) -> None:
         """ODOMETRY from a mocap bridge: position in a local NED or FRD world frame."""
         if msg.frame_id not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
             self.counters["rejected_odometry_frame"] += 1
             return
-        self.firmware.vision(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=np.float64)))
+        self._vision(msg.x, msg.y, msg.z)
+
+    def _vision(self, north: float, east: float, down: float) -> None:
+        """A vision position (NED) into the estimate, if it is within :data:`POSITION_MAX_M`
+        per axis (EKF2 would take 10³⁰ m for a reset); NaN is the estimator's to reject."""
+        ned = np.array([north, east, down], dtype=np.float64)
+        if np.any(np.abs(ned) > POSITION_MAX_M):
+            self.counters["rejected_vision_range"] += 1
+            return
+        self.firmware.vision(frames.ned_to_enu(ned))
 
     def _on_param_request_list(self, msg: Any) -> None:
         if self._for_me(msg):
@@ -817,4 +958,15 @@ SENDERS: dict[int, Callable[[MockPx4], None]] = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: MockPx4._send_home_position,
     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: MockPx4._send_autopilot_version,
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: MockPx4._send_highres_imu,
+}
+
+
+COMMANDS: dict[int, Callable[[MockPx4, list[float]], MavResult]] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: MockPx4._cmd_arm,
+    mavlink.MAV_CMD_DO_SET_MODE: MockPx4._cmd_set_mode,
+    mavlink.MAV_CMD_NAV_TAKEOFF: MockPx4._cmd_takeoff,
+    mavlink.MAV_CMD_NAV_LAND: MockPx4._cmd_land,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: MockPx4._cmd_set_message_interval,
+    mavlink.MAV_CMD_INJECT_FAILURE: MockPx4._cmd_inject_failure,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: MockPx4._cmd_request_message,
 }

@@ -21,6 +21,14 @@ any of the above                  OK                         clears that unit's 
 
 MAVSDK's ``failure.inject(unit, type, instance)`` sends the same command (without the
 mock's extra parameters, so its faults last until cleared).
+
+Bounds (a command outside them is refused with ``DENIED`` and changes nothing): ``param1``
+to ``param3`` are read as PX4 reads them (``int(value + 0.5)``) and must be finite whole
+numbers (unit and type 0..255; a motor 0..4); ``param4`` is NaN, 0 or in
+(0, :data:`DURATION_MAX_S`], and for the link in (0, :data:`LINK_OUTAGE_MAX_S`] (the mock
+hears nothing while it lasts, so it must end on its own soon); ``param5`` is NaN, 0 or in
+(0, :data:`IMU_NOISE_GAIN_MAX`] for the IMU's noise, in (0, 1] for a weak motor. PX4 has no
+duration or magnitude here, so these bounds are the mock's own.
 """
 
 from __future__ import annotations
@@ -30,10 +38,14 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightapp.config.schema import Fault, FaultKind
+from flightapp.config.schema import FAULT_DURATION_MAX_S as DURATION_MAX_S
+from flightapp.config.schema import IMU_NOISE_GAIN_MAX, LINK_OUTAGE_MAX_S, Fault, FaultKind
 from mock_px4.autopilot import MavResult
 
 UNTIL_CLEARED_S = 1e9
+IMU_NOISE_GAIN_DEFAULT = 20.0
+WEAK_MOTOR_DEFAULT = 0.5  # share of thrust lost by FAILURE_TYPE_WRONG without param5
+MOTORS = 4
 IMU_UNITS = (mavlink.FAILURE_UNIT_SENSOR_GYRO, mavlink.FAILURE_UNIT_SENSOR_ACCEL)
 KINDS_OF_UNIT: dict[int, tuple[FaultKind, ...]] = {
     mavlink.FAILURE_UNIT_SENSOR_GYRO: ("imu_freeze", "imu_noise"),
@@ -53,40 +65,59 @@ class Injection:
     clear: tuple[str, ...] = ()
 
 
-def _number(value: float, default: float) -> float:
-    return value if math.isfinite(value) and value > 0 else default
+DENIED = Injection(MavResult.DENIED)
+
+
+def px4_int(value: float, lo: int, hi: int) -> int | None:
+    """A whole-number parameter as PX4 reads it (``int(value + 0.5)``), or None when it is
+    not finite, not a whole number or outside ``lo..hi``."""
+    if not math.isfinite(value) or value != round(value):
+        return None
+    n = int(value)  # a whole number: PX4's rounding gives the same
+    return n if lo <= n <= hi else None
+
+
+def _optional(value: float, hi: float) -> float | None:
+    """``param4`` / ``param5``: NaN or 0 mean "not given" (0.0 here); otherwise a number in
+    (0, ``hi``]; None when out of range (negative, above ``hi``, infinite)."""
+    if math.isnan(value) or value == 0.0:
+        return 0.0
+    return value if 0.0 < value <= hi else None
 
 
 def interpret(drone: int, now_s: float, p: list[float]) -> Injection:
     """What ``MAV_CMD_INJECT_FAILURE`` with params ``p`` (7 values) asks of drone ``drone``."""
-    if not all(math.isfinite(v) for v in p[:3]):
-        return Injection(MavResult.DENIED)
-    unit, kind_code, instance = int(p[0]), int(p[1]), int(p[2])
+    unit, kind_code = px4_int(p[0], 0, 255), px4_int(p[1], 0, 255)
+    instance = px4_int(p[2], 0, 255)
+    if unit is None or kind_code is None or instance is None:
+        return DENIED
     if unit not in KINDS_OF_UNIT:
         return Injection(MavResult.UNSUPPORTED)
     if kind_code == mavlink.FAILURE_TYPE_OK:
         return Injection(MavResult.ACCEPTED, clear=KINDS_OF_UNIT[unit])
-    duration = _number(p[3], UNTIL_CLEARED_S)
-    magnitude = p[4]
     kind = _fault_kind(unit, kind_code)
     if kind is None:
         return Injection(MavResult.UNSUPPORTED)
-    if kind == "link_outage" and duration == UNTIL_CLEARED_S:
-        return Injection(MavResult.DENIED)  # it could never be cleared over the link
+    longest = LINK_OUTAGE_MAX_S if kind == "link_outage" else DURATION_MAX_S
+    duration = _optional(p[3], longest)
+    if duration is None:
+        return DENIED
+    if kind == "link_outage" and duration == 0.0:
+        return DENIED  # it could never be cleared over the link
+    magnitude: float | None = 1.0
     if kind == "imu_noise":
-        magnitude = _number(magnitude, 20.0)
-    elif kind == "thrust_loss":
-        if not 0 <= instance <= 4:
-            return Injection(MavResult.DENIED)
-        wrong = kind_code == mavlink.FAILURE_TYPE_WRONG
-        magnitude = min(_number(magnitude, 0.5), 1.0) if wrong else 1.0
-    else:
-        magnitude = 1.0
+        gain = _optional(p[4], IMU_NOISE_GAIN_MAX)
+        magnitude = None if gain is None else gain or IMU_NOISE_GAIN_DEFAULT
+    elif kind == "thrust_loss" and kind_code == mavlink.FAILURE_TYPE_WRONG:
+        share = _optional(p[4], 1.0)
+        magnitude = None if share is None else share or WEAK_MOTOR_DEFAULT
+    if magnitude is None or (kind == "thrust_loss" and instance > MOTORS):
+        return DENIED
     fault = Fault(
         kind=kind,
         drone=drone,
         start_s=max(now_s, 0.0),
-        duration_s=duration,
+        duration_s=duration or UNTIL_CLEARED_S,
         magnitude=magnitude,
         motor=max(instance, 1),
     )

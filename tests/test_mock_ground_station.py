@@ -290,17 +290,15 @@ def test_fuzz_never_stops_the_mock() -> None:
                 gcs.send_raw(frame)
                 if i % 50 == 49:  # let the mock take each burst (however slow this machine)
                     await _until(lambda n=i + 1: fuzz_received() >= n, 10.0, "the fuzz")
-            await asyncio.sleep(0.5)  # vision resets the parser's state (issue 13: per datagram)
+            await asyncio.sleep(0.5)
             c = mock.counters
-            # Every datagram reached the mock (a few vision datagrams land among them uncounted:
-            # the parser keeps a truncated frame's bytes across datagrams, issue 13).
+            # Every datagram reached the mock, each parsed on its own (no vision datagram
+            # is lost to a truncated frame before it: tests/test_mock_bad_input.py).
             assert fuzz_received() >= 10_000
-            assert c["bad_data"] + c["parse_error"] > 1000, dict(c)
+            assert c["rejected_datagram"] > 1000, dict(c)
             assert c["not_for_me"] >= 1000 and c["rejected_setpoint"] >= 1000, dict(c)
-            arrived = (
-                c["bad_data"]
-                + c["parse_error"]
-                + sum(v for k, v in c.items() if k.startswith("rx_"))
+            arrived = c["rejected_datagram"] + sum(
+                v for k, v in c.items() if k.startswith("rx_") and k != "rx_datagrams"
             )
             assert arrived >= 9000, dict(c)  # loopback UDP may drop a little; nothing else may
             # Still flying where it was, still answering with the right results.
