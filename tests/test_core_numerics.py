@@ -956,3 +956,10 @@ def test_component_euler_maps_match_matrix_forms() -> None:
         rtol=1e-10,
         atol=1e-10,
     )
+
+
+@pytest.mark.parametrize("boundary", [math.nan, math.inf, -0.01])
+def test_a_sign_boundary_that_is_not_a_width_is_refused(boundary: float) -> None:
+    """``NaN < 0`` is false: a NaN boundary used to pass and make every reaching term NaN."""
+    with pytest.raises(ValueError, match="sign boundary must be finite and >= 0"):
+        SmcGains.of(1.0, 1.0, 1.0, 1.0, boundary)

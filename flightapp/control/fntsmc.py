@@ -7,6 +7,7 @@ Gains are arrays broadcastable to (N, 3) so a gain policy can set them per drone
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,8 +74,8 @@ class SmcGains:
         for name, k in zip(("k1", "k2", "k3", "k4"), gains, strict=True):
             if not np.all(np.isfinite(k)) or np.any(k <= 0.0):
                 raise ValueError(f"sliding-mode gain {name} must be finite and > 0, got {k}")
-        if sign_boundary < 0.0:
-            raise ValueError("sign boundary must be >= 0")
+        if not (math.isfinite(sign_boundary) and sign_boundary >= 0.0):
+            raise ValueError(f"sign boundary must be finite and >= 0, got {sign_boundary}")
         return SmcGains(gains[0], gains[1], gains[2], gains[3], sign_boundary)
 
 
