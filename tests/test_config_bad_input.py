@@ -527,7 +527,7 @@ def test_formation_offset_is_bounded(tmp_path: Path) -> None:
                 faults=[{"kind": "link_outage", "drone": 1, "start_s": 1.0, "duration_s": 1e30}]
             ),
             "faults[0].duration_s",
-            ("less than or equal to 86400",),
+            ("less than or equal to 3600",),
         ),
         (
             lambda d: d.update(
@@ -549,7 +549,7 @@ def test_formation_offset_is_bounded(tmp_path: Path) -> None:
                 faults=[{"kind": "imu_freeze", "drone": 1, "start_s": 1.0, "duration_s": 3601.0}]
             ),
             "faults[0].duration_s",
-            ("at most 3600 s",),
+            ("less than or equal to 3600",),
         ),
         (lambda d: d["control"].update(speed_max_m_s=1e9), "control.speed_max_m_s", ("less",)),
         (

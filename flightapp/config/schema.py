@@ -324,15 +324,14 @@ class Fault:
     kind: FaultKind
     drone: Annotated[int, Ge(1)]
     start_s: Seconds
-    duration_s: Duration
+    # (the mock's own commands fault 'until cleared' with a longer one; a file may not)
+    duration_s: Annotated[float, Gt(0.0), Le(FAULT_DURATION_MAX_S)]
     magnitude: Annotated[float, Ge(0.0), Le(IMU_NOISE_GAIN_MAX)] = 1.0
     motor: Annotated[int, Ge(1), Le(4)] = 1
 
     def __post_init__(self) -> None:
         if self.kind == "thrust_loss" and self.magnitude > 1.0:
             raise ValueError("magnitude of a thrust_loss must be <= 1 (a fraction of thrust)")
-        if self.duration_s > FAULT_DURATION_MAX_S:
-            raise FieldError("duration_s", f"a fault lasts at most {FAULT_DURATION_MAX_S:g} s")
 
 
 @record
