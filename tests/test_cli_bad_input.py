@@ -169,6 +169,33 @@ def test_flightapp_refuses_a_log_dir_it_cannot_write(
     assert "cannot write folder" in line or "empty path" in line
 
 
+@pytest.mark.parametrize(
+    "error", [PermissionError(13, "Permission denied"), OSError(28, "No space left on device")]
+)
+def test_a_log_that_cannot_be_opened_after_the_check_is_one_line(
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    error: OSError,
+) -> None:
+    """The parse-time check cannot see everything (root passes ``os.access`` on /proc; a
+    disk fills up): the flight log's own open failing is the same one line, exit 2,
+    before the app connects to anything."""
+    from flightapp.app import cli, flight
+
+    def refuse(*_: object, **__: object) -> None:
+        raise error
+
+    monkeypatch.setattr(flight, "FlightLog", refuse)
+    monkeypatch.setattr(flight.Px4, "connect", _tripwire)
+    code = cli.main(["--id", "2", "--graph", "p1", "--log-dir", str(tmp_path / "logs")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith("flightapp: error: argument --log-dir: cannot write the flight log ")
+    assert error.strerror in err
+
+
 @pytest.mark.parametrize("hz", ["0", "-500", "nan", "inf", "1e9", "250.5", "", "x"])
 def test_mock_px4_refuses_a_physics_rate_it_cannot_run(programs: dict[str, Any], hz: str) -> None:
     check(programs, "mock-px4", "--physics-hz", value=hz)

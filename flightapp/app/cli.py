@@ -17,7 +17,7 @@ import logging
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -184,17 +184,29 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = _run(cfg)
         profiler.dump_stats(args.profile)
         return code
-    except ZenohConfigError as exc:  # e.g. its listen port taken since it was checked
+    except (ZenohConfigError, UsageError) as exc:  # e.g. its listen port taken since
         return args_.fail(PROG, exc)
 
 
 def _run(cfg: AppConfig) -> int:
     """The app on the wall clock, or (``sim_time``) on the swarm clock's simulated time."""
     if not cfg.sim_time:
-        return asyncio.run(serve(FlightApp(cfg)))
+        return asyncio.run(serve(_app(cfg)))
     loop = SimTimeLoop()
-    code: int = simloop.run(serve(FlightApp(cfg, clock=loop.time)), loop)
+    code: int = simloop.run(serve(_app(cfg, loop.time)), loop)
     return code
+
+
+def _app(cfg: AppConfig, clock: Callable[[], float] | None = None) -> FlightApp:
+    """The app, its flight log opened: a folder that the parse-time check let through but
+    that cannot be written after all (``/proc``, a full disk, a race) is one line too."""
+    try:
+        return FlightApp(cfg) if clock is None else FlightApp(cfg, clock=clock)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        raise UsageError(
+            f"argument --log-dir: cannot write the flight log {cfg.log_path}: {why}"
+        ) from None
 
 
 if __name__ == "__main__":
