@@ -155,7 +155,7 @@ def test_a_seed_list_is_counted_before_it_is_expanded() -> None:
     assert len(args_.seed_list(f"0-{args_.MAX_LIST_COUNT - 1}")) == args_.MAX_LIST_COUNT
 
 
-@pytest.mark.parametrize("where", ["under-a-file", "the-file", "proc", "empty"])
+@pytest.mark.parametrize("where", ["under-a-file", "the-file", "proc", "in-proc", "empty"])
 def test_flightapp_refuses_a_log_dir_it_cannot_write(
     programs: dict[str, Any], blocker: Path, tmp_path: Path, where: str
 ) -> None:
@@ -163,6 +163,8 @@ def test_flightapp_refuses_a_log_dir_it_cannot_write(
         "under-a-file": str(blocker / "logs"),
         "the-file": str(blocker),
         "proc": "/proc/version/logs",
+        # /proc's mode bits say writable, which root (CI) passes: only trying tells
+        "in-proc": "/proc/flightapp-logs",
         "empty": "",
     }[where]
     line = check(programs, "flightapp", "--log-dir", value=value, sandbox=tmp_path)

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
@@ -342,6 +343,12 @@ def _creatable(folder: Path) -> str | None:
         return f"{probe} is not a folder"
     if not os.access(probe, os.W_OK | os.X_OK):
         return f"{probe} is not writable"
+    # os.access trusts the permission bits, which root passes everywhere (/proc, a
+    # read-only mount): make and remove an empty folder there to be sure.
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".write-check-", dir=probe))
+    except OSError as exc:
+        return f"{probe} is not writable ({exc.strerror or exc})"
     return None
 
 
