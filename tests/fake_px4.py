@@ -326,7 +326,7 @@ class FakePx4:
 
     # --- the Autopilot protocol: setpoints and vision -----------------------------------------
 
-    async def send_vision(self, pos_enu: Array, time_usec: int) -> None:
+    async def send_vision(self, pos_enu: Array, quat_wxyz: Array, time_usec: int) -> None:
         if self.vision_error is not None:
             raise self.vision_error
         self.sent.visions += 1

@@ -10,12 +10,13 @@ offboard plugin is replaced by a recorder with scripted answers.
 from __future__ import annotations
 
 import asyncio
+import math
 
 import numpy as np
 import pytest
 from mavsdk.plugins.offboard.offboard import OffboardError, OffboardResult
 
-from flightapp.app.px4 import OFFBOARD_START_TRIES, Px4, Px4Error, Sent
+from flightapp.app.px4 import OFFBOARD_START_TRIES, Px4, Px4Error, Sent, vision_angles
 
 R = OffboardResult
 
@@ -77,3 +78,34 @@ def test_a_refusal_is_not_retried() -> None:
     with pytest.raises(Px4Error, match=r"offboard start: .*COMMAND_DENIED"):
         asyncio.run(primed_start(px4_with(offboard)))
     assert offboard.calls.count("start") == 1
+
+
+@pytest.mark.parametrize("yaw_enu_deg", [0.0, 30.0, 90.0, -135.0])
+def test_vision_carries_the_mocap_heading_in_ned(yaw_enu_deg: float) -> None:
+    """VISION_POSITION_ESTIMATE's angles are FRD body → NED: a heading of ψ from east
+    (ENU, counter-clockwise) is 90° − ψ from north. Zeros there, as before, would have
+    pinned EKF2's heading to north with EKF2_EV_CTRL's yaw bit set."""
+    half = math.radians(yaw_enu_deg) / 2.0
+    quat = np.array([math.cos(half), 0.0, 0.0, math.sin(half)])  # FLU → ENU, about z
+    roll, pitch, yaw = vision_angles(quat)
+    expected = math.remainder(math.radians(90.0 - yaw_enu_deg), math.tau)
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12
+    assert math.remainder(yaw - expected, math.tau) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_vision_of_a_tilted_pose_keeps_roll_and_pitch_signs() -> None:
+    """Right wing down is a positive roll in both conventions (about the forward axis,
+    FLU's left side rising is FRD's right side sinking): +10° about FLU x, nose east,
+    is roll +10°, pitch 0, heading 90° from north."""
+    half = math.radians(10.0) / 2.0
+    roll, pitch, yaw = vision_angles(np.array([math.cos(half), math.sin(half), 0.0, 0.0]))
+    assert roll == pytest.approx(math.radians(10.0), abs=1e-12)
+    assert pitch == pytest.approx(0.0, abs=1e-12)
+    assert yaw == pytest.approx(math.radians(90.0), abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "quat", [[math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [math.inf, 0.0, 0.0, 0.0]]
+)
+def test_vision_of_a_pose_without_attitude_has_no_heading(quat: list[float]) -> None:
+    assert all(math.isnan(a) for a in vision_angles(np.array(quat)))

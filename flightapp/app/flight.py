@@ -587,7 +587,8 @@ class FlightApp:
             pose = self.sensing.last_pose
             fresh = pose is not None and self.clock() - pose.t_capture_s < 0.2
             if pose is not None and fresh and pose.t_capture_s != sent_for:
-                await px4.send_vision(pose.position_m, int(pose.t_capture_s * 1e6))
+                stamp_us = int(pose.t_capture_s * 1e6)
+                await px4.send_vision(pose.position_m, pose.quat_wxyz, stamp_us)
                 sent_for = pose.t_capture_s
             await asyncio.sleep(period)
 

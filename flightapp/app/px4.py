@@ -130,7 +130,7 @@ class Autopilot(Protocol):
 
     async def run_telemetry(self) -> None: ...
     def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]: ...
-    async def send_vision(self, pos_enu: Array, time_usec: int) -> None: ...
+    async def send_vision(self, pos_enu: Array, quat_wxyz: Array, time_usec: int) -> None: ...
     async def attitude(self, rho_enu: Array, thrust_frac: float) -> None: ...
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None: ...
     async def arm(self) -> None: ...
@@ -142,6 +142,17 @@ class Autopilot(Protocol):
 
 
 Connect = Callable[[asyncio.Event], AbstractAsyncContextManager[Autopilot]]
+
+
+def vision_angles(quat_wxyz: Array) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad) of FRD body → NED for VISION_POSITION_ESTIMATE, from a mocap
+    quaternion (FLU body → ENU, w x y z); NaN for one that is not a finite, non-zero
+    quaternion."""
+    if not (np.all(np.isfinite(quat_wxyz)) and float(quat_wxyz @ quat_wxyz) > 1e-12):
+        return math.nan, math.nan, math.nan
+    r_ned = frames.attitude_enu_flu_to_ned_frd(frames.quat_wxyz_to_matrix(quat_wxyz))
+    roll, pitch, yaw = (float(a) for a in frames.matrix_to_euler(r_ned))
+    return roll, pitch, yaw
 
 
 class Px4:
@@ -231,11 +242,14 @@ class Px4:
 
     # --- commands -------------------------------------------------------------------------
 
-    async def send_vision(self, pos_enu: Array, time_usec: int) -> None:
-        """Mocap into PX4's estimator (VISION_POSITION_ESTIMATE, local NED)."""
+    async def send_vision(self, pos_enu: Array, quat_wxyz: Array, time_usec: int) -> None:
+        """Mocap into PX4's estimator (VISION_POSITION_ESTIMATE): the position in local NED
+        and the attitude (FRD body → NED) as roll, pitch, yaw in rad, which EKF2 fuses as
+        the heading when ``EKF2_EV_CTRL`` has its yaw bit (zeros there would pin the heading
+        to north). A pose without a valid attitude sends NaN angles (no heading)."""
         n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
         estimate = VisionPositionEstimate(
-            time_usec, PositionBody(n, e, d), AngleBody(0.0, 0.0, 0.0), self._cov
+            time_usec, PositionBody(n, e, d), AngleBody(*vision_angles(quat_wxyz)), self._cov
         )
         self.sent.visions += 1
         self._mocap_now.set_vision_position_estimate(estimate)
