@@ -87,7 +87,7 @@ from mock_px4.faults import FaultSchedule
 from mock_px4.firmware import Firmware
 from mock_px4.hil import HilSensor
 from mock_px4.sensing import Sensing
-from mock_px4.sensors import Imu, ImuModel, MocapEmulator, SensorSuite
+from mock_px4.sensors import Imu, ImuModel, MagBaroModel, MocapEmulator, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import MockVehicle
 
@@ -288,12 +288,14 @@ class MockPx4(asyncio.DatagramProtocol):
         faults: Sequence[Fault] = (),
         internal_mocap_hz: float = 0.0,
         mocap: MocapEmulator | None = None,
+        mag_baro: MagBaroModel | None = None,
     ) -> None:
         """``faults``: this vehicle's scheduled faults (mock time; MAV_CMD_INJECT_FAILURE
         adds and clears more). ``internal_mocap_hz`` > 0: the vehicle's truth plus noise
         feeds its own estimate at that rate (no mocap needed to arm). ``mocap``: the lab's
         motion capture, fed from truth; its frames go to the world's sensing's ``mocap_sink``
-        once one is connected (a Zenoh publisher)."""
+        once one is connected (a Zenoh publisher). ``mag_baro``: the magnetometer's and
+        barometer's model (the vehicle file's field and home altitude)."""
         default_local, default_remote = sitl_ports(system_id)
         self.system_id = system_id
         self.vehicle = vehicle
@@ -324,8 +326,9 @@ class MockPx4(asyncio.DatagramProtocol):
         # at the rate PX4 streams HIGHRES_IMU, the magnetometer and barometer on a stream of
         # their own so that the IMU's is as it was) and hands each sample to this endpoint.
         imu = Imu(ImuModel(), rng, vehicle.params.gravity_m_s2)
+        suite = SensorSuite(imu, rng.spawn(1)[0], mag_baro or MagBaroModel())
         self.sensing = Sensing(
-            vehicle.index, SensorSuite(imu, rng.spawn(1)[0]), self.fault_schedule,
+            vehicle.index, suite, self.fault_schedule,
             lambda: self.rates.rates.get(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
             self._on_sample, mocap,
         )  # fmt: skip

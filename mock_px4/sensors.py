@@ -8,10 +8,10 @@ Zenoh with :mod:`comms.payloads`).
 
 IMU: specific force ``f = Rᵀ (a − g)`` in the body frame (FLU here, FRD on the wire) plus a
 constant per-vehicle bias and white noise; gyro = body rates + bias + noise.
-Magnetometer: the Earth's field at PX4's default home (Zurich, jMAVSim's 0.215, 0.010,
-0.430 gauss north, east, down) in the body frame, plus noise. Barometer: the ISA static
-pressure and temperature at the home altitude (488 m, PX4's default) plus the height,
-with noise.
+Magnetometer: the Earth's field at home (by default PX4's default home, Zurich, with
+jMAVSim's 0.215, 0.010, 0.430 gauss north, east, down) in the body frame, plus noise.
+Barometer: the ISA static pressure and temperature at the home altitude (by default 488 m,
+PX4's) plus the height, with noise.
 Mocap: position and attitude + noise, stamped with the capture time and released after a
 latency (with jitter), with random and scheduled dropouts.
 """
@@ -161,11 +161,13 @@ class MocapEmulator:
 @dataclass(frozen=True)
 class MagBaroModel:
     """White noise of the magnetometer (gauss, jMAVSim's) and of the barometer (Pa,
-    Gazebo's), and the home altitude the barometer reads above."""
+    Gazebo's), the home altitude the barometer reads above, and the Earth's field there
+    (gauss, north, east, down; a vehicle file's ``sensors`` section sets the last two)."""
 
     mag_noise_gauss: float = 0.005
     pressure_noise_pa: float = 1.0
     home_alt_amsl_m: float = HOME_ALT_AMSL_M
+    earth_field_ned_gauss: tuple[float, float, float] = EARTH_FIELD_NED_GAUSS
 
     def __post_init__(self) -> None:
         if not (self.mag_noise_gauss >= 0.0 and self.pressure_noise_pa >= 0.0):
@@ -214,7 +216,7 @@ class SensorSuite:
         gx, gy, gz = imu.gyro_flu_rad_s.tolist()
         m = self.model
         roll, pitch, yaw = x[6:9].tolist()
-        north, east, down = EARTH_FIELD_NED_GAUSS
+        north, east, down = m.earth_field_ned_gauss
         bx, by, bz = frames.world_to_body(roll, pitch, yaw, (east, north, -down))  # ENU -> FLU
         nx, ny, nz, n_p = self.rng.standard_normal(4).tolist()  # one draw for both sensors
         g = m.mag_noise_gauss

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +50,8 @@ class Scenario:
     spec: schema.ScenarioFile
     formation: FormationConfig
     vehicle: VehicleParams
+    # The vehicle file's sensors section (the world's magnetometer field and home altitude).
+    vehicle_sensors: schema.VehicleSensors = field(default_factory=schema.VehicleSensors)
 
     @property
     def name(self) -> str:
@@ -116,8 +118,17 @@ def load_formation(path: Path | str) -> FormationConfig:
 
 
 def load_vehicle(path: Path | str) -> VehicleParams:
+    return load_vehicle_with_sensors(path)[0]
+
+
+def load_vehicle_with_sensors(path: Path | str) -> tuple[VehicleParams, schema.VehicleSensors]:
+    """A vehicle file's airframe and its sensors section (for the world's sensor suite)."""
     path = resolve(path, "vehicles")
     v = load(schema.VehicleFile, path)
+    return _vehicle_params(v), v.sensors
+
+
+def _vehicle_params(v: schema.VehicleFile) -> VehicleParams:
     i, t = v.inertia_kg_m2, v.torque_max_n_m
     return VehicleParams(
         mass_kg=v.mass_kg,
@@ -197,7 +208,7 @@ def load_scenario(path: Path | str) -> Scenario:
     path = resolve(path, "scenarios")
     spec = load(schema.ScenarioFile, path)
     formation = load_formation(_referenced(path, "graph", spec.graph))
-    vehicle = load_vehicle(_referenced(path, "vehicle", spec.vehicle))
+    vehicle, sensors = load_vehicle_with_sensors(_referenced(path, "vehicle", spec.vehicle))
     ids = set(formation.drone_ids)
     for k, change in enumerate(spec.mass_changes):
         bad = [d for d in change.drones if d not in ids]
@@ -234,7 +245,9 @@ def load_scenario(path: Path | str) -> Scenario:
                 f"disturbances.{name}.period_min_s",
                 f"must be at least 2 * dt_s ({2 * spec.dt_s:g} s): faster than the step samples",
             )
-    return Scenario(path=path, spec=spec, formation=formation, vehicle=vehicle)
+    return Scenario(
+        path=path, spec=spec, formation=formation, vehicle=vehicle, vehicle_sensors=sensors
+    )
 
 
 def load_tuned_gains(path: Path) -> SmcGains:

@@ -136,6 +136,43 @@ Inertia = Annotated[float, Gt(0.0), Le(MAX_INERTIA_KG_M2)]
 
 # --- vehicles ------------------------------------------------------------------------
 
+# The Earth's field at the surface spans about 0.22 gauss (the South Atlantic Anomaly) to
+# 0.67 gauss (near the south magnetic pole); outside these it is a unit slip (µT, nT, tesla).
+EARTH_FIELD_MIN_GAUSS: Final = 0.2
+EARTH_FIELD_MAX_GAUSS: Final = 0.7
+# The lowest dry land is the Dead Sea's shore (−430 m); the barometer's ISA form holds up to
+# 11 km, and no lab flies above 9 km.
+HOME_ALT_MIN_M: Final = -500.0
+HOME_ALT_MAX_M: Final = 9000.0
+
+
+@record
+class VehicleSensors:
+    """Where the world's magnetometer and barometer are (the world's sensor suite).
+
+    The defaults are PX4's default home in both of its simulators (Zurich, 488 m above sea
+    level) with jMAVSim's field there, the values the world used before this section."""
+
+    earth_field_ned_gauss: tuple[float, float, float] = (0.21506, 0.01021, 0.42974)
+    home_alt_amsl_m: Annotated[float, Ge(HOME_ALT_MIN_M), Le(HOME_ALT_MAX_M)] = 488.0
+
+    def __post_init__(self) -> None:
+        b = self.earth_field_ned_gauss
+        if not all(math.isfinite(v) for v in b):
+            raise FieldError("earth_field_ned_gauss", f"{list(b)}: every component must be finite")
+        norm = math.sqrt(sum(v * v for v in b))
+        if not EARTH_FIELD_MIN_GAUSS <= norm <= EARTH_FIELD_MAX_GAUSS:
+            raise FieldError(
+                "earth_field_ned_gauss",
+                f"|B| = {norm:.4g} gauss is not the Earth's field ({EARTH_FIELD_MIN_GAUSS:g} to "
+                f"{EARTH_FIELD_MAX_GAUSS:g} gauss at the surface; 1 gauss = 100 µT = 1e5 nT)",
+            )
+        h = self.home_alt_amsl_m
+        if not HOME_ALT_MIN_M <= h <= HOME_ALT_MAX_M:  # the loader checks it too; code, here
+            raise FieldError(
+                "home_alt_amsl_m", f"{h:g} m must be in [{HOME_ALT_MIN_M:g}, {HOME_ALT_MAX_M:g}]"
+            )
+
 
 @record
 class VehicleFile:
@@ -151,6 +188,7 @@ class VehicleFile:
     arm_length_m: Annotated[float, Gt(0.0), Le(2.0)] = 0.15  # quad-X, centre to motor
     yaw_moment_per_thrust_m: Annotated[float, Gt(0.0), Le(0.2)] = 0.016
     thrust_curve: Annotated[float, Ge(0.0), Le(1.0)] = 0.0  # PX4 THR_MDL_FAC
+    sensors: VehicleSensors = field(default_factory=VehicleSensors)
 
     def __post_init__(self) -> None:
         if self.thrust_max_n <= self.mass_kg * self.gravity_m_s2:
