@@ -5,6 +5,7 @@
     mock-px4 --id 2 --scenario deploy/scenarios/p1.yaml --seed 3 --attitude-law pid
     mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
     mock-px4 --id 2 --sim-time --zenoh-listen 7502 --zenoh-connect 7400   # on the swarm clock
+    mock-px4 --ids 1-4 --hil-sitl                    # the world for 4 PX4 SITL, TCP 4560-4563
 
 The scenario supplies the attitude-loop gains and the seeded disturbance; the vehicle file
 (default: the scenario's) the airframe. With ``--ids`` one process flies every vehicle in
@@ -15,6 +16,22 @@ vehicle k of the list S + k), ``--start`` is given once per vehicle, and ``--tru
 names a file per vehicle with ``{id}``. Processes run side by side on distinct ids or
 ports. Bad input prints one line and exits with status 2; a failure of the physics or of
 any endpoint's task stops every vehicle with one line and exit status 1.
+
+With ``--hil-sitl`` the process is the world alone, as PX4's simulator (jMAVSim's and
+Gazebo Classic's role; ``docs/mock.md``, "PX4's simulator interface on the wire"): no
+firmware and no MAVLink endpoint of its own. Vehicle k listens on TCP ``--hil-host``
+(127.0.0.1) port ``--hil-port`` + k − 1 (4560 + k − 1, PX4's ``4560 + instance``) and its
+PX4 connects; the world sends HIL_SENSOR every 4 ms of simulated time (its
+``time_usec`` 4000, 8000, ...: PX4's clock), HIL_STATE_QUATERNION at the interval PX4 asks
+and a HEARTBEAT at 1 Hz, and flies the vehicle on PX4's HIL_ACTUATOR_CONTROLS (motors 1-4,
+quad-X, while armed). It freewheels at real time until every PX4 has answered once, then
+steps in lockstep, waiting at most ``--hil-wait`` s (0.5) of wall time for each answer: a
+PX4 silent that long is said so in one line and its vehicle flies with its motors off
+while the others go on. If a PX4 does not connect within ``--hil-connect-timeout`` s (10):
+one line, exit status 2; one that closes its connection: one line, its motors off (PX4
+never reconnects; a second connection is refused and counted). ``--duration`` counts
+simulated seconds. The scenario, vehicle file, seeds, starts, ``--mocap-zenoh`` and
+``--truth-log`` mean what they mean without it.
 """
 
 from __future__ import annotations
@@ -22,6 +39,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import ipaddress
 import logging
 import signal
 import sys
@@ -35,17 +53,21 @@ import numpy as np
 from comms.lockstep import Member, StepMember, us_to_s
 from comms.payloads import Role, Step, StepDone
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
-from flightapp.config import ConfigError, Scenario, load_scenario, load_vehicle
+from flightapp.config import ConfigError, Scenario, load_scenario
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
+from flightapp.config.build import load_vehicle_with_sensors
 from flightapp.flightlog import FlightLog
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from flightapp.model.dynamics import VehicleParams
 from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.endpoint import EndpointTaskError, MockPx4, sitl_ports
 from mock_px4.environment import Environment, Surroundings
+from mock_px4.faults import FaultSchedule
+from mock_px4.hil_server import HilError, HilLink, HilWorld, HilWorldError, serve_hil
 from mock_px4.mocap_out import MocapPublisher
-from mock_px4.sensors import MocapEmulator, MocapModel
+from mock_px4.sensing import Sensing
+from mock_px4.sensors import Imu, ImuModel, MagBaroModel, MocapEmulator, MocapModel, SensorSuite
 from mock_px4.swarm import Physics
 from mock_px4.vehicle import InnerLoops, MockVehicle, MockVehicleConfig, attitude_law
 
@@ -56,6 +78,12 @@ MAX_PHYSICS_HZ = 10_000
 """Highest physics or attitude-loop rate, Hz."""
 MAX_START_M = 1000.0
 """Largest start coordinate, m (from home)."""
+HIL_HZ = 250
+"""PX4 SITL's sensor rate: one HIL_SENSOR per 4 ms (the physics rate is a multiple)."""
+MAX_HIL_WAIT_S = 60.0
+"""Longest --hil-wait, s."""
+MAX_CONNECT_TIMEOUT_S = 3600.0
+"""Longest --hil-connect-timeout, s."""
 
 
 def _start(text: str) -> np.ndarray:
@@ -74,6 +102,16 @@ def _start(text: str) -> np.ndarray:
             f"'{text}' must be three finite numbers within {MAX_START_M:g} m, with z >= 0"
         )
     return values
+
+
+def _host(text: str) -> str:
+    """An IP address or ``localhost`` to listen on."""
+    if text == "localhost":
+        return text
+    try:
+        return str(ipaddress.ip_address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an IP address or localhost") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +199,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: advance only on the swarm clock's steps (swarm/<swarm>/clock/step, "
         "needs --zenoh-listen); --duration then counts simulated seconds",
     )
+    hil = p.add_argument_group("the world as PX4's simulator (SITL over TCP)")
+    hil.add_argument(
+        "--hil-sitl",
+        action="store_true",
+        help="the world alone, for PX4 SITL: vehicle k listens on TCP --hil-port + k - 1",
+    )
+    hil.add_argument("--hil-host", type=_host, default="127.0.0.1", help="address to listen on")
+    hil.add_argument("--hil-port", type=args_.port(), default=4560, help="vehicle 1's port")
+    hil.add_argument(
+        "--hil-connect-timeout",
+        type=args_.positive(MAX_CONNECT_TIMEOUT_S, "s"),
+        default=10.0,
+        help="wall seconds for every PX4 to connect (else exit 2)",
+    )
+    hil.add_argument(
+        "--hil-wait",
+        type=args_.positive(MAX_HIL_WAIT_S, "s"),
+        default=0.5,
+        help="wall seconds a lockstep step waits for a PX4's HIL_ACTUATOR_CONTROLS",
+    )
     p.add_argument(
         "--profile",
         type=args_.output_file,
@@ -210,15 +268,10 @@ def _check_rates(args: argparse.Namespace) -> None:
         )
 
 
-def build(
-    args: argparse.Namespace, clock: Callable[[], float] = time.monotonic
-) -> tuple[Physics, list[MockPx4]]:
-    """The world and one endpoint per vehicle, from the command line (``clock``: the real
-    time of the physics, unless ``--sim-time``)."""
+def _vehicles(args: argparse.Namespace) -> tuple[list[int], list[int], list[np.ndarray]]:
+    """The vehicles' ids, seeds and starts, and the checks of the options every world takes."""
     ids: list[int] = args.ids if args.ids is not None else [args.id]
     n = len(ids)
-    locals_ = _per_vehicle("local-port", args.local_port, n)
-    remotes = _per_vehicle("remote-port", args.remote_port, n)
     seeds = _seeds(args.seed, n)
     starts = args.start or [np.zeros(3)] * n
     if len(starts) != n:
@@ -226,8 +279,34 @@ def build(
     if n > 1 and args.truth_log is not None and "{id}" not in args.truth_log:
         raise UsageError("argument --truth-log: with several vehicles, name the file with {id}")
     _check_rates(args)
+    return ids, seeds, starts
+
+
+def _airframe(args: argparse.Namespace, scenario: Scenario) -> tuple[VehicleParams, MagBaroModel]:
+    """The vehicle file's airframe (default: the scenario's) and its sensors section: the
+    Earth's field and the altitude at home."""
+    params, site = (
+        load_vehicle_with_sensors(args.vehicle)
+        if args.vehicle
+        else (scenario.vehicle, scenario.vehicle_sensors)
+    )
+    mag_baro = MagBaroModel(
+        home_alt_amsl_m=site.home_alt_amsl_m, earth_field_ned_gauss=site.earth_field_ned_gauss
+    )
+    return params, mag_baro
+
+
+def build(
+    args: argparse.Namespace, clock: Callable[[], float] = time.monotonic
+) -> tuple[Physics, list[MockPx4]]:
+    """The world and one endpoint per vehicle, from the command line (``clock``: the real
+    time of the physics, unless ``--sim-time``)."""
+    ids, seeds, starts = _vehicles(args)
+    n = len(ids)
+    locals_ = _per_vehicle("local-port", args.local_port, n)
+    remotes = _per_vehicle("remote-port", args.remote_port, n)
     scenario = load_scenario(args.scenario)
-    params = load_vehicle(args.vehicle) if args.vehicle else scenario.vehicle
+    params, mag_baro = _airframe(args, scenario)
     config = MockVehicleConfig(
         physics_hz=args.physics_hz,
         attitude_hz=args.attitude_hz,
@@ -263,9 +342,77 @@ def build(
                 if args.mocap_zenoh
                 else None
             ),
+            mag_baro=mag_baro,
         )
         mocks.append(mock)
     return physics, mocks
+
+
+def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
+    """``--hil-sitl``: the world alone, one :class:`HilLink` per vehicle on its TCP port; the
+    same world, environment and sensing as :func:`build`'s, the motor commands from PX4."""
+    for flag, given in (("--sim-time", args.sim_time), ("--local-port", args.local_port),
+                        ("--remote-port", args.remote_port),
+                        ("--internal-mocap-hz", args.internal_mocap_hz)):  # fmt: skip
+        if given:
+            raise UsageError(f"argument {flag}: not with --hil-sitl (PX4 is the firmware)")
+    ids, seeds, starts = _vehicles(args)
+    if args.physics_hz % HIL_HZ != 0:
+        raise UsageError(f"argument --physics-hz: {args.physics_hz} is not a multiple of "
+                         f"{HIL_HZ} (one HIL_SENSOR per 4 ms)")  # fmt: skip
+    if args.hil_port + max(ids) - 1 > 65535:
+        raise UsageError(f"argument --hil-port: {args.hil_port} + {max(ids) - 1} "
+                         f"(vehicle {max(ids)}) is above 65535")  # fmt: skip
+    scenario = load_scenario(args.scenario)
+    params, mag_baro = _airframe(args, scenario)
+    config = MockVehicleConfig(args.physics_hz, args.attitude_hz,
+                               motor_time_constant_s=params.motor_time_constant_s)  # fmt: skip
+    world = config.world(params, len(ids))
+    environment = Environment(
+        [surroundings(scenario, drone, seeds[k], params) for k, drone in enumerate(ids)]
+    )
+    physics = Physics(world, lockstep=True, environment=environment)
+    links = []
+    for k, drone in enumerate(ids):
+        world.x[k, 0:3] = starts[k]
+        rng = np.random.default_rng(seeds[k])  # the IMU's draws are the endpoint's
+        suite = SensorSuite(Imu(ImuModel(), rng, params.gravity_m_s2), rng.spawn(1)[0], mag_baro)
+        faults = FaultSchedule(
+            lambda: physics.now, [f for f in scenario.spec.faults if f.drone == drone]
+        )
+        mocap = (
+            MocapEmulator(_mocap_model(args), np.random.default_rng([seeds[k], drone]))
+            if args.mocap_zenoh
+            else None
+        )
+        # HIL_SENSOR is read once per 4 ms step by the link, not delivered per tick.
+        sensing = Sensing(k, suite, faults, lambda: 0.0, lambda sample: None, mocap)
+        link = HilLink(drone, k, args.hil_host, args.hil_port + drone - 1, physics, sensing)
+        physics.attach(link, sensing)
+        links.append(link)
+    return HilWorld(physics, links, args.hil_wait), links
+
+
+def open_hil_outputs(links: list[HilLink], args: argparse.Namespace) -> tuple[Any, list[FlightLog]]:
+    """``--hil-sitl``'s Zenoh session of the mocap streams (None without ``--mocap-zenoh``)
+    and the truth logs (stamped with the simulated time, PX4's clock)."""
+    session = None
+    if args.mocap_zenoh:
+        session = open_session(loopback(args.zenoh_listen, args.zenoh_connect), args.zenoh_config)
+        for link in links:
+            now = link.physics.clock
+            link.sensing.mocap_sink = MocapPublisher(session, args.swarm, link.system_id, now)
+    logs = []
+    for link in links if args.truth_log is not None else []:
+        path = Path(args.truth_log.replace("{id}", str(link.system_id)))
+        truth = FlightLog(path, {"source": "mock-px4 --hil-sitl", "drone_id": str(link.system_id)})
+
+        def write(x: np.ndarray, t_state: float, truth: FlightLog = truth) -> None:
+            truth.write("/truth", t_state, {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
+
+        link.sensing.truth_sink = write
+        logs.append(truth)
+    return session, logs
 
 
 def surroundings(scenario: Scenario, drone: int, seed: int, params: VehicleParams) -> Surroundings:
@@ -489,23 +636,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         args = build_parser().parse_args(argv)
+        if args.hil_sitl:
+            return main_hil(args)
         physics, mocks = build(args)
         session = open_zenoh(mocks, args)
         truths = open_truth_logs(mocks, args.truth_log)
     except (ValueError, ConfigError, ZenohConfigError, OSError) as exc:  # UsageError too
         return args_.fail(PROG, exc)
     try:
-        running = serve(physics, mocks, args.duration, session, args.swarm)
-        if args.profile is None:
-            asyncio.run(running)
-        else:  # a developer's aid (FLIGHTAPP_PROFILE=1 flightapp-rehearse ...)
-            import cProfile
-
-            with cProfile.Profile(time.thread_time) as profiler:
-                try:
-                    asyncio.run(running)
-                finally:
-                    profiler.dump_stats(args.profile)
+        _run(serve(physics, mocks, args.duration, session, args.swarm), args.profile)
     except WorldError as exc:
         print(f"{PROG}: error: {args_.one_line(exc)}", file=sys.stderr)
         return 1
@@ -514,6 +653,41 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for truth in truths:
             truth.close()
+    return 0
+
+
+def _run(running: Coroutine[Any, Any, None], profile: Path | None) -> None:
+    if profile is None:
+        asyncio.run(running)
+        return
+    import cProfile  # a developer's aid (FLIGHTAPP_PROFILE=1 flightapp-rehearse ...)
+
+    with cProfile.Profile(time.thread_time) as profiler:
+        try:
+            asyncio.run(running)
+        finally:
+            profiler.dump_stats(profile)
+
+
+def main_hil(args: argparse.Namespace) -> int:
+    """``--hil-sitl``: the world for PX4 SITL until ``--duration``, a signal or a failure."""
+    world, links = build_hil(args)
+    try:
+        session, truths = open_hil_outputs(links, args)
+    except (ValueError, ZenohConfigError, OSError) as exc:
+        return args_.fail(PROG, exc)
+    try:
+        _run(serve_hil(world, args.duration, args.hil_connect_timeout), args.profile)
+    except HilError as exc:
+        return args_.fail(PROG, exc)
+    except HilWorldError as exc:
+        print(f"{PROG}: error: hil: {args_.one_line(exc)}", file=sys.stderr)
+        return 1
+    finally:
+        for truth in truths:
+            truth.close()
+        if session is not None:
+            session.close()
     return 0
 
 

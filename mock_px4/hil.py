@@ -13,6 +13,9 @@ process, so that putting the seam on the wire (``docs/hardware.md``) changes no 
   (``mock_px4.world.World.x``), the content of HIL_STATE_QUATERNION (#115);
 - **motor commands**, firmware → world: one normalised command in [0, 1] per motor in
   PX4's quad-X order (``World.commands``), HIL_ACTUATOR_CONTROLS (#93) ``controls[0:4]``.
+
+On the wire to PX4 SITL (``mock-px4 --hil-sitl``) the same three are MAVLink frames:
+:mod:`mock_px4.hil_link` encodes and checks them, :mod:`mock_px4.hil_server` serves them.
 """
 
 from __future__ import annotations

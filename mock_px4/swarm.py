@@ -29,6 +29,7 @@ from typing import Protocol
 from mock_px4.environment import Environment
 from mock_px4.sensing import Sensing
 from mock_px4.vehicle import InnerLoops
+from mock_px4.world import World
 
 log = logging.getLogger(__name__)
 
@@ -61,17 +62,18 @@ class Vehicle(Protocol):
 
 class Physics:
     """Ticks one world, its vehicles' inner loops and its vehicles on one clock (see the
-    module doc)."""
+    module doc). Given a bare :class:`World` instead of inner loops, the motor commands
+    come from elsewhere (PX4 on the wire, :mod:`mock_px4.hil_server`) and step 2 is skipped."""
 
     def __init__(
         self,
-        inner: InnerLoops,
+        inner: InnerLoops | World,
         lockstep: bool,
         clock: Callable[[], float] = time.monotonic,
         environment: Environment | None = None,
     ) -> None:
-        self.inner = inner
-        self.world = inner.world
+        self.inner = inner if isinstance(inner, InnerLoops) else None
+        self.world = inner.world if isinstance(inner, InnerLoops) else inner
         self.environment = environment or Environment.still(self.world.n)
         self.sensing: list[Sensing] = []
         self.lockstep = lockstep
@@ -103,7 +105,8 @@ class Physics:
         self.environment.apply(self.world, t)
         for v in self.vehicles:
             v.before_tick(t)
-        self.inner.run()
+        if self.inner is not None:
+            self.inner.run()
         self.world.step()
         self.ticks += 1
         t_next = self.ticks * h
