@@ -38,3 +38,14 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         _handed.add((kind, port))
         return port
     raise NoFreePortError(f"no free 127.0.0.1 port in {LOW}-{HIGH}")
+
+
+def sitl_udp_ports(system_id: int) -> tuple[int, int]:
+    """``(autopilot, companion)`` UDP ports of the offboard link of PX4 SITL's vehicle with
+    MAVLink system id ``system_id``: PX4 instance ``i = system_id - 1`` sends from
+    ``14580 + i`` to ``14540 + i``, where MAVSDK listens (PX4's ``px4-rc.mavlink``). PX4
+    sends every instance above 9 to 14549; the mock keeps ``14540 + i`` there, so that each
+    of its vehicles has a port of its own."""
+    if system_id < 1:
+        raise ValueError(f"system id {system_id}: PX4's vehicles are 1 and up")
+    return 14580 + system_id - 1, 14540 + system_id - 1

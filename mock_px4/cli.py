@@ -1,6 +1,6 @@
 """``mock-px4 --id N`` / ``--ids 1-8``: PX4-like vehicles on loopback, in one world.
 
-    mock-px4 --id 2                                  # sends 14582 -> 14542 (PX4 SITL)
+    mock-px4 --id 2                                  # sends 14581 -> 14541 (PX4 SITL)
     mock-px4 --ids 1-8                               # eight vehicles, one world, SITL ports
     mock-px4 --id 2 --scenario deploy/scenarios/p1.yaml --seed 3 --attitude-law pid
     mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
@@ -52,6 +52,7 @@ import numpy as np
 
 from comms.lockstep import Member, StepMember, us_to_s
 from comms.payloads import Role, Step, StepDone
+from comms.ports import sitl_udp_ports
 from comms.session import LOOPBACK_CONFIG, ZenohConfigError, loopback, open_session
 from flightapp.config import ConfigError, Scenario, load_scenario
 from flightapp.config import args as args_
@@ -61,7 +62,7 @@ from flightapp.flightlog import FlightLog
 from flightapp.model.disturbances import Fan, FanField, SuspendedMass
 from flightapp.model.dynamics import VehicleParams
 from flightapp.sim.disturbance import Disturbance, MassSchedule
-from mock_px4.endpoint import EndpointTaskError, MockPx4, sitl_ports
+from mock_px4.endpoint import EndpointTaskError, MockPx4
 from mock_px4.environment import Environment, Surroundings
 from mock_px4.faults import FaultSchedule
 from mock_px4.hil_server import HilError, HilLink, HilWorld, HilWorldError, serve_hil
@@ -128,10 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-hz", type=hz, default=500, help=f"1..{MAX_PHYSICS_HZ}")
     p.add_argument("--attitude-hz", type=hz, default=250, help="divides --physics-hz")
     p.add_argument(
-        "--local-port", type=args_.port_list, help="UDP port(s) to send from (default 14580+id)"
+        "--local-port",
+        type=args_.port_list,
+        help="UDP port(s) to send from (default 14579+id, PX4 SITL's)",
     )
     p.add_argument(
-        "--remote-port", type=args_.port_list, help="UDP port(s) to send to (default 14540+id)"
+        "--remote-port",
+        type=args_.port_list,
+        help="UDP port(s) to send to (default 14539+id, PX4 SITL's)",
     )
     p.add_argument(
         "--start",
@@ -326,7 +331,7 @@ def build(
     for k, drone in enumerate(ids):
         vehicle = MockVehicle(params, inner, config, index=k)
         vehicle.x[0, 0:3] = starts[k]
-        local, remote = sitl_ports(drone)
+        local, remote = sitl_udp_ports(drone)
         mock = MockPx4(
             drone,
             vehicle,

@@ -3,7 +3,8 @@
 Wiring (``docs/mock.md``): the vehicle's :class:`~mock_px4.firmware.Firmware` (commander,
 outer loops, estimate) flies it, the world senses it (:class:`~mock_px4.sensing.Sensing`) and
 applies its faults, and this module speaks MAVLink (pymavlink) over UDP on loopback for it by
-the PX4 SITL convention (vehicle N sends from ``14580 + N`` to ``14540 + N``): commands,
+the PX4 SITL convention (vehicle N, PX4's instance N − 1, sends from ``14580 + N − 1`` to
+``14540 + N − 1``): commands,
 parameters, setpoints and vision in; telemetry and the world's sensor samples (HIGHRES_IMU)
 out. It converts frames only here (ENU/FLU
 inside, NED/FRD on the wire; :mod:`flightapp.model.frames`).
@@ -71,6 +72,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from comms.lockstep import us_to_s
 from comms.payloads import Px4Flags, Role, SetpointKind, SetpointMark, Step, StepDone
+from comms.ports import sitl_udp_ports
 from flightapp.config.schema import Fault
 from flightapp.model import frames
 from mock_px4 import failure
@@ -131,11 +133,6 @@ class Announced:
         f |= Px4Flags.OFFBOARD if self.custom_mode == offboard_mode else Px4Flags.NONE
         f |= Px4Flags.LOCAL_POSITION if self.local_position_ok else Px4Flags.NONE
         return f | (Px4Flags.ARMABLE if self.armable else Px4Flags.NONE)
-
-
-def sitl_ports(system_id: int) -> tuple[int, int]:
-    """``(local, remote)`` UDP ports of PX4 SITL instance ``system_id``."""
-    return 14580 + system_id, 14540 + system_id
 
 
 @dataclass
@@ -296,7 +293,7 @@ class MockPx4(asyncio.DatagramProtocol):
         motion capture, fed from truth; its frames go to the world's sensing's ``mocap_sink``
         once one is connected (a Zenoh publisher). ``mag_baro``: the magnetometer's and
         barometer's model (the vehicle file's field and home altitude)."""
-        default_local, default_remote = sitl_ports(system_id)
+        default_local, default_remote = sitl_udp_ports(system_id)
         self.system_id = system_id
         self.vehicle = vehicle
         self.local = ("127.0.0.1", local_port or default_local)

@@ -126,3 +126,26 @@ def test_bad_rehearsal_files(content: str, words: list[str]) -> None:
 def test_a_bad_rehearsal_file_as_a_process(tmp_path: Path) -> None:
     path = write(tmp_path, "bad_rehearsal.yaml", "name: r\ngraph: nope.yaml\n")
     one_line_error(run("flightapp.rehearse.cli", path), "flightapp-rehearse", "bad_rehearsal")
+
+
+@pytest.mark.parametrize(("drone", "app_port"), [(1, 14540), (2, 14541), (4, 14543)])
+def test_the_app_and_the_mock_meet_on_px4_sitls_ports(drone: int, app_port: int) -> None:
+    """PX4 SITL's vehicle with system id N is instance N - 1 and sends its offboard link
+    from 14580 + N - 1 to 14540 + N - 1 (PX4's px4-rc.mavlink): the flight app listens
+    there by default and the mock sends there, so either autopilot needs no --px4."""
+    from comms.ports import sitl_udp_ports
+    from flightapp.app.cli import build_config, build_parser
+    from flightapp.config import load_scenario
+    from mock_px4.endpoint import MockPx4
+    from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
+
+    assert sitl_udp_ports(drone) == (14580 + drone - 1, app_port)
+    args = build_parser().parse_args(["--id", str(drone), "--graph", "p1"])
+    assert build_config(args).px4_url == f"udpin://127.0.0.1:{app_port}"
+    scenario = load_scenario("p1")
+    vehicle = MockVehicle(scenario.vehicle, attitude_law(scenario, "fntsmc"), MockVehicleConfig())
+    mock = MockPx4(drone, vehicle, lockstep=True)
+    assert mock.local == ("127.0.0.1", 14580 + drone - 1)
+    assert mock.remote == ("127.0.0.1", app_port)
+    with pytest.raises(ValueError, match="system id 0"):
+        sitl_udp_ports(0)

@@ -1,6 +1,6 @@
 """``flightapp --id N --graph deploy/graphs/p1.yaml``: fly drone N of a formation.
 
-Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N`` (SITL convention),
+Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
 mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the policies
 in ``deploy/policies/``, the control gains and airframe of ``deploy/scenarios/<graph>.yaml``
 and a flight log under ``logs/``. Every config is validated before anything connects; a
@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from comms.ports import sitl_udp_ports
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, make_config
 from flightapp.app import simloop
 from flightapp.app.flight import AppConfig, FlightApp
@@ -46,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", type=args_.path, default=ROOT / "deploy" / "policies")
     p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
     p.add_argument(
-        "--px4", type=args_.px4_url, help="MAVSDK URL (default udpin://127.0.0.1:14540+id)"
+        "--px4",
+        type=args_.px4_url,
+        help="MAVSDK URL (default udpin://127.0.0.1:14539+id, PX4 SITL's)",
     )
     p.add_argument(
         "--connect-timeout", type=args_.duration(3600.0), default=5.0, help="s per try for PX4"
@@ -141,7 +144,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         scenario=scenario,
         safety=safety,
         policy=policy,
-        px4_url=args.px4 or f"udpin://127.0.0.1:{14540 + args.id}",
+        px4_url=args.px4 or f"udpin://127.0.0.1:{sitl_udp_ports(args.id)[1]}",
         zenoh=zenoh,
         zenoh_config=args.zenoh_config,
         log_path=log_dir / f"drone{args.id}.mcap",
