@@ -6,6 +6,8 @@
     mock-px4 --id 2 --mocap-zenoh --zenoh-listen 7502   # + mocap poses on Zenoh at 200 Hz
     mock-px4 --id 2 --sim-time --zenoh-listen 7502 --zenoh-connect 7400   # on the swarm clock
     mock-px4 --ids 1-4 --hil-sitl                    # the world for 4 PX4 SITL, TCP 4560-4563
+    mock-px4 --ids 1-4 --sim tcp://127.0.0.1:4560    # 4 mock firmwares as PX4 SITL, to it
+    mock-px4 --id 1 --hil-serial /dev/ttyACM0:921600  # the world for a board in PX4 HITL
 
 The scenario supplies the attitude-loop gains and the seeded disturbance; the vehicle file
 (default: the scenario's) the airframe. With ``--ids`` one process flies every vehicle in
@@ -31,7 +33,26 @@ while the others go on. If a PX4 does not connect within ``--hil-connect-timeout
 one line, exit status 2; one that closes its connection: one line, its motors off (PX4
 never reconnects; a second connection is refused and counted). ``--duration`` counts
 simulated seconds. The scenario, vehicle file, seeds, starts, ``--mocap-zenoh`` and
-``--truth-log`` mean what they mean without it.
+``--truth-log`` mean what they mean without it. ``--hil-speed`` paces the lockstep: 1 (the
+default) no faster than real time, F times real time, 0 as fast as PX4 answers.
+
+With ``--hil-serial DEVICE[:BAUD]`` the process is the world alone for one flight controller
+in PX4 HITL on that serial line (:mod:`mock_px4.hil_serial`): heartbeats until the board
+answers (within ``--hil-connect-timeout`` s, else one line and exit status 2), then
+HIL_SENSOR every 4 ms of wall time (HITL is never lockstep), the motors from the board's
+HIL_ACTUATOR_CONTROLS (no ground truth is sent: in HITL it would override EKF2), and the
+board's other MAVLink relayed to and from UDP ``--hil-route-gcs`` (14550) and
+``--hil-route-sdk`` (14539 + id, where ``flightapp --id N`` listens). No controls for
+``--hil-wait`` s: one line, motors off until they come again. ``--duration`` counts wall
+seconds.
+
+With ``--sim tcp://HOST:PORT`` the process is the other end: each vehicle's mock firmware
+and MAVLink endpoint as without it, but no physics of its own; vehicle k connects to PORT
++ k − 1 as PX4 SITL instance k − 1 does (within ``--sim-connect-timeout`` s, else one line
+and exit status 2), and each HIL_SENSOR is one tick of its firmware, on the truth its
+simulator streams, answered with HIL_ACTUATOR_CONTROLS (:mod:`mock_px4.hil_firmware`). A
+simulator that closes the stream is one line and that vehicle's motors off; the process
+ends when every stream is gone.
 """
 
 from __future__ import annotations
@@ -46,7 +67,7 @@ import sys
 import time
 from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -65,6 +86,16 @@ from flightapp.sim.disturbance import Disturbance, MassSchedule
 from mock_px4.endpoint import EndpointTaskError, MockPx4
 from mock_px4.environment import Environment, Surroundings
 from mock_px4.faults import FaultSchedule
+from mock_px4.hil_firmware import SimError, SimLink, serve_sim, shadow_physics
+from mock_px4.hil_serial import (
+    GCS_PORT,
+    HitlLink,
+    HitlWorld,
+    SerialDevice,
+    UdpRoute,
+    parse_device,
+    serve_hitl,
+)
 from mock_px4.hil_server import HilError, HilLink, HilWorld, HilWorldError, serve_hil
 from mock_px4.mocap_out import MocapPublisher
 from mock_px4.sensing import Sensing
@@ -73,6 +104,7 @@ from mock_px4.swarm import Physics
 from mock_px4.vehicle import InnerLoops, MockVehicle, MockVehicleConfig, attitude_law
 
 ROOT = Path(__file__).resolve().parents[1]
+L = TypeVar("L", HilLink, HitlLink)  # a vehicle's link to its firmware on the wire
 log = logging.getLogger("mock_px4")
 PROG = "mock-px4"
 MAX_PHYSICS_HZ = 10_000
@@ -84,7 +116,9 @@ HIL_HZ = 250
 MAX_HIL_WAIT_S = 60.0
 """Longest --hil-wait, s."""
 MAX_CONNECT_TIMEOUT_S = 3600.0
-"""Longest --hil-connect-timeout, s."""
+"""Longest --hil-connect-timeout and --sim-connect-timeout, s."""
+MAX_HIL_SPEED = 1000.0
+"""Fastest --hil-speed, times real time."""
 
 
 def _start(text: str) -> np.ndarray:
@@ -113,6 +147,31 @@ def _host(text: str) -> str:
         return str(ipaddress.ip_address(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not an IP address or localhost") from None
+
+
+def _sim_url(text: str) -> tuple[str, int]:
+    """``tcp://HOST:PORT``: the simulator vehicle 1 connects to."""
+    rest = text.removeprefix("tcp://")
+    host, sep, port = rest.rpartition(":")
+    if rest == text or not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"'{text}' is not tcp://HOST:PORT (PORT 1..65535)")
+    return _host(host), int(port)
+
+
+def _serial_device(text: str) -> SerialDevice:
+    try:
+        return parse_device(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _route(text: str) -> tuple[str, int] | None:
+    """``PORT`` or ``HOST:PORT`` of a UDP peer (loopback by default); 0: none."""
+    host, sep, port = text.rpartition(":")
+    number = args_.port(allow_zero=True)(port)
+    if number == 0:
+        return None
+    return (_host(host) if sep else "127.0.0.1"), number
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -223,6 +282,45 @@ def build_parser() -> argparse.ArgumentParser:
         type=args_.positive(MAX_HIL_WAIT_S, "s"),
         default=0.5,
         help="wall seconds a lockstep step waits for a PX4's HIL_ACTUATOR_CONTROLS",
+    )
+    hil.add_argument(
+        "--hil-speed",
+        type=args_.non_negative(MAX_HIL_SPEED, "x real time"),
+        default=1.0,
+        help="lockstep no faster than this many times real time (0: as fast as PX4 answers)",
+    )
+    hitl = p.add_argument_group("the world as PX4's simulator for a board in HITL (serial)")
+    hitl.add_argument(
+        "--hil-serial",
+        type=_serial_device,
+        metavar="DEVICE[:BAUD]",
+        help="the world alone, for PX4 in HITL on this serial device (/dev/ttyACM0:921600); "
+        "the board must answer the heartbeat within --hil-connect-timeout",
+    )
+    hitl.add_argument(
+        "--hil-route-gcs",
+        type=_route,
+        default=("127.0.0.1", GCS_PORT),
+        metavar="[HOST:]PORT",
+        help="relay the board's MAVLink to and from a ground station here (0: none)",
+    )
+    hitl.add_argument(
+        "--hil-route-sdk",
+        type=_route,
+        metavar="[HOST:]PORT",
+        help="relay it to and from the flight app or MAVSDK here (default 14539+id; 0: none)",
+    )
+    sim = p.add_argument_group("the mock firmware as PX4 SITL, on a simulator's TCP port")
+    sim.add_argument(
+        "--sim",
+        type=_sim_url,
+        help="tcp://HOST:PORT: vehicle k connects to PORT + k - 1; no physics of its own",
+    )
+    sim.add_argument(
+        "--sim-connect-timeout",
+        type=args_.positive(MAX_CONNECT_TIMEOUT_S, "s"),
+        default=10.0,
+        help="wall seconds to connect to the simulator (else exit 2)",
     )
     p.add_argument(
         "--profile",
@@ -358,16 +456,32 @@ def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
     same world, environment and sensing as :func:`build`'s, the motor commands from PX4."""
     for flag, given in (("--sim-time", args.sim_time), ("--local-port", args.local_port),
                         ("--remote-port", args.remote_port),
-                        ("--internal-mocap-hz", args.internal_mocap_hz)):  # fmt: skip
+                        ("--internal-mocap-hz", args.internal_mocap_hz),
+                        ("--sim", args.sim)):  # fmt: skip
         if given:
             raise UsageError(f"argument {flag}: not with --hil-sitl (PX4 is the firmware)")
+    ids = args.ids if args.ids is not None else [args.id]
+    if args.hil_port + max(ids) - 1 > 65535:
+        raise UsageError(f"argument --hil-port: {args.hil_port} + {max(ids) - 1} "
+                         f"(vehicle {max(ids)}) is above 65535")  # fmt: skip
+
+    def link(drone: int, k: int, physics: Physics, sensing: Sensing) -> HilLink:
+        return HilLink(drone, k, args.hil_host, args.hil_port + drone - 1, physics, sensing)
+
+    physics, links = hil_world(args, link)
+    return HilWorld(physics, links, args.hil_wait, speed=args.hil_speed), links
+
+
+def hil_world(
+    args: argparse.Namespace, make_link: Callable[[int, int, Physics, Sensing], L]
+) -> tuple[Physics, list[L]]:
+    """The world of ``--hil-sitl`` and ``--hil-serial``: the same world, environment and
+    sensing as :func:`build`'s, on a stepped clock; vehicle k's firmware is at the other end
+    of ``make_link(id, k, physics, sensing)``."""
     ids, seeds, starts = _vehicles(args)
     if args.physics_hz % HIL_HZ != 0:
         raise UsageError(f"argument --physics-hz: {args.physics_hz} is not a multiple of "
                          f"{HIL_HZ} (one HIL_SENSOR per 4 ms)")  # fmt: skip
-    if args.hil_port + max(ids) - 1 > 65535:
-        raise UsageError(f"argument --hil-port: {args.hil_port} + {max(ids) - 1} "
-                         f"(vehicle {max(ids)}) is above 65535")  # fmt: skip
     scenario = load_scenario(args.scenario)
     params, mag_baro = _airframe(args, scenario)
     config = MockVehicleConfig(args.physics_hz, args.attitude_hz,
@@ -377,7 +491,7 @@ def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
         [surroundings(scenario, drone, seeds[k], params) for k, drone in enumerate(ids)]
     )
     physics = Physics(world, lockstep=True, environment=environment)
-    links = []
+    links: list[L] = []
     for k, drone in enumerate(ids):
         world.x[k, 0:3] = starts[k]
         rng = np.random.default_rng(seeds[k])  # the IMU's draws are the endpoint's
@@ -392,13 +506,67 @@ def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
         )
         # HIL_SENSOR is read once per 4 ms step by the link, not delivered per tick.
         sensing = Sensing(k, suite, faults, lambda: 0.0, lambda sample: None, mocap)
-        link = HilLink(drone, k, args.hil_host, args.hil_port + drone - 1, physics, sensing)
+        link = make_link(drone, k, physics, sensing)
         physics.attach(link, sensing)
         links.append(link)
-    return HilWorld(physics, links, args.hil_wait), links
+    return physics, links
 
 
-def open_hil_outputs(links: list[HilLink], args: argparse.Namespace) -> tuple[Any, list[FlightLog]]:
+def build_sim(args: argparse.Namespace) -> list[SimLink]:
+    """``--sim``: each vehicle's firmware and endpoint as :func:`build` makes them, each on a
+    shadow world of one (:mod:`mock_px4.hil_firmware`), linked to its simulator's port."""
+    for flag, given in (("--sim-time", args.sim_time), ("--mocap-zenoh", args.mocap_zenoh),
+                        ("--truth-log", args.truth_log), ("--duration", args.duration),
+                        ("--start", args.start)):  # fmt: skip
+        if given:
+            raise UsageError(f"argument {flag}: not with --sim (the simulator runs the world)")
+    ids, seeds, _ = _vehicles(args)
+    if HIL_HZ % args.attitude_hz != 0:
+        raise UsageError(f"argument --attitude-hz: {args.attitude_hz} does not divide "
+                         f"{HIL_HZ} (one firmware tick per HIL_SENSOR)")  # fmt: skip
+    host, port = args.sim
+    if port + max(ids) - 1 > 65535:
+        raise UsageError(f"argument --sim: {port} + {max(ids) - 1} (vehicle {max(ids)}) "
+                         "is above 65535")  # fmt: skip
+    n = len(ids)
+    locals_ = _per_vehicle("local-port", args.local_port, n)
+    remotes = _per_vehicle("remote-port", args.remote_port, n)
+    scenario = load_scenario(args.scenario)
+    params, mag_baro = _airframe(args, scenario)
+    config = MockVehicleConfig(HIL_HZ, args.attitude_hz, args.attitude_law,
+                               motor_time_constant_s=params.motor_time_constant_s)  # fmt: skip
+    links = []
+    for k, drone in enumerate(ids):
+        inner = InnerLoops(attitude_law(scenario, args.attitude_law), config.world(params, 1),
+                           config)  # fmt: skip
+        local, remote = sitl_udp_ports(drone)
+        mock = MockPx4(
+            drone, MockVehicle(params, inner, config), local_port=locals_[k] or local,
+            remote_port=remotes[k] or remote, rng=np.random.default_rng(seeds[k]),
+            physics=shadow_physics(inner),
+            faults=[f for f in scenario.spec.faults if f.drone == drone],
+            internal_mocap_hz=args.internal_mocap_hz, mag_baro=mag_baro,
+        )  # fmt: skip
+        links.append(SimLink(mock, inner, host, port + drone - 1))
+    return links
+
+
+def main_sim(args: argparse.Namespace) -> int:
+    """``--sim``: the firmwares until every simulator stream is gone or a signal."""
+    links = build_sim(args)
+    try:
+        _run(serve_sim(links, args.sim_connect_timeout), args.profile)
+    except SimError as exc:
+        return args_.fail(PROG, exc)
+    except OSError as exc:
+        mocks = [link.mock for link in links]
+        return args_.fail(PROG, f"cannot open UDP ({exc.strerror}): {_ports_of(mocks)}")
+    return 0
+
+
+def open_hil_outputs(
+    links: Sequence[HilLink | HitlLink], args: argparse.Namespace
+) -> tuple[Any, list[FlightLog]]:
     """``--hil-sitl``'s Zenoh session of the mocap streams (None without ``--mocap-zenoh``)
     and the truth logs (stamped with the simulated time, PX4's clock)."""
     session = None
@@ -410,7 +578,8 @@ def open_hil_outputs(links: list[HilLink], args: argparse.Namespace) -> tuple[An
     logs = []
     for link in links if args.truth_log is not None else []:
         path = Path(args.truth_log.replace("{id}", str(link.system_id)))
-        truth = FlightLog(path, {"source": "mock-px4 --hil-sitl", "drone_id": str(link.system_id)})
+        source = "mock-px4 --hil-serial" if args.hil_serial is not None else "mock-px4 --hil-sitl"
+        truth = FlightLog(path, {"source": source, "drone_id": str(link.system_id)})
 
         def write(x: np.ndarray, t_state: float, truth: FlightLog = truth) -> None:
             truth.write("/truth", t_state, {"pos": x[0:3], "vel": x[3:6], "rho": x[6:9]})
@@ -641,8 +810,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
         args = build_parser().parse_args(argv)
+        if args.hil_serial is not None:
+            return main_hitl(args)
         if args.hil_sitl:
             return main_hil(args)
+        if args.sim is not None:
+            return main_sim(args)
         physics, mocks = build(args)
         session = open_zenoh(mocks, args)
         truths = open_truth_logs(mocks, args.truth_log)
@@ -687,6 +860,55 @@ def main_hil(args: argparse.Namespace) -> int:
         return args_.fail(PROG, exc)
     except HilWorldError as exc:
         print(f"{PROG}: error: hil: {args_.one_line(exc)}", file=sys.stderr)
+        return 1
+    finally:
+        for truth in truths:
+            truth.close()
+        if session is not None:
+            session.close()
+    return 0
+
+
+def build_hitl(args: argparse.Namespace) -> HitlWorld:
+    """``--hil-serial``: the world alone for one board in HITL, the world of
+    :func:`build_hil` with a :class:`HitlLink` on the serial device and its UDP routes."""
+    for flag, given in (("--hil-sitl", args.hil_sitl), ("--sim", args.sim),
+                        ("--sim-time", args.sim_time), ("--local-port", args.local_port),
+                        ("--remote-port", args.remote_port),
+                        ("--internal-mocap-hz", args.internal_mocap_hz)):  # fmt: skip
+        if given:
+            raise UsageError(f"argument {flag}: not with --hil-serial (the board is the "
+                             "firmware, in real time)")  # fmt: skip
+    if args.ids is not None and len(args.ids) != 1:
+        raise UsageError("argument --hil-serial: one vehicle (--id N): one board per line")
+    drone = args.ids[0] if args.ids is not None else args.id
+    sdk = args.hil_route_sdk
+    if sdk is None:
+        sdk = ("127.0.0.1", sitl_udp_ports(drone)[1])
+    routes = [UdpRoute(name, *peer) for name, peer in (("ground station", args.hil_route_gcs),
+                                                      ("flight app", sdk)) if peer]  # fmt: skip
+
+    def link(drone: int, k: int, physics: Physics, sensing: Sensing) -> HitlLink:
+        return HitlLink(drone, k, args.hil_serial, physics, sensing, routes, args.hil_wait)
+
+    physics, (only,) = hil_world(args, link)
+    return HitlWorld(physics, only)
+
+
+def main_hitl(args: argparse.Namespace) -> int:
+    """``--hil-serial``: the world for a board in HITL until ``--duration``, a signal or a
+    failure."""
+    world = build_hitl(args)
+    try:
+        session, truths = open_hil_outputs([world.link], args)
+    except (ValueError, ZenohConfigError, OSError) as exc:
+        return args_.fail(PROG, exc)
+    try:
+        _run(serve_hitl(world, args.duration, args.hil_connect_timeout), args.profile)
+    except HilError as exc:
+        return args_.fail(PROG, exc)
+    except HilWorldError as exc:
+        print(f"{PROG}: error: hitl: {args_.one_line(exc)}", file=sys.stderr)
         return 1
     finally:
         for truth in truths:

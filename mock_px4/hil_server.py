@@ -18,6 +18,11 @@ interface on the wire"):
   ``wait_s`` of wall time; a vehicle silent that long is said so in one line, counted and
   flown with its motors off until it answers the current step again, and the world no
   longer waits for it, so the others go on (with nobody to wait for, real time);
+- pacing (``speed``): at 1.0 a lockstep step also waits for its instant on the wall clock,
+  so the world runs no faster than real time (as Gazebo and jMAVSim pace; the flight app,
+  MAVSDK and QGroundControl count wall time), at F > 0 no faster than F times real time,
+  at 0 as fast as PX4 answers; freewheeling and nobody to wait for go at F times real
+  time (at 0: real time);
 - a vehicle whose connection closes flies with its motors off from then on (one line).
 """
 
@@ -27,6 +32,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import math
 import os
 import signal
 from collections import Counter
@@ -128,8 +134,8 @@ class HilLink(asyncio.Protocol):
     def _write(self, data: bytes) -> None:
         """To PX4, unless its connection is gone or PX4 has stopped reading (a backlog of
         :data:`BACKLOG_MAX` bytes: frames dropped and counted, memory bounded)."""
-        if not self.live or self.transport is None:
-            return
+        if not self.live or self.transport is None or self.transport.is_closing():
+            return  # (asyncio logs every write to a closing socket as an error)
         if self.transport.get_write_buffer_size() > BACKLOG_MAX:
             self.counters["dropped_backlog"] += 1
             return
@@ -239,11 +245,15 @@ class HilWorld:
 
     def __init__(
         self, physics: Physics, links: list[HilLink], wait_s: float,
-        wall: Callable[[], float] | None = None,
+        wall: Callable[[], float] | None = None, speed: float = 1.0,
     ) -> None:  # fmt: skip
+        if not (speed >= 0 and math.isfinite(speed)):
+            raise ValueError("speed must be finite and >= 0")
         self.physics = physics
         self.links = links
         self.wait_s = wait_s
+        self.speed = speed  # x real time at most; 0: as fast as PX4 answers
+        self.period_s = STEP_S / speed if speed > 0 else STEP_S  # a paced step's wall time
         self._wall = wall  # None: the event loop's clock (a test's simulated one)
         self.steps = 0
         self.lockstep = False
@@ -318,8 +328,11 @@ class HilWorld:
                              self.time_usec * 1e-6)  # fmt: skip
             waiting = [link for link in self.links if link.live and not link.silent]
             if self.lockstep and waiting:
-                self._deadline = None
                 await self._answers(waiting)
+                if self.speed > 0:
+                    await self._real_time()  # and no faster than the wall clock allows
+                else:
+                    self._deadline = None
             else:
                 await self._real_time()
 
@@ -344,9 +357,10 @@ class HilWorld:
             link.send_step(t_usec)
 
     async def _real_time(self) -> None:
-        now = self.wall()
-        deadline = self._deadline + STEP_S if self._deadline is not None else now + STEP_S
-        self._deadline = max(deadline, now - 10 * STEP_S)  # late: catch up, but no burst
+        """Until the wall instant of the next step: :attr:`period_s` after the last one's."""
+        now, period = self.wall(), self.period_s
+        deadline = self._deadline + period if self._deadline is not None else now + period
+        self._deadline = max(deadline, now - 10 * period)  # late: catch up, but no burst
         await asyncio.sleep(max(0.0, self._deadline - now))
 
     async def _answers(self, waiting: list[HilLink]) -> None:

@@ -168,6 +168,8 @@ def world(tmp: Path, ids: str = "1", *extra: str, duration: float = 120.0) -> It
         str(VEHICLE),
         "--duration",
         str(duration),
+        "--hil-speed",
+        "0",  # lockstep as fast as the stand-in answers (its checks are on simulated time)
         *extra,
     ]
     with err.open("w", encoding="utf-8") as f:

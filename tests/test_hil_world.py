@@ -253,6 +253,9 @@ class FakeTransport(asyncio.Transport):
     def close(self) -> None:
         self.closed = True
 
+    def is_closing(self) -> bool:
+        return self.closed
+
 
 def linked(n: int = 1) -> tuple[HilWorld, list[HilLink], list[FakeTransport]]:
     world, links = world_of("--ids", f"1-{n}", "--scenario", "deploy/scenarios/s1.yaml")
@@ -491,6 +494,32 @@ def test_lockstep_steps_exactly_once_per_answer() -> None:
         await stop(world, server, [px4])
 
     run_simulated(run(), 60.0)
+
+
+@pytest.mark.parametrize(("speed", "steps_per_s"), [("1", 250), ("2", 500), ("0.5", 125)])
+def test_lockstep_is_paced_to_the_speed_on_the_wall_clock(speed: str, steps_per_s: int) -> None:
+    """--hil-speed F: a PX4 that answers at once still gets F x 250 steps a second of the
+    loop's clock (simulated here: exact, whatever the machine's load)."""
+
+    async def run() -> None:
+        world, _, (px4,), server = await started("--ids", "1", "--hil-speed", speed)
+        loop = asyncio.get_running_loop()
+        while not world.lockstep:
+            px4.answer((await px4.sensor()).time_usec)
+        start_s, start_steps = loop.time(), world.steps
+        while loop.time() - start_s < 2.0:
+            px4.answer((await px4.sensor()).time_usec)  # at once
+        rate = (world.steps - start_steps) / (loop.time() - start_s)
+        assert rate == pytest.approx(steps_per_s, rel=0.02)
+        await stop(world, server, [px4])
+
+    run_simulated(run(), 60.0)
+
+
+def test_hil_speed_0_is_parsed_and_reaches_the_world() -> None:
+    world, _ = world_of("--ids", "1", "--hil-speed", "0")
+    assert world.speed == 0.0
+    assert world_of("--ids", "1")[0].speed == 1.0  # the default: real time
 
 
 def test_a_silent_px4_is_said_once_its_motors_off_and_the_others_go_on(
