@@ -850,16 +850,30 @@ def _run(running: Coroutine[Any, Any, None], profile: Path | None) -> None:
 def main_hil(args: argparse.Namespace) -> int:
     """``--hil-sitl``: the world for PX4 SITL until ``--duration``, a signal or a failure."""
     world, links = build_hil(args)
+    return _serve_wire_world(
+        args, links, lambda: serve_hil(world, args.duration, args.hil_connect_timeout), "hil"
+    )
+
+
+def _serve_wire_world(
+    args: argparse.Namespace,
+    links: Sequence[HilLink | HitlLink],
+    serving: Callable[[], Coroutine[Any, Any, None]],
+    label: str,
+) -> int:
+    """A world whose firmware is on the wire, with its mocap and truth outputs, until it
+    ends: exit 0; PX4 (or the board) never there: one line, exit 2; a failure of the
+    world once it ran: one line, exit 1."""
     try:
         session, truths = open_hil_outputs(links, args)
     except (ValueError, ZenohConfigError, OSError) as exc:
         return args_.fail(PROG, exc)
     try:
-        _run(serve_hil(world, args.duration, args.hil_connect_timeout), args.profile)
+        _run(serving(), args.profile)
     except HilError as exc:
         return args_.fail(PROG, exc)
     except HilWorldError as exc:
-        print(f"{PROG}: error: hil: {args_.one_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: error: {label}: {args_.one_line(exc)}", file=sys.stderr)
         return 1
     finally:
         for truth in truths:
@@ -899,23 +913,12 @@ def main_hitl(args: argparse.Namespace) -> int:
     """``--hil-serial``: the world for a board in HITL until ``--duration``, a signal or a
     failure."""
     world = build_hitl(args)
-    try:
-        session, truths = open_hil_outputs([world.link], args)
-    except (ValueError, ZenohConfigError, OSError) as exc:
-        return args_.fail(PROG, exc)
-    try:
-        _run(serve_hitl(world, args.duration, args.hil_connect_timeout), args.profile)
-    except HilError as exc:
-        return args_.fail(PROG, exc)
-    except HilWorldError as exc:
-        print(f"{PROG}: error: hitl: {args_.one_line(exc)}", file=sys.stderr)
-        return 1
-    finally:
-        for truth in truths:
-            truth.close()
-        if session is not None:
-            session.close()
-    return 0
+    return _serve_wire_world(
+        args,
+        [world.link],
+        lambda: serve_hitl(world, args.duration, args.hil_connect_timeout),
+        "hitl",
+    )
 
 
 def _ports_of(mocks: list[MockPx4]) -> str:

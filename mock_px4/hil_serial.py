@@ -56,7 +56,13 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from mock_px4.hil_link import STEP_US, FrameReader, HilEncoder, Motors, motor_commands
-from mock_px4.hil_server import HEARTBEAT_PERIOD_S, HilError, HilWorldError
+from mock_px4.hil_server import (
+    HEARTBEAT_PERIOD_S,
+    HilError,
+    HilWorldError,
+    WireVehicle,
+    advance,
+)
 from mock_px4.sensing import Sensing
 from mock_px4.swarm import Physics
 
@@ -283,7 +289,7 @@ class UdpRoute(asyncio.DatagramProtocol):
             self.transport = None
 
 
-class HitlLink:
+class HitlLink(WireVehicle):
     """The vehicle's link to its board: the serial line, the heartbeat gate, the board's
     motor commands, and the routes. A vehicle of a :class:`~mock_px4.swarm.Physics` (its
     hooks do nothing: its firmware is on the board)."""
@@ -396,17 +402,6 @@ class HitlLink:
         self.line.write(self.encoder.sensor(dataclasses.replace(sample, time_usec=time_usec)),
                         "sensor")  # fmt: skip
 
-    # --- a vehicle of a Physics (mock_px4.swarm.Vehicle) ----------------------------------
-
-    def before_tick(self, t: float) -> None:
-        pass
-
-    def after_tick(self, t_next: float) -> None:
-        pass
-
-    def after_physics(self, t_state: float) -> None:
-        pass
-
 
 class HitlWorld:
     """The real-time scheduler of a world whose firmware is a board in HITL (module doc)."""
@@ -488,13 +483,7 @@ class HitlWorld:
         """``steps`` steps of 4 ms of physics, then one HIL_SENSOR of the last's end."""
         self.steps += steps
         t_usec = self.time_usec
-        try:
-            self.physics.advance_to(t_usec * 1e-6)
-        except Exception as exc:
-            raise HilWorldError(
-                f"the physics failed at t = {t_usec * 1e-6:.3f} s ({type(exc).__name__}: "
-                f"{exc}); the world stops"
-            ) from exc
+        advance(self.physics, t_usec, "the world stops")
         self.link.send_step(t_usec)
 
     def close(self) -> None:

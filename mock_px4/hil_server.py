@@ -65,7 +65,34 @@ class HilWorldError(Exception):
     """The world's physics failed: one line, exit status 1."""
 
 
-class HilLink(asyncio.Protocol):
+def advance(physics: Physics, t_usec: int, then: str) -> None:
+    """The world's physics to ``t_usec``; a failure of it is :class:`HilWorldError`, one
+    line that ends with what happens ``then``."""
+    try:
+        physics.advance_to(t_usec * 1e-6)
+    except Exception as exc:
+        raise HilWorldError(
+            f"the physics failed at t = {t_usec * 1e-6:.3f} s ({type(exc).__name__}: "
+            f"{exc}); {then}"
+        ) from exc
+
+
+class WireVehicle:
+    """A vehicle of a :class:`~mock_px4.swarm.Physics` whose firmware is on the wire (PX4
+    SITL or a board in HITL): the world's tick has nothing to ask of it, its motor commands
+    arrive as HIL_ACTUATOR_CONTROLS between steps."""
+
+    def before_tick(self, t: float) -> None:
+        pass
+
+    def after_tick(self, t_next: float) -> None:
+        pass
+
+    def after_physics(self, t_state: float) -> None:
+        pass
+
+
+class HilLink(WireVehicle, asyncio.Protocol):
     """One vehicle's link to its PX4: the listening port's one connection, what comes in
     (counted in :attr:`counters`), and the frames of each step out."""
 
@@ -213,17 +240,6 @@ class HilLink(asyncio.Protocol):
     def heartbeat(self) -> None:
         self._write(self.encoder.heartbeat())
 
-    # --- a vehicle of a Physics (mock_px4.swarm.Vehicle): its firmware is on the wire ----
-
-    def before_tick(self, t: float) -> None:
-        pass
-
-    def after_tick(self, t_next: float) -> None:
-        pass
-
-    def after_physics(self, t_state: float) -> None:
-        pass
-
 
 class _Refused(asyncio.Protocol):
     """A second connection on a vehicle's port: closed at once, counted, said once."""
@@ -346,13 +362,7 @@ class HilWorld:
                 link.counters["silent_steps"] += 1
         self.steps += 1
         t_usec = self.time_usec
-        try:
-            self.physics.advance_to(t_usec * 1e-6)
-        except Exception as exc:
-            raise HilWorldError(
-                f"the physics failed at t = {t_usec * 1e-6:.3f} s ({type(exc).__name__}: "
-                f"{exc}); every vehicle stops"
-            ) from exc
+        advance(self.physics, t_usec, "every vehicle stops")
         for link in self.links:
             link.send_step(t_usec)
 
