@@ -507,6 +507,8 @@ def hil_world(
         # HIL_SENSOR is read once per 4 ms step by the link, not delivered per tick.
         sensing = Sensing(k, suite, faults, lambda: 0.0, lambda sample: None, mocap)
         link = make_link(drone, k, physics, sensing)
+        if isinstance(link, HilLink):  # SITL: HIL_GPS only if the scenario asks (not HITL)
+            link.gps = scenario.spec.hil_gps
         physics.attach(link, sensing)
         links.append(link)
     return physics, links

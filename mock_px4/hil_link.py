@@ -5,7 +5,8 @@ What the world and PX4 SITL exchange over their TCP stream, MAVLink 2 (``docs/mo
 
 - :class:`HilEncoder`: the world's frames to PX4: HIL_SENSOR (#107) of a
   :class:`~mock_px4.hil.HilSensor` sample as it is (its units are PX4's), the ground truth
-  as HIL_STATE_QUATERNION (#115), the simulator's HEARTBEAT and COMMAND_ACK;
+  as HIL_STATE_QUATERNION (#115), a GPS fix of the true state as HIL_GPS (#113, only for a
+  scenario's ``hil_gps``), the simulator's HEARTBEAT and COMMAND_ACK;
 - :func:`motor_commands`: PX4's HIL_ACTUATOR_CONTROLS (#93) into the four motor commands
   of the world (PX4's quad-X order, [0, 1]), checked first; a frame that is refused says
   why (:data:`REFUSALS`) and is never acted on;
@@ -37,6 +38,13 @@ Array = NDArray[np.float64]
 STEP_US = 4000  # one HIL_SENSOR per 4 ms: PX4's "Simulator IMU data provided at 250 Hz"
 HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594  # PX4's default home (PX4_HOME_LAT/LON)
 EARTH_RADIUS_M = 6_378_137.0  # WGS 84 equatorial radius: lat/lon of a small offset
+WGS84_E2 = 6.694_379_990_14e-3  # WGS 84 first eccentricity squared
+# HIL_GPS's time_usec is UNIX time (PX4 copies it to time_utc_usec): a fixed start epoch
+# (2024-01-01T00:00:00Z) plus the simulated time, so runs are reproducible.
+GPS_EPOCH_USEC = 1_704_067_200_000_000
+GPS_FIX_3D = 3
+COG_UNKNOWN = 65535  # UINT16_MAX: course over ground unknown
+COG_MIN_SPEED_M_S = 0.1  # below it the course is noise: unknown
 SIMULATOR_COMPONENT = 51  # jMAVSim's component id
 MOTORS = 4
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128: PX4 sends zeros without it anyway
@@ -48,6 +56,7 @@ BAD_BYTES = ("garbage", "bad_frame", "crc", "unknown_msg")
 
 INT16 = 32767
 INT32 = 2**31 - 1
+UINT16 = 65535
 
 
 class _Bytes:
@@ -87,6 +96,15 @@ class HilEncoder:
         self.mav.hil_state_quaternion_send(*fields)
         return self._out.data
 
+    def gps(
+        self, time_usec: int, x: Array, eph_m: float, epv_m: float, satellites: int,
+        home_alt_amsl_m: float = HOME_ALT_AMSL_M,
+    ) -> bytes:  # fmt: skip
+        """HIL_GPS of one vehicle's true state row ``x`` at simulated ``time_usec`` (no noise:
+        the fix is the truth, in PX4's units, :func:`gps_fields`)."""
+        self.mav.hil_gps_send(*gps_fields(time_usec, x, eph_m, epv_m, satellites, home_alt_amsl_m))
+        return self._out.data
+
     def heartbeat(self) -> bytes:
         """The simulator's HEARTBEAT (jMAVSim's: generic, no autopilot, zeroed fields)."""
         self.mav.heartbeat_send(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -117,6 +135,49 @@ def truth_fields(
         0, 0,
         _int(a_n * 1e3, INT16), _int(a_e * 1e3, INT16), _int(-a_u * 1e3, INT16),
     )  # fmt: skip
+
+
+def metres_per_degree(lat_deg: float) -> tuple[float, float]:
+    """Metres per degree of latitude (north) and longitude (east) at ``lat_deg`` on the
+    WGS 84 ellipsoid (its meridian and prime-vertical radii): a flat earth about home."""
+    phi = math.radians(lat_deg)
+    w = 1.0 - WGS84_E2 * math.sin(phi) ** 2
+    meridian = EARTH_RADIUS_M * (1.0 - WGS84_E2) / w**1.5
+    prime_vertical = EARTH_RADIUS_M / math.sqrt(w)
+    return math.radians(meridian), math.radians(prime_vertical * math.cos(phi))
+
+
+def gps_fields(
+    time_usec: int, x: Array, eph_m: float, epv_m: float, satellites: int,
+    home_alt_amsl_m: float = HOME_ALT_AMSL_M,
+) -> tuple[Any, ...]:  # fmt: skip
+    """HIL_GPS's fields in the units PX4's simulator module reads: ``time_usec`` UNIX µs
+    (:data:`GPS_EPOCH_USEC` plus the simulated time), a 3-D fix, lat/lon degE7 of PX4's
+    default home plus the ENU offset (north = y, east = x; :func:`metres_per_degree` at
+    home), alt mm above sea level (the home altitude plus the height), eph/epv cm of
+    accuracy (PX4 reads ×1e-2 as m; not DOP), ground speed cm/s, velocity cm/s NED, course
+    over ground cdeg in [0, 35999] (:data:`COG_UNKNOWN` below 0.1 m/s), satellites, id 0."""
+    east, north, up, v_e, v_n, v_u = x[0:6].tolist()
+    per_lat, per_lon = metres_per_degree(HOME_LAT_DEG)
+    lat = HOME_LAT_DEG + north / per_lat
+    lon = HOME_LON_DEG + east / per_lon
+    speed = math.hypot(v_e, v_n)
+    cog = COG_UNKNOWN
+    if math.isfinite(speed) and speed >= COG_MIN_SPEED_M_S:
+        cog = round(math.degrees(math.atan2(v_e, v_n)) % 360.0 * 100.0) % 36000
+    return (
+        GPS_EPOCH_USEC + time_usec, GPS_FIX_3D,
+        _int(lat * 1e7, INT32), _int(lon * 1e7, INT32), _int((home_alt_amsl_m + up) * 1e3, INT32),
+        _uint(eph_m * 100, UINT16 - 1), _uint(epv_m * 100, UINT16 - 1),
+        _uint(speed * 100, UINT16 - 1),
+        _int(v_n * 100, INT16), _int(v_e * 100, INT16), _int(-v_u * 100, INT16),
+        cog, max(0, min(255, satellites)), 0,
+    )  # fmt: skip
+
+
+def _uint(value: float, bound: int) -> int:
+    """An unsigned field's integer, clipped to [0, ``bound``] (65535 means unknown)."""
+    return max(0, min(bound, round(value))) if math.isfinite(value) else 0
 
 
 def _int(value: float, bound: int) -> int:

@@ -11,7 +11,9 @@ interface on the wire"):
   until it succeeds, and never reconnects: a second connection is closed and counted);
 - one step is 4 ms (:data:`~mock_px4.hil_link.STEP_US`): the world ticks its physics to the
   step's end, then sends every vehicle its HIL_SENSOR (its time the step's end, first
-  4000 µs) and its HIL_STATE_QUATERNION when PX4 asked for it (SET_MESSAGE_INTERVAL);
+  4000 µs), its HIL_STATE_QUATERNION when PX4 asked for it (SET_MESSAGE_INTERVAL) and,
+  only for a scenario with a ``hil_gps`` section, its HIL_GPS at that rate (on the step
+  nearest each due time; indoors there is none: the mocap feeds PX4 vision instead);
 - HIL_ACTUATOR_CONTROLS that answers the last HIL_SENSOR sets the vehicle's motor commands;
 - the clock freewheels at real time until every connected vehicle has answered once, then
   runs in lockstep: a step only when every vehicle answered the last one, or after
@@ -41,6 +43,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from flightapp.config.schema import HilGps
 from mock_px4.hil_link import STEP_US, FrameReader, HilEncoder, Motors, motor_commands
 from mock_px4.sensing import Sensing, next_due
 from mock_px4.swarm import Physics
@@ -117,6 +120,8 @@ class HilLink(WireVehicle, asyncio.Protocol):
         self.silent = False  # missed a lockstep step; motors off until it answers
         self.truth_period_us = 0  # HIL_STATE_QUATERNION's interval (0: not asked for)
         self._next_truth_us = 0.0
+        self.gps: HilGps | None = None  # the scenario's hil_gps (None: no HIL_GPS, indoors)
+        self._next_gps_us = 0.0  # the due time of the next HIL_GPS (0: one period in)
         self._taken = False  # the port's one connection has come
         self.on_answer: Callable[[HilLink], None] = lambda link: None
         self.on_gone: Callable[[HilLink], None] = lambda link: None
@@ -223,8 +228,10 @@ class HilLink(WireVehicle, asyncio.Protocol):
     # --- out ------------------------------------------------------------------------------
 
     def send_step(self, time_usec: int) -> None:
-        """The step that ended at ``time_usec``: HIL_SENSOR, then the truth if it is due."""
+        """The step that ended at ``time_usec``: HIL_SENSOR, then the truth if it is due,
+        then HIL_GPS if the scenario asks for it and this step is the nearest to its due."""
         self.last_sent_usec = time_usec
+        gps_due = self._gps_due(time_usec)
         if not self.live:
             return
         sample = self.sensing.read(self.world, time_usec * 1e-6)
@@ -235,7 +242,27 @@ class HilLink(WireVehicle, asyncio.Protocol):
             data += self.encoder.truth(
                 time_usec, x, accel, self.sensing.suite.model.home_alt_amsl_m
             )
+        if gps_due and self.gps is not None:
+            data += self.encoder.gps(
+                time_usec, self.world.x[self.row], self.gps.eph_m, self.gps.epv_m,
+                self.gps.satellites, self.sensing.suite.model.home_alt_amsl_m,
+            )  # fmt: skip
         self._write(data)
+
+    def _gps_due(self, time_usec: int) -> bool:
+        """Whether the step ending at ``time_usec`` is the one nearest a HIL_GPS due time
+        (every 1/rate s from the start, in phase: 5 Hz is every 50th step, 3 Hz the steps
+        nearest 333.3 ms apart); due times passed meanwhile (a gap) are skipped, no burst."""
+        if self.gps is None:
+            return False
+        period = 1e6 / self.gps.rate_hz
+        if self._next_gps_us == 0.0:
+            self._next_gps_us = period
+        if time_usec < self._next_gps_us - STEP_US / 2:
+            return False
+        while self._next_gps_us - STEP_US / 2 <= time_usec:
+            self._next_gps_us += period
+        return True
 
     def heartbeat(self) -> None:
         self._write(self.encoder.heartbeat())

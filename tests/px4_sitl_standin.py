@@ -114,6 +114,45 @@ class Truth:
 
 
 @dataclass(frozen=True)
+class Gps:
+    """One HIL_GPS, as PX4's simulator module reads it (SI units); ``problems``: what PX4
+    would misread (a time that is not UNIX µs, no 3-D fix, a course outside 0..35999 that
+    is not 65535 = unknown)."""
+
+    time_utc_usec: int
+    after_tick: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+    eph_m: float  # PX4: eph * 1e-2, an accuracy in m
+    epv_m: float
+    vel_m_s: float
+    vel_ned_m_s: tuple[float, float, float]
+    cog_deg: float | None  # None: unknown (65535)
+    satellites: int
+    problems: tuple[str, ...]
+
+
+def decode_gps(msg: Any, after_tick: int) -> Gps:
+    """A HIL_GPS into :class:`Gps`, strictly: every field PX4 reads, and what is wrong."""
+    problems = []
+    if msg.time_usec < 10**15:  # before 2001-09-09: not UNIX µs
+        problems.append("time_usec")
+    if msg.fix_type != 3:
+        problems.append("fix_type")
+    if not (0 <= msg.cog <= 35999 or msg.cog == 65535):
+        problems.append("cog")
+    if msg.id != 0:
+        problems.append("id")
+    return Gps(
+        msg.time_usec, after_tick, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+        msg.eph * 1e-2, msg.epv * 1e-2, msg.vel * 1e-2,
+        (msg.vn * 1e-2, msg.ve * 1e-2, msg.vd * 1e-2),
+        None if msg.cog == 65535 else msg.cog * 1e-2, msg.satellites_visible, tuple(problems),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
 class Reply:
     """One HIL_ACTUATOR_CONTROLS the stand-in sent."""
 
@@ -131,6 +170,7 @@ class Record:
     ticks: list[Sensor] = field(default_factory=list)  # id-0 HIL_SENSORs, in order
     other_sensors: list[Sensor] = field(default_factory=list)  # ids 1..
     truth: list[Truth] = field(default_factory=list)
+    gps: list[Gps] = field(default_factory=list)  # HIL_GPS (also counted in others)
     replies: list[Reply] = field(default_factory=list)
     heartbeats: list[Any] = field(default_factory=list)
     acks: list[Any] = field(default_factory=list)
@@ -367,6 +407,8 @@ class Px4SitlStandin:
         elif kind == "COMMAND_ACK":
             rec.acks.append(msg)
         else:
+            if kind == "HIL_GPS":
+                rec.gps.append(decode_gps(msg, len(rec.ticks) - 1))
             rec.others[kind] += 1
         return None
 

@@ -399,6 +399,37 @@ class SuspendedMassSpec:
     damping: Annotated[float, Gt(0.0), Le(1.0)] = 0.2
 
 
+# HIL_GPS (mock-px4 --hil-sitl): no faster than PX4's GPS drivers publish (50 Hz), no
+# slower than EKF2's GPS checks tolerate; an accuracy from a centimetre (RTK) to 100 m.
+GPS_RATE_MIN_HZ: Final = 1.0
+GPS_RATE_MAX_HZ: Final = 50.0
+GpsAccuracy = Annotated[float, Ge(0.01), Le(100.0)]
+
+
+@record
+class HilGps:
+    """HIL_GPS to each vehicle's PX4 at ``rate_hz`` (on the 4 ms step nearest each due
+    time), with this accuracy (PX4 reads ``eph``/``epv`` as cm of accuracy) and number of
+    satellites. Outdoors only: indoors the mocap feeds PX4 vision instead (no section)."""
+
+    rate_hz: Annotated[float, Ge(GPS_RATE_MIN_HZ), Le(GPS_RATE_MAX_HZ)] = 5.0
+    eph_m: GpsAccuracy = 0.3
+    epv_m: GpsAccuracy = 0.4
+    satellites: Annotated[int, Ge(0), Le(50)] = 10
+
+    def __post_init__(self) -> None:  # the loader checks them too; code, here
+        if not GPS_RATE_MIN_HZ <= self.rate_hz <= GPS_RATE_MAX_HZ:
+            raise FieldError(
+                "rate_hz", f"{self.rate_hz:g} Hz must be in [{GPS_RATE_MIN_HZ:g}, "
+                f"{GPS_RATE_MAX_HZ:g}]",
+            )  # fmt: skip
+        for key, value in (("eph_m", self.eph_m), ("epv_m", self.epv_m)):
+            if not 0.01 <= value <= 100.0:
+                raise FieldError(key, f"{value:g} m must be in [0.01, 100]")
+        if not 0 <= self.satellites <= 50:
+            raise FieldError("satellites", f"{self.satellites} must be in [0, 50]")
+
+
 @record
 class ScenarioFile:
     name: Name
@@ -416,6 +447,7 @@ class ScenarioFile:
     fan_turbulence: Annotated[float, Ge(0.0), Le(1.0)] = 0.2
     suspended_masses: Annotated[list[SuspendedMassSpec], MaxLen(64)] = field(default_factory=list)
     control: Control
+    hil_gps: HilGps | None = None  # none: no HIL_GPS (indoors, the mocap feeds vision)
     metrics: Metrics = Metrics()
 
 
