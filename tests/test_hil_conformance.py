@@ -71,7 +71,10 @@ VEHICLE = ROOT / "deploy" / "vehicles" / "exp_0p722kg.yaml"
 HOST = "127.0.0.1"
 FULL_MASK = GROUPS["accel"] | GROUPS["gyro"] | GROUPS["mag"] | GROUPS["baro"]  # 0x1BFF
 HOME_LAT, HOME_LON = 47.397742, 8.545594
-HIL_WAIT_S = 0.3  # below PX4's 1 s receive timeout, as a simulator's wait must be
+# Below PX4's 1 s receive timeout, as a simulator's wait must be, and far above what a
+# loaded CI machine takes to schedule the stand-in (at 0.3 s a clean-clone run beside
+# the rest of the suite tripped it six times in one flight).
+HIL_WAIT_S = 0.8
 BOOT = 50
 REST, GATE, HOVER = 125, 125, 1000
 PULSE, RECOVER, DELTA = 25, 250, 0.15
