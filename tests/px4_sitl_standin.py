@@ -452,6 +452,18 @@ class Px4SitlStandin:
 
     # -- replying ---------------------------------------------------------------------
 
+    def fly(
+        self,
+        ticks: int,
+        controls: tuple[float, ...] | list[float],
+        armed: bool,
+        timeout_s: float = 10.0,
+    ) -> None:
+        """``ticks`` ticks of lockstep: answer the last tick with ``controls``, read the next."""
+        for _ in range(ticks):
+            self.answer(controls, armed)
+            self.next_tick(timeout_s)
+
     def answer(self, controls: tuple[float, ...] | list[float], armed: bool) -> None:
         """HIL_ACTUATOR_CONTROLS for the last tick (motors 1..4 first, each in [0, 1])."""
         ticks = self.record.ticks

@@ -636,9 +636,7 @@ def test_a_silent_px4_gets_a_bounded_wait_said_once_and_time_goes_on(tmp_path: P
         try:
             standin.connect(HOST, w.port, WAIT_S)
             standin.boot(WAIT_S)
-            for _ in range(25):
-                standin.answer([0.0] * 4, armed=False)
-                standin.next_tick(WAIT_S)
+            standin.fly(25, [0.0] * 4, armed=False, timeout_s=WAIT_S)
             n_before = len(w.stderr())
             standin.stop_answering()
             for _ in range(8):
@@ -753,9 +751,7 @@ def test_bad_actuator_frames_are_never_acted_on(tmp_path: Path) -> None:
         try:
             standin.connect(HOST, w.port, WAIT_S)
             standin.boot(WAIT_S)
-            for _ in range(30):
-                standin.answer([0.0] * 4, armed=True)
-                standin.next_tick(WAIT_S)
+            standin.fly(30, [0.0] * 4, armed=True, timeout_s=WAIT_S)
             standin.stop_answering()
             for k in range(20):
                 t = standin.record.ticks[-1].time_usec

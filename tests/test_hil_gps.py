@@ -228,9 +228,7 @@ def test_the_standin_reads_hil_gps_after_its_tick_strictly(tmp_path: Path) -> No
         try:
             standin.connect(HOST, w.port, WAIT_S)
             standin.boot(WAIT_S)
-            for _ in range(250):
-                standin.answer([0.0] * 4, armed=False)
-                standin.next_tick(WAIT_S)
+            standin.fly(250, [0.0] * 4, armed=False, timeout_s=WAIT_S)
         finally:
             standin.close()
     rec = standin.record
