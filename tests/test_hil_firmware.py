@@ -335,6 +335,16 @@ def up_m(gcs: Gcs) -> float:
     return -float(seen[-1].z) if seen else math.nan
 
 
+def east_m(gcs: Gcs) -> float:
+    seen = gcs.inbox["LOCAL_POSITION_NED"]
+    return float(seen[-1].y) if seen else math.nan
+
+
+def north_m(gcs: Gcs) -> float:
+    seen = gcs.inbox["LOCAL_POSITION_NED"]
+    return float(seen[-1].x) if seen else math.nan
+
+
 async def until(predicate: Any, timeout_s: float, what: str) -> None:
     end = time.monotonic() + timeout_s
     while not predicate():
@@ -369,11 +379,19 @@ def test_the_chain_flies_two_vehicles_each_on_its_own(tmp_path: Path) -> None:
                 assert abs(up_m(two)) < 0.05  # vehicle 2 still on the floor
                 await take_off(two, 2, 2.5)
                 await until(lambda: abs(up_m(two) - 2.5) < 0.1, 30.0, "vehicle 2 at 2.5 m")
-                await asyncio.sleep(3.0)  # hold
+                # Both hold, vehicle 2 where the world put it (3 m east). Waited for, not
+                # slept on: the world paces to the wall clock only while the machine keeps
+                # up, so a loaded machine gives a wall-clock hold less simulated time.
+                await until(
+                    lambda: abs(up_m(one) - 1.5) < 0.15
+                    and abs(up_m(two) - 2.5) < 0.15
+                    and abs(east_m(two) - 3.0) < 0.2
+                    and abs(north_m(two)) < 0.2,
+                    30.0,
+                    "both vehicles holding, vehicle 2 at 3 m east",
+                )
+                await asyncio.sleep(3.0)  # hold, for the truth log's last 2 s below
                 assert abs(up_m(one) - 1.5) < 0.15 and abs(up_m(two) - 2.5) < 0.15
-                last = two.inbox["LOCAL_POSITION_NED"][-1]
-                north, east = float(last.x), float(last.y)
-                assert abs(east - 3.0) < 0.2 and abs(north) < 0.2  # where the world put it
             finally:
                 one.close()
                 two.close()
