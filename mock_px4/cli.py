@@ -34,7 +34,11 @@ one line, exit status 2; one that closes its connection: one line, its motors of
 never reconnects; a second connection is refused and counted). ``--duration`` counts
 simulated seconds. The scenario, vehicle file, seeds, starts, ``--mocap-zenoh`` and
 ``--truth-log`` mean what they mean without it. ``--hil-speed`` paces the lockstep: 1 (the
-default) no faster than real time, F times real time, 0 as fast as PX4 answers.
+default) no faster than real time, F times real time, 0 as fast as PX4 answers. With
+``--sim-time`` the world's time is the swarm clock's, through its firmwares (mock
+firmwares on the clock, ``--sim ... --sim-time``, hold each answer until the clock grants
+its step): lockstep from the first step, no freewheeling, each first answer waited for up
+to ``--hil-connect-timeout`` s; use ``--hil-speed 0``, the swarm clock paces.
 
 With ``--hil-serial DEVICE[:BAUD]`` the process is the world alone for one flight controller
 in PX4 HITL on that serial line (:mod:`mock_px4.hil_serial`): heartbeats until the board
@@ -52,7 +56,10 @@ and MAVLink endpoint as without it, but no physics of its own; vehicle k connect
 and exit status 2), and each HIL_SENSOR is one tick of its firmware, on the truth its
 simulator streams, answered with HIL_ACTUATOR_CONTROLS (:mod:`mock_px4.hil_firmware`). A
 simulator that closes the stream is one line and that vehicle's motors off; the process
-ends when every stream is gone.
+ends when every stream is gone. With ``--sim-time`` (and ``--zenoh-listen``) each vehicle
+is its drone's world member of the swarm clock: it ticks up to each granted step and holds
+the next HIL_SENSOR's answer until the clock grants the step after (so a world run with
+``--hil-sitl --sim-time`` keeps the swarm's time).
 """
 
 from __future__ import annotations
@@ -147,6 +154,17 @@ def _host(text: str) -> str:
         return str(ipaddress.ip_address(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not an IP address or localhost") from None
+
+
+def _hil_hz(text: str) -> int:
+    """A HIL_SENSOR rate: a whole number of µs per step, from 50 to 1000 Hz."""
+    try:
+        hz = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of Hz") from None
+    if not 50 <= hz <= 1000 or 1_000_000 % hz:
+        raise argparse.ArgumentTypeError(f"{hz} Hz: 50 to 1000, a whole number of µs a step")
+    return hz
 
 
 def _sim_url(text: str) -> tuple[str, int]:
@@ -282,6 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=args_.positive(MAX_HIL_WAIT_S, "s"),
         default=0.5,
         help="wall seconds a lockstep step waits for a PX4's HIL_ACTUATOR_CONTROLS",
+    )
+    hil.add_argument(
+        "--hil-hz",
+        type=_hil_hz,
+        default=HIL_HZ,
+        help=f"HIL_SENSOR rate, one lockstep step each (default {HIL_HZ}, PX4's; the mock "
+        "firmware on the wire flies its inner loop at this rate: 500 as in process); with "
+        "--sim, the simulator's",
     )
     hil.add_argument(
         "--hil-speed",
@@ -454,8 +480,7 @@ def build(
 def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
     """``--hil-sitl``: the world alone, one :class:`HilLink` per vehicle on its TCP port; the
     same world, environment and sensing as :func:`build`'s, the motor commands from PX4."""
-    for flag, given in (("--sim-time", args.sim_time), ("--local-port", args.local_port),
-                        ("--remote-port", args.remote_port),
+    for flag, given in (("--local-port", args.local_port), ("--remote-port", args.remote_port),
                         ("--internal-mocap-hz", args.internal_mocap_hz),
                         ("--sim", args.sim)):  # fmt: skip
         if given:
@@ -469,7 +494,12 @@ def build_hil(args: argparse.Namespace) -> tuple[HilWorld, list[HilLink]]:
         return HilLink(drone, k, args.hil_host, args.hil_port + drone - 1, physics, sensing)
 
     physics, links = hil_world(args, link)
-    return HilWorld(physics, links, args.hil_wait, speed=args.hil_speed), links
+    # On the swarm clock the firmwares hold their first answers until the clock's first
+    # step, which comes once every process has started: waited for as long as a connection.
+    first_wait_s = args.hil_connect_timeout if args.sim_time else None
+    world = HilWorld(physics, links, args.hil_wait, speed=args.hil_speed,
+                     first_wait_s=first_wait_s, step_us=1_000_000 // args.hil_hz)  # fmt: skip
+    return world, links
 
 
 def hil_world(
@@ -479,9 +509,9 @@ def hil_world(
     sensing as :func:`build`'s, on a stepped clock; vehicle k's firmware is at the other end
     of ``make_link(id, k, physics, sensing)``."""
     ids, seeds, starts = _vehicles(args)
-    if args.physics_hz % HIL_HZ != 0:
+    if args.physics_hz % args.hil_hz != 0:
         raise UsageError(f"argument --physics-hz: {args.physics_hz} is not a multiple of "
-                         f"{HIL_HZ} (one HIL_SENSOR per 4 ms)")  # fmt: skip
+                         f"--hil-hz {args.hil_hz} (one HIL_SENSOR per step)")  # fmt: skip
     scenario = load_scenario(args.scenario)
     params, mag_baro = _airframe(args, scenario)
     config = MockVehicleConfig(args.physics_hz, args.attitude_hz,
@@ -517,15 +547,17 @@ def hil_world(
 def build_sim(args: argparse.Namespace) -> list[SimLink]:
     """``--sim``: each vehicle's firmware and endpoint as :func:`build` makes them, each on a
     shadow world of one (:mod:`mock_px4.hil_firmware`), linked to its simulator's port."""
-    for flag, given in (("--sim-time", args.sim_time), ("--mocap-zenoh", args.mocap_zenoh),
+    if args.sim_time and args.zenoh_listen is None:
+        raise UsageError("argument --sim-time: needs --zenoh-listen PORT (the swarm clock)")
+    for flag, given in (("--mocap-zenoh", args.mocap_zenoh),
                         ("--truth-log", args.truth_log), ("--duration", args.duration),
                         ("--start", args.start)):  # fmt: skip
         if given:
             raise UsageError(f"argument {flag}: not with --sim (the simulator runs the world)")
     ids, seeds, _ = _vehicles(args)
-    if HIL_HZ % args.attitude_hz != 0:
+    if args.hil_hz % args.attitude_hz != 0:
         raise UsageError(f"argument --attitude-hz: {args.attitude_hz} does not divide "
-                         f"{HIL_HZ} (one firmware tick per HIL_SENSOR)")  # fmt: skip
+                         f"--hil-hz {args.hil_hz} (one firmware tick per HIL_SENSOR)")  # fmt: skip
     host, port = args.sim
     if port + max(ids) - 1 > 65535:
         raise UsageError(f"argument --sim: {port} + {max(ids) - 1} (vehicle {max(ids)}) "
@@ -535,7 +567,7 @@ def build_sim(args: argparse.Namespace) -> list[SimLink]:
     remotes = _per_vehicle("remote-port", args.remote_port, n)
     scenario = load_scenario(args.scenario)
     params, mag_baro = _airframe(args, scenario)
-    config = MockVehicleConfig(HIL_HZ, args.attitude_hz, args.attitude_law,
+    config = MockVehicleConfig(args.hil_hz, args.attitude_hz, args.attitude_law,
                                motor_time_constant_s=params.motor_time_constant_s)  # fmt: skip
     links = []
     for k, drone in enumerate(ids):
@@ -545,38 +577,53 @@ def build_sim(args: argparse.Namespace) -> list[SimLink]:
         mock = MockPx4(
             drone, MockVehicle(params, inner, config), local_port=locals_[k] or local,
             remote_port=remotes[k] or remote, rng=np.random.default_rng(seeds[k]),
-            physics=shadow_physics(inner),
+            lockstep=args.sim_time, physics=shadow_physics(inner, args.sim_time),
             faults=[f for f in scenario.spec.faults if f.drone == drone],
             internal_mocap_hz=args.internal_mocap_hz, mag_baro=mag_baro,
         )  # fmt: skip
-        links.append(SimLink(mock, inner, host, port + drone - 1))
+        links.append(SimLink(mock, inner, host, port + drone - 1, 1_000_000 // args.hil_hz))
     return links
 
 
 def main_sim(args: argparse.Namespace) -> int:
     """``--sim``: the firmwares until every simulator stream is gone or a signal."""
     links = build_sim(args)
+    session = None
+    if args.sim_time:  # the swarm clock's steps: each vehicle its drone's world member
+        try:
+            session = open_session(
+                loopback(args.zenoh_listen, args.zenoh_connect), args.zenoh_config
+            )
+        except (ValueError, ZenohConfigError, OSError) as exc:
+            return args_.fail(PROG, exc)
     try:
-        _run(serve_sim(links, args.sim_connect_timeout), args.profile)
+        _run(serve_sim(links, args.sim_connect_timeout, session, args.swarm), args.profile)
     except SimError as exc:
         return args_.fail(PROG, exc)
     except OSError as exc:
         mocks = [link.mock for link in links]
         return args_.fail(PROG, f"cannot open UDP ({exc.strerror}): {_ports_of(mocks)}")
+    finally:
+        if session is not None:
+            session.close()  # type: ignore[no-untyped-call]
     return 0
 
 
 def open_hil_outputs(
     links: Sequence[HilLink | HitlLink], args: argparse.Namespace
 ) -> tuple[Any, list[FlightLog]]:
-    """``--hil-sitl``'s Zenoh session of the mocap streams (None without ``--mocap-zenoh``)
-    and the truth logs (stamped with the simulated time, PX4's clock)."""
+    """``--hil-sitl``'s Zenoh session of the mocap streams (None without ``--mocap-zenoh``;
+    stamped with the wall clock, or with ``--sim-time`` the simulated time, the swarm's) and
+    the truth logs (stamped with the simulated time, PX4's clock)."""
     session = None
     if args.mocap_zenoh:
         session = open_session(loopback(args.zenoh_listen, args.zenoh_connect), args.zenoh_config)
         for link in links:
             now = link.physics.clock
-            link.sensing.mocap_sink = MocapPublisher(session, args.swarm, link.system_id, now)
+            wall = now if args.sim_time else time.time  # the swarm clock's time, or the wall
+            link.sensing.mocap_sink = MocapPublisher(
+                session, args.swarm, link.system_id, now, wall_clock=wall
+            )
     logs = []
     for link in links if args.truth_log is not None else []:
         path = Path(args.truth_log.replace("{id}", str(link.system_id)))
@@ -891,10 +938,11 @@ def build_hitl(args: argparse.Namespace) -> HitlWorld:
     for flag, given in (("--hil-sitl", args.hil_sitl), ("--sim", args.sim),
                         ("--sim-time", args.sim_time), ("--local-port", args.local_port),
                         ("--remote-port", args.remote_port),
-                        ("--internal-mocap-hz", args.internal_mocap_hz)):  # fmt: skip
+                        ("--internal-mocap-hz", args.internal_mocap_hz),
+                        ("--hil-hz", args.hil_hz != HIL_HZ)):  # fmt: skip
         if given:
             raise UsageError(f"argument {flag}: not with --hil-serial (the board is the "
-                             "firmware, in real time)")  # fmt: skip
+                             "firmware, in real time, at 250 Hz)")  # fmt: skip
     if args.ids is not None and len(args.ids) != 1:
         raise UsageError("argument --hil-serial: one vehicle (--id N): one board per line")
     drone = args.ids[0] if args.ids is not None else args.id

@@ -50,6 +50,7 @@ import signal
 import socket
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +60,8 @@ from numpy.typing import NDArray
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from comms.lockstep import Member, StepMember
+from comms.payloads import Role, Step, StepDone
 from flightapp.model import frames
 from flightapp.model.dynamics import STATE_SIZE
 from mock_px4.endpoint import MockPx4
@@ -154,10 +157,14 @@ class SimLink(asyncio.Protocol):
     """One vehicle's firmware and endpoint on its simulator's TCP stream (the module doc).
     ``mock``: its endpoint, on the :func:`shadow_physics` of ``inner``'s world of one."""
 
-    def __init__(self, mock: MockPx4, inner: InnerLoops, host: str, port: int) -> None:
+    def __init__(
+        self, mock: MockPx4, inner: InnerLoops, host: str, port: int,
+        truth_interval_us: int = TRUTH_INTERVAL_US,
+    ) -> None:  # fmt: skip
+        """``truth_interval_us``: asked of the simulator for HIL_STATE_QUATERNION, its step."""
         clock = mock.physics.clock
         if (
-            mock.owns_physics or mock.lockstep or inner.world is not mock.physics.world
+            mock.owns_physics or inner.world is not mock.physics.world
             or not isinstance(clock, SteppedClock)
         ):  # fmt: skip
             raise ValueError("the endpoint must fly the shadow world on the simulator's clock")
@@ -168,6 +175,7 @@ class SimLink(asyncio.Protocol):
         self.system_id = mock.system_id
         self.host, self.port = host, port
         self.url = f"tcp://{host}:{port}"
+        self.truth_interval_us = truth_interval_us
         self.home_alt_m = mock.sensing.suite.model.home_alt_amsl_m
         self.counters: Counter[str] = Counter()
         self.reader = FrameReader(self.counters)
@@ -182,6 +190,12 @@ class SimLink(asyncio.Protocol):
         self._next_imu_s = 0.0
         self._ticked = False
         self._pending: HilSensor | None = None  # a HIL_SENSOR whose truth may follow
+        # On the swarm clock (mock.lockstep): ticks only up to the step granted last; the
+        # first HIL_SENSOR beyond it waits in ``held`` (the simulator waits for its answer)
+        # and tells ``on_held``: the step is done for this vehicle.
+        self.granted_usec: int | None = 0 if mock.lockstep else None
+        self.held: HilSensor | None = None
+        self.on_held: Callable[[SimLink], None] = lambda link: None
 
     @property
     def time_s(self) -> float:
@@ -220,7 +234,7 @@ class SimLink(asyncio.Protocol):
         data = self._out.data
         self.tx.command_long_send(
             0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-            float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION), float(TRUTH_INTERVAL_US),
+            float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION), float(self.truth_interval_us),
             0, 0, 0, 0, 0,
         )  # fmt: skip
         self._write(data + self._out.data)
@@ -234,6 +248,7 @@ class SimLink(asyncio.Protocol):
                     self.time_s)  # fmt: skip
         self._motors_off()
         self.gone.set()
+        self.on_held(self)  # on the swarm clock: no simulator, nothing left of the step
 
     def close(self) -> None:
         """Close the stream (the end of the process): no line, the firmware disarms."""
@@ -334,9 +349,32 @@ class SimLink(asyncio.Protocol):
 
     def _tick(self) -> None:
         """The pending HIL_SENSOR: the firmware's tick at its time, its motors back on the
-        wire."""
+        wire; on the swarm clock, held instead if it lies beyond the step granted."""
         sample, self._pending = self._pending, None
         assert sample is not None
+        if self.granted_usec is not None and sample.time_usec > self.granted_usec:
+            if self.held is not None:  # the simulator gave up waiting and went on
+                self.counters["sensor_skipped"] += 1
+            self.held = sample
+            self.on_held(self)
+            return
+        self._run_tick(sample)
+
+    def grant(self, t_usec: int) -> None:
+        """The swarm clock's step to ``t_usec`` (its inputs taken): tick the held sample if
+        it is within it; the next beyond it is held again and ends the step."""
+        self.granted_usec = t_usec
+        sample = self.held
+        if sample is None or self.gone.is_set():
+            return
+        self.last_sensor_wall = time.monotonic()  # the wait was the clock's, not the stream's
+        if sample.time_usec <= t_usec:
+            self.held = None
+            self._run_tick(sample)
+        else:
+            self.on_held(self)
+
+    def _run_tick(self, sample: HilSensor) -> None:
         mock, t = self.mock, sample.t_s
         if self._ticked:
             mock.after_tick(t)  # the estimate predicts over the step that just ended
@@ -368,6 +406,8 @@ class SimLink(asyncio.Protocol):
         last = self.last_sensor_wall
         if self.gone.is_set() or self.quiet or last is None or now - last < SENSOR_TIMEOUT_S:
             return
+        if self.held is not None:  # the simulator waits for this firmware, which waits for
+            return  # the swarm clock: nothing is wrong with the stream
         self.quiet = True
         self.counters["sensor_timeouts"] += 1
         log.warning("sim: vehicle %d: no HIL_SENSOR from %s for %g s after t = %.3f s; its "
@@ -375,16 +415,19 @@ class SimLink(asyncio.Protocol):
                     SENSOR_TIMEOUT_S, self.time_s)  # fmt: skip
 
 
-def shadow_physics(inner: InnerLoops) -> Physics:
+def shadow_physics(inner: InnerLoops, lockstep: bool = False) -> Physics:
     """The :class:`Physics` an endpoint of :class:`SimLink` needs: the shadow world of
-    ``inner`` on a clock that the link sets to each HIL_SENSOR's time (never ticked)."""
-    return Physics(inner, lockstep=False, clock=SteppedClock())
+    ``inner`` on a clock that the link sets to each HIL_SENSOR's time (never ticked);
+    ``lockstep``: for an endpoint on the swarm clock."""
+    return Physics(inner, lockstep=lockstep, clock=SteppedClock())
 
 
-async def serve_sim(links: list[SimLink], connect_timeout_s: float) -> None:
+async def serve_sim(
+    links: list[SimLink], connect_timeout_s: float, session: Any = None, swarm: str = "lab"
+) -> None:
     """Open every endpoint, connect every vehicle to its simulator (:class:`SimError` if one
-    cannot within ``connect_timeout_s``), then serve until every stream is gone or a signal
-    (SIGINT/SIGTERM)."""
+    cannot within ``connect_timeout_s``), then serve until every stream is gone, a signal
+    (SIGINT/SIGTERM) or, on the swarm clock (``session``), the clock's end."""
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -400,11 +443,13 @@ async def serve_sim(links: list[SimLink], connect_timeout_s: float) -> None:
         await asyncio.gather(*(link.connect(connect_timeout_s) for link in links))
         everyone_gone = asyncio.ensure_future(_all_gone(links))
         stopping = asyncio.ensure_future(stop.wait())
+        ends = {everyone_gone, stopping}
+        if session is not None:
+            ends.add(asyncio.ensure_future(_serve_steps(links, session, swarm)))
         checked = time.monotonic()
         try:
-            while not (everyone_gone.done() or stopping.done()):
-                await asyncio.wait({everyone_gone, stopping}, timeout=0.25,
-                                   return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+            while not any(end.done() for end in ends):
+                await asyncio.wait(ends, timeout=0.25, return_when=asyncio.FIRST_COMPLETED)
                 now = time.monotonic()
                 for link in links:
                     busy = now - checked > SENSOR_TIMEOUT_S / 2  # this loop, not the stream
@@ -412,10 +457,13 @@ async def serve_sim(links: list[SimLink], connect_timeout_s: float) -> None:
                         link.last_sensor_wall = now
                     link.check_quiet(now)
                 checked = now
+            for end in ends:
+                if end.done() and not end.cancelled() and end.exception() is not None:
+                    raise SimError(f"sim: the swarm clock's steps failed ({end.exception()})")
         finally:
-            everyone_gone.cancel()
-            stopping.cancel()
-            await asyncio.gather(everyone_gone, stopping, return_exceptions=True)
+            for end in ends:
+                end.cancel()
+            await asyncio.gather(*ends, return_exceptions=True)
     finally:
         for link in links:
             link.close()
@@ -426,6 +474,59 @@ async def serve_sim(links: list[SimLink], connect_timeout_s: float) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(sig)
+
+
+async def _serve_steps(links: list[SimLink], session: Any, swarm: str) -> None:
+    """On the swarm clock (``mock-px4 --sim ... --sim-time``): each vehicle is the world
+    member of its drone (``docs/lockstep.md``). For each step granted, the app's inputs of the
+    step before (its setpoint, its vision) are taken as in the in-process mock, then the
+    firmware ticks on every HIL_SENSOR up to the step's end; the first beyond it is held
+    (the simulator waits for its answer, so the world stays on the swarm's time) and the
+    vehicle's DONE goes out: what it streamed up to the step's end. Returns when the clock
+    is gone or has gone on without one of these vehicles."""
+    loop = asyncio.get_running_loop()
+    steps: asyncio.Queue[Step | None] = asyncio.Queue()
+    names = ", ".join(str(link.system_id) for link in links)
+
+    def clock_lost() -> None:
+        log.error("sim: vehicle %s: the swarm clock is gone; stopping", names)
+        steps.put_nowait(None)
+
+    members = tuple(Member(Role.WORLD, link.system_id) for link in links)
+    member = StepMember(session, swarm, members, steps.put_nowait, on_clock_lost=clock_lost)
+    current: list[Step] = []  # the step in progress (none before the first)
+    reported: dict[int, StepDone] = {}
+
+    def held(link: SimLink) -> None:
+        if current and link.system_id not in reported:
+            reported[link.system_id] = done = link.mock.step_done(current[0])
+            member.done(done)
+
+    for link in links:
+        link.on_held = held
+    member.start(loop)
+    try:
+        while (step := await steps.get()) is not None:
+            gone = [s.system_id for s in links if (d := step.drone(s.system_id)) and d.world_gone]
+            if gone:
+                log.error("sim: the swarm clock went on without vehicle %d (it was late); "
+                          "stopping", gone[0])  # fmt: skip
+                return
+            if current and step.t_us <= current[0].t_us:
+                if step.t_us == current[0].t_us:  # the clock asked again: it lost our answers
+                    for done in reported.values():
+                        member.done(done)
+                continue
+            await asyncio.gather(*(link.mock.take_step_inputs(step) for link in links))
+            current[:] = [step]
+            reported.clear()
+            for link in links:
+                if link.gone.is_set():
+                    held(link)  # no simulator: nothing to wait for
+                else:
+                    link.grant(step.t_us)
+    finally:
+        member.stop()
 
 
 async def _all_gone(links: list[SimLink]) -> None:

@@ -9,7 +9,8 @@ interface on the wire"):
 
 - vehicle k listens on ``host:(port + k − 1)`` and PX4 connects (PX4 calls ``connect()``
   until it succeeds, and never reconnects: a second connection is closed and counted);
-- one step is 4 ms (:data:`~mock_px4.hil_link.STEP_US`): the world ticks its physics to the
+- one step is 4 ms (:data:`~mock_px4.hil_link.STEP_US`, PX4's 250 Hz; ``step_us`` sets
+  another, e.g. 2 ms for the mock firmware's inner loop): the world ticks its physics to the
   step's end, then sends every vehicle its HIL_SENSOR (its time the step's end, first
   4000 µs), its HIL_STATE_QUATERNION when PX4 asked for it (SET_MESSAGE_INTERVAL) and,
   only for a scenario with a ``hil_gps`` section, its HIL_GPS at that rate (on the step
@@ -20,6 +21,11 @@ interface on the wire"):
   ``wait_s`` of wall time; a vehicle silent that long is said so in one line, counted and
   flown with its motors off until it answers the current step again, and the world no
   longer waits for it, so the others go on (with nobody to wait for, real time);
+- on the swarm clock (``first_wait_s`` given: ``mock-px4 --hil-sitl --sim-time``) there is
+  no freewheeling, since the world's time must stay the swarm's: lockstep from the first
+  step, each vehicle's first answer waited for up to ``first_wait_s`` (its firmware holds
+  it until the swarm clock grants the step, after every process of the rehearsal has
+  started), every later one up to ``wait_s``;
 - pacing (``speed``): at 1.0 a lockstep step also waits for its instant on the wall clock,
   so the world runs no faster than real time (as Gazebo and jMAVSim pace; the flight app,
   MAVSDK and QGroundControl count wall time), at F > 0 no faster than F times real time,
@@ -50,7 +56,6 @@ from mock_px4.swarm import Physics
 
 log = logging.getLogger("mock-px4")  # its lines read "mock-px4: hil: ..." (the CLI's format)
 
-STEP_S = STEP_US * 1e-6
 HEARTBEAT_PERIOD_S = 1.0
 INTERVAL_MAX_US = 60e6  # SET_MESSAGE_INTERVAL: at least once a minute
 BACKLOG_MAX = 1 << 20  # bytes queued for a PX4 that does not read (about 40 s of frames)
@@ -120,6 +125,7 @@ class HilLink(WireVehicle, asyncio.Protocol):
         self.silent = False  # missed a lockstep step; motors off until it answers
         self.truth_period_us = 0  # HIL_STATE_QUATERNION's interval (0: not asked for)
         self._next_truth_us = 0.0
+        self.step_us = STEP_US  # the world's step (its HilWorld sets it)
         self.gps: HilGps | None = None  # the scenario's hil_gps (None: no HIL_GPS, indoors)
         self._next_gps_us = 0.0  # the due time of the next HIL_GPS (0: one period in)
         self._taken = False  # the port's one connection has come
@@ -258,9 +264,9 @@ class HilLink(WireVehicle, asyncio.Protocol):
         period = 1e6 / self.gps.rate_hz
         if self._next_gps_us == 0.0:
             self._next_gps_us = period
-        if time_usec < self._next_gps_us - STEP_US / 2:
+        if time_usec < self._next_gps_us - self.step_us / 2:
             return False
-        while self._next_gps_us - STEP_US / 2 <= time_usec:
+        while self._next_gps_us - self.step_us / 2 <= time_usec:
             self._next_gps_us += period
         return True
 
@@ -289,17 +295,23 @@ class HilWorld:
     def __init__(
         self, physics: Physics, links: list[HilLink], wait_s: float,
         wall: Callable[[], float] | None = None, speed: float = 1.0,
+        first_wait_s: float | None = None, step_us: int = STEP_US,
     ) -> None:  # fmt: skip
         if not (speed >= 0 and math.isfinite(speed)):
             raise ValueError("speed must be finite and >= 0")
+        if step_us <= 0 or round(step_us * 1e-6 / physics.world.h, 9) % 1:
+            raise ValueError(f"a step of {step_us} µs is not a whole number of physics ticks")
+        self.step_us = step_us
         self.physics = physics
         self.links = links
         self.wait_s = wait_s
+        self.first_wait_s = first_wait_s  # None: freewheel until every PX4 has answered
         self.speed = speed  # x real time at most; 0: as fast as PX4 answers
-        self.period_s = STEP_S / speed if speed > 0 else STEP_S  # a paced step's wall time
+        step_s = step_us * 1e-6
+        self.period_s = step_s / speed if speed > 0 else step_s  # a paced step's wall time
         self._wall = wall  # None: the event loop's clock (a test's simulated one)
         self.steps = 0
-        self.lockstep = False
+        self.lockstep = first_wait_s is not None
         self._servers: list[asyncio.Server] = []
         self._wake: asyncio.Future[None] | None = None
         self._waiting: list[HilLink] = []
@@ -307,13 +319,14 @@ class HilWorld:
         self._deadline: float | None = None  # real time: the wall instant of the next step
         for link in links:
             link.on_answer = link.on_gone = self._check_answers
+            link.step_us = step_us
 
     def wall(self) -> float:
         return self._wall() if self._wall is not None else asyncio.get_running_loop().time()
 
     @property
     def time_usec(self) -> int:
-        return self.steps * STEP_US
+        return self.steps * self.step_us
 
     async def listen(self) -> None:
         """Open every vehicle's port (a port that will not open: :class:`HilError`)."""
@@ -359,6 +372,8 @@ class HilWorld:
         """Wait for every PX4, then step until ``duration_s`` of simulated time (0: until
         :meth:`stop`)."""
         await self.wait_connected(connect_timeout_s)
+        if self.lockstep:
+            log.info("hil: lockstep from t = 0 (on the swarm clock, through its PX4s)")
         while not self._stopping:
             self.step()
             if duration_s > 0 and self.time_usec >= round(duration_s * 1e6):
@@ -404,10 +419,13 @@ class HilWorld:
         """Until every link of ``waiting`` has answered this step, or ``wait_s``; a link
         that has not is silent from now on (one line)."""
         self._waiting = waiting
+        wait_s = self.wait_s
+        if self.first_wait_s is not None and not all(link.joined for link in waiting):
+            wait_s = max(wait_s, self.first_wait_s)
         if not self._all_answered():
             loop = asyncio.get_running_loop()
             self._wake = loop.create_future()
-            timer = loop.call_later(self.wait_s, self._resolve)
+            timer = loop.call_later(wait_s, self._resolve)
             try:
                 await self._wake
             finally:
@@ -420,7 +438,7 @@ class HilWorld:
                 link.counters["silent"] += 1
                 log.warning("hil: vehicle %d sent no HIL_ACTUATOR_CONTROLS for t = %.3f s "
                             "within %g s; its motors are off until it answers",
-                            link.system_id, t_usec * 1e-6, self.wait_s)  # fmt: skip
+                            link.system_id, t_usec * 1e-6, wait_s)  # fmt: skip
         self._waiting = []
 
     def _all_answered(self) -> bool:

@@ -720,7 +720,10 @@ def test_px4_not_connecting_in_time_is_one_line_and_exit_2(
         (["--hil-port", "65535", "--ids", "1-2"], ["--hil-port", "65535"]),
         (["--hil-host", "example.invalid"], ["--hil-host"]),
         (["--physics-hz", "400", "--attitude-hz", "200"], ["--physics-hz", "250"]),
-        (["--sim-time", "--zenoh-listen", "7000"], ["--sim-time", "--hil-sitl"]),
+        (["--hil-hz", "300"], ["--hil-hz", "whole number of µs"]),
+        (["--hil-hz", "2000"], ["--hil-hz", "50 to 1000"]),
+        (["--hil-hz", "fast"], ["--hil-hz"]),
+        (["--physics-hz", "500", "--hil-hz", "200"], ["--physics-hz", "--hil-hz 200"]),
         (["--local-port", "15000"], ["--local-port"]),
         (["--internal-mocap-hz", "50"], ["--internal-mocap-hz"]),
         (["--start", "0,0,0"], ["--start"]),  # two vehicles, one start
