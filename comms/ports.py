@@ -22,6 +22,34 @@ class NoFreePortError(RuntimeError):
     pass
 
 
+def free_block(n: int, kind: int = socket.SOCK_STREAM) -> int:
+    """The first of ``n`` consecutive free ports of ``kind`` (PX4's per-instance ports are a
+    base plus the instance), each checked and handed out once, as :func:`free_port`'s."""
+    global _next
+    if not 1 <= n <= HIGH - LOW:
+        raise ValueError(f"a block of {n} ports")
+    for _ in range(HIGH - LOW):
+        base = _next
+        _next = LOW if _next + n > HIGH else _next + 1
+        block = range(base, base + n)
+        if base + n - 1 > HIGH or any((kind, port) in _handed for port in block):
+            continue
+        if all(_bindable(kind, port) for port in block):
+            _handed.update((kind, port) for port in block)
+            _next = LOW if base + n > HIGH else base + n
+            return base
+    raise NoFreePortError(f"no {n} consecutive free 127.0.0.1 ports in {LOW}-{HIGH}")
+
+
+def _bindable(kind: int, port: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A free 127.0.0.1 port of ``kind`` (``SOCK_STREAM`` or ``SOCK_DGRAM``)."""
     global _next

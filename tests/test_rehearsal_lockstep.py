@@ -95,8 +95,9 @@ def last_10s_rms(flight: Flight) -> float:
     return window_rms(flight[1], DURATION_S - 10.0, DURATION_S)
 
 
-def assert_clean_lockstep_flight(flight: Flight) -> None:
-    """Everyone flew the mission and landed; nobody was dropped, late or over deadline."""
+def assert_clean_lockstep_flight(flight: Flight, worlds: tuple[str, ...] = ("world",)) -> None:
+    """Everyone flew the mission and landed; nobody was dropped, late or over deadline.
+    ``worlds``: the processes whose endpoints took the apps' inputs (their logs)."""
     result, out = flight
     assert result["time"] == "lockstep" and set(result["exit_codes"].values()) == {0}
     gone = result["clock"]["gone"]
@@ -110,8 +111,9 @@ def assert_clean_lockstep_flight(flight: Flight) -> None:
         late = [k for k in counters["lockstep"] if k.startswith("late_")]
         assert not late, counters  # no input ever waited for in vain
     # Nor on the world's side: a setpoint or vision that did not arrive in time is logged.
-    world = (out / "world.log").read_text()
-    assert "did not arrive" not in world, world[-2000:]
+    for name in worlds:
+        world = (out / f"{name}.log").read_text()
+        assert "did not arrive" not in world, world[-2000:]
 
 
 def test_the_plain_flight_flew_in_lockstep(plain: Flight) -> None:

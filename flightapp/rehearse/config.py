@@ -61,6 +61,33 @@ class FaultSpec:
             raise FieldError("duration_s", f"a {self.kind} lasts at most {longest:g} s")
 
 
+AutopilotKind = Literal["mock", "px4-sitl", "hitl"]
+
+
+@record
+class AutopilotSpec:
+    """One drone's autopilot (``autopilots:`` in the file; ``docs/hil.md``).
+
+    ``mock``: the project's mock PX4 in the rehearsal's world. ``px4-sitl``: the world as PX4's
+    simulator on TCP (``mock-px4 --hil-sitl``), flown by ``firmware``: ``mock`` (the mock
+    firmware on the wire, ``mock-px4 --sim``, one process per drone: what CI flies) or ``px4``
+    (your PX4 SITL instance id − 1, started by you: it connects to TCP 4560 + id − 1 and the
+    app reaches it on UDP 14540 + id − 1). ``hitl``: a flight controller in PX4 HITL on
+    ``serial`` (``DEVICE[:BAUD]``), the world relaying its MAVLink to the app."""
+
+    kind: AutopilotKind = "mock"
+    firmware: Literal["mock", "px4"] = "mock"
+    serial: Annotated[str, MaxLen(4096)] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind == "hitl" and self.serial is None:
+            raise FieldError("serial", "a hitl autopilot needs its serial device (DEVICE[:BAUD])")
+        if self.kind != "hitl" and self.serial is not None:
+            raise FieldError("serial", f"only a hitl autopilot has one (this is {self.kind})")
+        if self.kind != "px4-sitl" and self.firmware != "mock":
+            raise FieldError("firmware", f"only a px4-sitl autopilot has one (this is {self.kind})")
+
+
 @record
 class RehearsalFile:
     """In lockstep ``start_timeout_s`` and ``total_timeout_s`` count simulated seconds."""
@@ -85,12 +112,20 @@ class RehearsalFile:
     speed_factor: Annotated[float, Ge(0.0), Le(MAX_TIME_S)] = 1.0
     # Lockstep: wall seconds a live member may take for one step before it counts as gone.
     member_timeout_s: Annotated[float, Gt(0.0), Le(600.0)] = 5.0
+    # Every drone's autopilot, unless ``autopilots`` names another for it (AutopilotSpec).
+    autopilot: AutopilotKind = "mock"
+    autopilots: Annotated[dict[int, AutopilotSpec], MaxLen(256)] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         try:
             check_swarm(self.swarm)
         except KeyExprError as exc:
             raise FieldError("swarm", str(exc)) from None
+        if self.autopilot == "hitl":
+            raise FieldError("autopilot", "hitl needs a serial device per drone: autopilots")
+
+    def autopilot_of(self, drone: int) -> AutopilotSpec:
+        return self.autopilots.get(drone, AutopilotSpec(kind=self.autopilot))
 
 
 @dataclass(frozen=True)
@@ -103,6 +138,29 @@ class Rehearsal:
     formation: FormationConfig
     scenario: Scenario
     safety: SafetyConfig
+
+
+def _clock_rule(autopilot: AutopilotSpec, time: str) -> str | None:
+    """Why this autopilot cannot fly on this clock, if it cannot."""
+    if time != "lockstep":
+        return None
+    if autopilot.kind == "hitl":
+        return "hitl needs time: realtime (a board in HITL runs on its own clock)"
+    if autopilot.kind == "px4-sitl" and autopilot.firmware == "px4":
+        return "PX4 SITL's own firmware needs time: realtime (it cannot join the swarm clock)"
+    return None
+
+
+def _fault_rule(fault: FaultSpec, autopilot: AutopilotSpec) -> str | None:
+    """Why this fault cannot be injected into this drone's autopilot, if it cannot: the
+    MAVLink faults are the mock firmware's MAV_CMD_INJECT_FAILURE, and a mocap blackout
+    acts on the mock's own mocap."""
+    if fault.kind == "mocap_blackout" and autopilot.kind != "mock":
+        return f"mocap_blackout needs autopilot mock (drone {fault.drone} flies {autopilot.kind})"
+    mock_firmware = autopilot.kind == "mock" or autopilot.firmware == "mock"
+    if fault.kind == "link_outage" and (autopilot.kind == "hitl" or not mock_firmware):
+        return f"link_outage needs the mock firmware (drone {fault.drone} flies PX4's)"
+    return None
 
 
 def _ref(path: Path, key: str, name: str) -> Path:
@@ -127,6 +185,15 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
             raise ConfigError(path, where, rule)
         if fault.at_s >= spec.duration_s:
             raise ConfigError(path, f"faults[{k}].at_s", "must be within duration_s")
+        if why := _fault_rule(fault, spec.autopilot_of(fault.drone)):
+            raise ConfigError(path, f"faults[{k}].kind", why)
+    for drone in spec.autopilots:
+        if drone not in formation.drone_ids:
+            raise ConfigError(path, f"autopilots[{drone}]", f"drone {drone} is not in the graph")
+    for drone in formation.drone_ids:
+        if why := _clock_rule(spec.autopilot_of(drone), spec.time):
+            key = f"autopilots[{drone}]" if drone in spec.autopilots else "autopilot"
+            raise ConfigError(path, key, why)
     return Rehearsal(
         path=path,
         spec=spec,

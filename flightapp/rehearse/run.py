@@ -37,7 +37,7 @@ from typing import Any
 from comms import keys, payloads
 from comms.lockstep import ClockServer, Member, SwarmClock
 from comms.payloads import Command, CommandCode, NeighbourState, Role, Status
-from comms.ports import free_port
+from comms.ports import free_block, free_port, sitl_udp_ports
 from comms.session import loopback, open_session
 from flightapp.app.command import send
 from flightapp.rehearse.config import FaultSpec, Rehearsal
@@ -50,6 +50,15 @@ FAILURE = {"mocap_blackout": (6, 1), "link_outage": (105, 1)}  # FAILURE_UNIT, F
 # start transients of 0.3-0.5 m in lockstep rehearsals).
 START_LEAD_S = 2.0
 JOIN_TIMEOUT_S = 120.0  # wall seconds for every process to start and join the clock
+PX4_SITL_HIL_PORT = 4560  # PX4 SITL instance i connects to its simulator on 4560 + i
+PX4_SITL_HIL_HZ = 250  # the HIL_SENSOR rate PX4's simulators give it
+# The mock firmware's FNTSMC attitude loop runs once per HIL_SENSOR and was tuned at the
+# in-process mock's 500 Hz: at 250 Hz it chatters (p1's formation in lockstep, four
+# vehicles, the app's own controller: 2.9 cm RMS at 500 Hz, 76 cm at 250 Hz).
+MOCK_FIRMWARE_HIL_HZ = 500
+
+
+HIL_WAIT_MAX_S = 60.0  # mock-px4's bound on --hil-wait
 
 
 @dataclass
@@ -57,6 +66,7 @@ class DronePorts:
     mock_udp: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))
     app_udp: int = field(default_factory=lambda: free_port(socket.SOCK_DGRAM))
     app_zenoh: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
+    firmware_zenoh: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
 
 
 class Swarm:
@@ -109,18 +119,42 @@ def world_argv(
     swarm: str,
     logdir: Path,
     clock_port: int | None,
+    drones: list[int] | None = None,
 ) -> list[str]:
-    """One ``mock-px4`` for the whole swarm: every vehicle in one world, each with its own
-    MAVLink ports, start point, draws and mocap stream, reaching every app over Zenoh."""
-    drones = list(ports)
+    """One ``mock-px4`` for ``drones`` (default: all), the drones whose autopilot is the
+    mock: every vehicle in one world, each with its own MAVLink ports, start point, draws
+    and mocap stream, reaching every app over Zenoh."""
+    drones = list(ports) if drones is None else drones
+    argv = [
+        *_world_common(r, drones, ports, world_zenoh, swarm, logdir, clock_port),
+        "--attitude-law", r.spec.attitude_law,
+        "--local-port", ",".join(str(ports[d].mock_udp) for d in drones),
+        "--remote-port", ",".join(str(ports[d].app_udp) for d in drones),
+    ]  # fmt: skip
+    if clock_port is not None:
+        argv.append("--sim-time")
+    if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile the world
+        argv += ["--profile", str(logdir / "world.prof")]
+    return argv
+
+
+def _world_common(
+    r: Rehearsal,
+    drones: list[int],
+    ports: dict[int, DronePorts],
+    world_zenoh: int,
+    swarm: str,
+    logdir: Path,
+    clock_port: int | None,
+) -> list[str]:
+    """What every world of a rehearsal is given: its vehicles ``drones``, the scenario, their
+    draws and start points, the mocap streams (its Zenoh connects to every app of ``ports``
+    and the clock), the truth logs."""
     m = r.spec.mocap
     connect = [p.app_zenoh for p in ports.values()] + ([clock_port] if clock_port else [])
     argv = [
         _bin("mock-px4"), "--ids", ",".join(map(str, drones)), "--scenario", str(r.scenario_path),
-        "--attitude-law", r.spec.attitude_law,
         "--seed", ",".join(str(r.spec.seed + d) for d in drones),
-        "--local-port", ",".join(str(ports[d].mock_udp) for d in drones),
-        "--remote-port", ",".join(str(ports[d].app_udp) for d in drones),
         "--mocap-zenoh", "--swarm", swarm, "--zenoh-listen", str(world_zenoh),
         "--zenoh-connect", ",".join(map(str, connect)), "--mocap-hz", str(m.rate_hz),
         "--mocap-noise-mm", str(m.noise_mm), "--mocap-latency-ms", str(m.latency_ms),
@@ -130,11 +164,117 @@ def world_argv(
     for d in drones:
         start = r.formation.place(d, 0.0)
         argv.append(f"--start={start[0]:.4f},{start[1]:.4f},0")
-    if clock_port is not None:
-        argv.append("--sim-time")
-    if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile the world
-        argv += ["--profile", str(logdir / "world.prof")]
     return argv
+
+
+def hil_world_argv(
+    r: Rehearsal,
+    drones: list[int],
+    ports: dict[int, DronePorts],
+    hil_port: int,
+    swarm: str,
+    logdir: Path,
+    clock_port: int | None,
+) -> list[str]:
+    """The world as PX4's simulator for the ``px4-sitl`` drones: vehicle d on TCP
+    ``hil_port + d − 1``. On the swarm clock its time is the clock's, through the mock
+    firmwares (``--sim-time``), and it waits for an answer as long as the clock waits for a
+    member; in real time it paces PX4's lockstep to the wall clock."""
+    world_zenoh = free_port(socket.SOCK_STREAM)
+    argv = [
+        *_world_common(r, drones, ports, world_zenoh, swarm, logdir, clock_port),
+        "--hil-sitl", "--hil-port", str(hil_port), "--hil-hz", str(hil_hz(r, drones)),
+    ]  # fmt: skip
+    if clock_port is not None:
+        wait_s = min(r.spec.member_timeout_s + 5.0, HIL_WAIT_MAX_S)
+        argv += ["--sim-time", "--hil-speed", "0", "--hil-wait", f"{wait_s:g}",
+                 "--hil-connect-timeout", f"{JOIN_TIMEOUT_S:g}"]  # fmt: skip
+    else:  # PX4 SITL is started by hand: as long as the drones have to reach their start
+        argv += ["--hil-connect-timeout", f"{r.spec.start_timeout_s:g}"]
+    return argv
+
+
+def hil_hz(r: Rehearsal, drones: list[int]) -> int:
+    """The wire world's HIL_SENSOR rate: PX4's 250 Hz if PX4 SITL flies any of its drones,
+    else the mock firmware's :data:`MOCK_FIRMWARE_HIL_HZ`."""
+    if any(r.spec.autopilot_of(d).firmware == "px4" for d in drones):
+        return PX4_SITL_HIL_HZ
+    return MOCK_FIRMWARE_HIL_HZ
+
+
+def firmware_argv(
+    r: Rehearsal,
+    drone: int,
+    ports: dict[int, DronePorts],
+    hil_port: int,
+    swarm: str,
+    clock_port: int | None,
+) -> list[str]:
+    """The mock firmware of one ``px4-sitl`` drone, as PX4 SITL instance ``drone − 1``: it
+    connects to the world's TCP port and serves the app on its own MAVLink UDP port; on the
+    swarm clock it is the drone's world member."""
+    mine = ports[drone]
+    argv = [
+        _bin("mock-px4"), "--id", str(drone), "--sim", f"tcp://127.0.0.1:{hil_port}",
+        "--scenario", str(r.scenario_path), "--attitude-law", r.spec.attitude_law,
+        "--seed", str(r.spec.seed + drone), "--local-port", str(mine.mock_udp),
+        "--remote-port", str(mine.app_udp), "--sim-connect-timeout", f"{JOIN_TIMEOUT_S:g}",
+        "--hil-hz", str(MOCK_FIRMWARE_HIL_HZ),
+    ]  # fmt: skip
+    if clock_port is not None:
+        connect = [p.app_zenoh for p in ports.values()] + [clock_port]
+        argv += ["--sim-time", "--swarm", swarm, "--zenoh-listen", str(mine.firmware_zenoh),
+                 "--zenoh-connect", ",".join(map(str, connect))]  # fmt: skip
+    return argv
+
+
+def hitl_world_argv(
+    r: Rehearsal, drone: int, device: str, ports: dict[int, DronePorts], swarm: str, logdir: Path
+) -> list[str]:
+    """The world for one board in HITL on ``device``, its MAVLink relayed to the app."""
+    world_zenoh = free_port(socket.SOCK_STREAM)
+    return [
+        *_world_common(r, [drone], ports, world_zenoh, swarm, logdir, None),
+        "--hil-serial", device, "--hil-route-sdk", f"127.0.0.1:{ports[drone].app_udp}",
+        "--hil-connect-timeout", f"{r.spec.start_timeout_s:g}",
+    ]  # fmt: skip
+
+
+def world_processes(
+    r: Rehearsal, ports: dict[int, DronePorts], swarm: str, logdir: Path, clock_port: int | None
+) -> dict[str, list[str]]:
+    """Every process of the rehearsal's world, by name, in the order to start them: the
+    mock world of the ``mock`` drones (``world``), the world of the ``px4-sitl`` drones
+    (``hil-world``) with a mock firmware per drone that has one (``firmware<d>``), and a
+    world per ``hitl`` board (``hitl<d>``)."""
+    kinds = {d: r.spec.autopilot_of(d) for d in ports}
+    procs: dict[str, list[str]] = {}
+    mock = [d for d in ports if kinds[d].kind == "mock"]
+    if mock:
+        world_zenoh = free_port(socket.SOCK_STREAM)
+        procs["world"] = world_argv(r, ports, world_zenoh, swarm, logdir, clock_port, mock)
+    sitl = [d for d in ports if kinds[d].kind == "px4-sitl"]
+    if sitl:
+        own_firmware = any(kinds[d].firmware == "px4" for d in sitl)
+        hil_port = PX4_SITL_HIL_PORT if own_firmware else free_block(max(sitl))
+        procs["hil-world"] = hil_world_argv(r, sitl, ports, hil_port, swarm, logdir, clock_port)
+        for d in sitl:
+            if kinds[d].firmware == "mock":
+                procs[f"firmware{d}"] = firmware_argv(r, d, ports, hil_port, swarm, clock_port)
+    for d in ports:
+        serial = kinds[d].serial
+        if kinds[d].kind == "hitl" and serial is not None:
+            procs[f"hitl{d}"] = hitl_world_argv(r, d, serial, ports, swarm, logdir)
+    return procs
+
+
+def px4_url(r: Rehearsal, drone: int, ports: dict[int, DronePorts]) -> str:
+    """Where drone ``drone``'s app finds its autopilot: its own UDP port, or for PX4 SITL's
+    own firmware the port PX4 instance ``drone − 1`` sends to (14540 + drone − 1)."""
+    spec = r.spec.autopilot_of(drone)
+    if spec.kind == "px4-sitl" and spec.firmware == "px4":
+        return f"udpin://127.0.0.1:{sitl_udp_ports(drone)[1]}"
+    return f"udpin://127.0.0.1:{ports[drone].app_udp}"
 
 
 def app_argv(
@@ -152,7 +292,7 @@ def app_argv(
     argv = [
         _bin("flightapp"), "--id", str(drone), "--graph", str(r.graph_path),
         "--scenario", str(r.scenario_path), "--geofence", str(r.geofence_path),
-        "--px4", f"udpin://127.0.0.1:{mine.app_udp}", "--swarm", swarm,
+        "--px4", px4_url(r, drone, ports), "--swarm", swarm,
         "--zenoh-listen", str(mine.app_zenoh), "--zenoh-connect", ",".join(others),
         "--log-dir", str(logdir), "--duration", str(r.spec.duration_s),
         "--start-timeout", str(r.spec.start_timeout_s),
@@ -251,10 +391,8 @@ async def fly(r: Rehearsal, logdir: Path, show_progress: bool = True) -> dict[st
             else:
                 for d in drones:
                     procs.start(f"app{d}", app_argv(r, d, ports, swarm_name, logdir, None))
-                world = world_argv(
-                    r, ports, free_port(socket.SOCK_STREAM), swarm_name, logdir, None
-                )
-                procs.start("world", world)
+                for name, argv in world_processes(r, ports, swarm_name, logdir, None).items():
+                    procs.start(name, argv)
                 await _fly_realtime(r, session, ports, procs, seen, started, progress)
     finally:
         progress.close()
@@ -357,8 +495,8 @@ async def _fly_lockstep(
     try:
         for d in drones:
             procs.start(f"app{d}", app_argv(r, d, ports, swarm, logdir, own_port))
-        world = world_argv(r, ports, free_port(socket.SOCK_STREAM), swarm, logdir, own_port)
-        procs.start("world", world)
+        for name, argv in world_processes(r, ports, swarm, logdir, own_port).items():
+            procs.start(name, argv)
         why = await _join(server, procs, logdir)
         if why is not None:
             log.error("rehearse: %s", why)
