@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flightapp.control import policy as pol
+from flightapp.config.policy_file import load_policy, policy_paths, save_policy
+from flightapp.control.policy import GainPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import summary_us
@@ -33,7 +34,7 @@ def random_policy(path: Path) -> Path:
     sizes = [6, 64, 64, 32, 9]
     weights = [rng.normal(0, 1 / np.sqrt(a), (b, a)) for a, b in itertools.pairwise(sizes)]
     biases = [np.zeros(b) for b in sizes[1:]]
-    pol.save(
+    save_policy(
         path,
         weights,
         biases,
@@ -48,7 +49,7 @@ def random_policy(path: Path) -> Path:
     return path
 
 
-def time_policy(p: pol.GainPolicy, iterations: int) -> dict[str, float]:
+def time_policy(p: GainPolicy, iterations: int) -> dict[str, float]:
     rng = np.random.default_rng(1)
     obs = rng.normal(size=(iterations + 1000, 1, 6))
     samples = np.empty(iterations)
@@ -86,10 +87,10 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=20000)
     args = parser.parse_args()
     path = args.policy
-    if not pol.policy_paths(path)[0].is_file():
+    if not policy_paths(path)[0].is_file():
         path = random_policy(Path("/tmp") / "bench_policy")
     report: dict[str, object] = {"policy": str(path), "goal_p99_us": 50}
-    report |= time_policy(pol.GainPolicy.load(path), args.iterations)
+    report |= time_policy(load_policy(path), args.iterations)
     for loop in ("position", "attitude"):
         report |= training_throughput(loop) or {}
     print(json.dumps(report, indent=2))

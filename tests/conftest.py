@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from flightapp.config import Scenario, load_scenario, smc_gains
-from flightapp.control import policy
+from flightapp.config.policy_file import save_policy
+from flightapp.control.gain_contract import gains_vector
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,11 +22,11 @@ def neutral_policy(path: Path, scenario: Scenario, eps: float = 0.25) -> Path:
     """A position policy whose gains are exactly the scenario's constants: zero weights
     and the output bias ``g − ε`` (ε = 0.25 keeps ``(g − ε) + ε == g`` exact)."""
     base = smc_gains(scenario.spec.control.translational)
-    target = np.concatenate([base.k1, base.k2, base.k4])
+    target = gains_vector(base)
     sizes = [6, 8, 9]
     weights = [np.zeros((sizes[i + 1], sizes[i])) for i in range(2)]
     biases = [np.zeros(8), target - eps]
-    policy.save(
+    save_policy(
         path,
         weights,
         biases,

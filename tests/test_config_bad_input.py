@@ -38,9 +38,9 @@ from flightapp.config import (
     paths,
     schema,
 )
+from flightapp.config import policy_file as pol
+from flightapp.config.policy_file import PolicyFormatError, load_policy
 from flightapp.config.schema import MAX_SAMPLES, MAX_SIGNAL_HZ, inertia_problem, polygon_problem
-from flightapp.control import policy as pol
-from flightapp.control.policy import GainPolicy, PolicyFormatError
 from flightapp.rehearse.config import load_rehearsal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -226,7 +226,7 @@ def test_bad_policy_header_is_one_line(
     stem = _copy_policy(tmp_path)
     damage(stem.with_suffix(".json"))
     with pytest.raises(PolicyFormatError) as info:
-        GainPolicy.load(stem)
+        load_policy(stem)
     one_line(info.value, stem.with_suffix(".json"), "", *words)
 
 
@@ -249,7 +249,7 @@ def test_npz_claiming_2_pow_40_floats_is_refused_before_loading(tmp_path: Path) 
     for name, claim in (("w0", (2**40,)), ("w1", (2**20, 2**20)), ("b0", (2**40, 1))):
         stem.with_suffix(".npz").write_bytes(_npz_claiming({**shapes, name: claim}))
         with pytest.raises(PolicyFormatError) as info:
-            GainPolicy.load(stem)
+            load_policy(stem)
         one_line(info.value, stem.with_suffix(".npz"), name, f"{name}: shape", "need")
 
 
@@ -270,7 +270,7 @@ def test_npz_header_checks(
     layout = pol.expected_shapes(json.loads(stem.with_suffix(".json").read_text())["layer_sizes"])
     stem.with_suffix(".npz").write_bytes(_npz_claiming(shapes or layout, dtype))
     with pytest.raises(PolicyFormatError) as info:
-        GainPolicy.load(stem)
+        load_policy(stem)
     one_line(info.value, stem.with_suffix(".npz"), "", *words)
 
 
@@ -281,12 +281,12 @@ def test_policy_layer_sizes_are_bounded(tmp_path: Path, sizes: list[int]) -> Non
     stem = _copy_policy(tmp_path)
     _edit_header(stem, lambda h: h.update(layer_sizes=sizes))
     with pytest.raises(PolicyFormatError) as info:
-        GainPolicy.load(stem)
+        load_policy(stem)
     one_line(info.value, stem.with_suffix(".json"), "layer_sizes", "at most")
 
 
 def test_shipped_policy_still_loads() -> None:
-    assert GainPolicy.load(POLICY, loop="position").layer_sizes[0] == 6
+    assert load_policy(POLICY, loop="position").layer_sizes[0] == 6
 
 
 # --- the CMA-ES gain file --------------------------------------------------------------------

@@ -13,20 +13,21 @@ from typing import Any
 import numpy as np
 import pytest
 
+from flightapp.config.policy_file import (
+    PolicyFormatError,
+    load_policy,
+    policy_from_parts,
+    policy_paths,
+)
+from flightapp.config.policy_file import save_policy as save
 from flightapp.control.fntsmc import (
     SmcExponents,
     SmcGains,
     TranslationalTerms,
     translational_fntsmc,
 )
-from flightapp.control.policy import (
-    GAIN_ORDER,
-    GainPolicy,
-    PolicyFormatError,
-    PolicyGainSource,
-    policy_paths,
-    save,
-)
+from flightapp.control.gain_contract import GAIN_ORDER
+from flightapp.control.policy import GainPolicy, PolicyGainSource
 
 HAS_TORCH = importlib.util.find_spec("torch") is not None
 needs_torch = pytest.mark.skipif(not HAS_TORCH, reason="the exporter needs torch (trainer)")
@@ -68,7 +69,7 @@ def export(tmp_path: Path, actor: Any, mean: Any, var: Any, clip: float = 5.0) -
         clip_obs=clip,
         training_info={"config": "train.yaml", "seed": 3, "episodes": 6000},
     )
-    return GainPolicy.load(tmp_path / "pos_policy")
+    return load_policy(tmp_path / "pos_policy")
 
 
 def random_policy(
@@ -90,7 +91,7 @@ def random_policy(
         gain_floor_eps=EPS,
         fallback_gains=FALLBACK,
     )
-    return GainPolicy.load(stem)
+    return load_policy(stem)
 
 
 # --------------------------------------------------------------------------- equivalence
@@ -142,7 +143,7 @@ def test_header_records_provenance(tmp_path: Path) -> None:
     assert header["training"]["episodes"] == 6000
     assert header["created_utc"].endswith("+00:00")
     for name in ("pos_policy.json", "pos_policy.npz", "pos_policy"):
-        assert GainPolicy.load(tmp_path / name).loop == "position"
+        assert load_policy(tmp_path / name).loop == "position"
 
 
 @needs_torch
@@ -193,7 +194,7 @@ def test_gains_finite_and_floored_for_any_weights_and_inputs(scale: float) -> No
         for i in range(3):
             arrays[f"w{i}"] = rng.normal(0.0, scale, (sizes[i + 1], sizes[i]))
             arrays[f"b{i}"] = rng.normal(0.0, scale, sizes[i + 1])
-        pol = GainPolicy.from_parts(header(layer_sizes=sizes, activations=acts), arrays)
+        pol = policy_from_parts(header(layer_sizes=sizes, activations=acts), arrays)
         g = pol.gains(hostile_inputs(rng, 400))
         assert g.shape == (400, 9)
         assert np.all(np.isfinite(g))
@@ -232,7 +233,8 @@ def test_one_row_and_empty_batch(tmp_path: Path) -> None:
 
 def test_policy_module_does_not_import_torch() -> None:
     code = (
-        "import sys, flightapp.control.policy, flightapp.control.loops; "
+        "import sys, flightapp.control.policy, flightapp.config.policy_file, "
+        "flightapp.control.loops; "
         "sys.exit(1 if 'torch' in sys.modules else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
@@ -429,11 +431,11 @@ MALFORMED: dict[str, tuple[Any, str, str]] = {
 @pytest.mark.parametrize("case", list(MALFORMED))
 def test_malformed_files_raise_one_line_error(tmp_path: Path, case: str) -> None:
     stem = write_small(tmp_path)
-    GainPolicy.load(stem)  # valid before the damage
+    load_policy(stem)  # valid before the damage
     damage, which, pattern = MALFORMED[case]
     damage(stem)
     with pytest.raises(PolicyFormatError, match=pattern) as info:
-        GainPolicy.load(stem)
+        load_policy(stem)
     message = str(info.value)
     assert "\n" not in message
     assert message.startswith(f"{stem}.{which}: ")
@@ -443,7 +445,7 @@ def test_malformed_files_raise_one_line_error(tmp_path: Path, case: str) -> None
 def test_wrong_loop_is_rejected(tmp_path: Path) -> None:
     stem = write_small(tmp_path)
     with pytest.raises(PolicyFormatError, match="loop is 'attitude', expected 'position'"):
-        GainPolicy.load(stem, loop="position")
+        load_policy(stem, loop="position")
 
 
 def test_save_refuses_invalid_policy(tmp_path: Path) -> None:

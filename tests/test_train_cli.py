@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightapp.control.policy import GainPolicy
+from flightapp.config.policy_file import load_policy
 from flightapp.train.cli import main as train_main
 from tests.support import assert_usage_error, run_main
 
@@ -48,7 +48,7 @@ def test_short_training_run_exports_a_loadable_policy(tmp_path: Path) -> None:
         "--no-progress-bar",
     )
     assert proc.returncode == 0, proc.stderr
-    policy = GainPolicy.load(tmp_path / "att", loop="attitude")
+    policy = load_policy(tmp_path / "att", loop="attitude")
     gains = policy.gains(np.zeros((1, 6)))
     assert gains.shape == (1, 9) and np.all(gains >= 0.01)
     header = json.loads((tmp_path / "att.json").read_text(encoding="utf-8"))

@@ -109,12 +109,26 @@ def test_leaving_the_bound_terminates_with_a_penalty(scenario: Scenario) -> None
     assert r.reward[0] == -env.max_steps * 0.05**2
 
 
-def test_nan_actions_map_to_the_gain_floor(scenario: Scenario) -> None:
-    env = PositionLoopEnv(scenario, PositionEnvConfig(num_envs=2))
+def test_non_finite_actions_fly_the_loops_constants(scenario: Scenario) -> None:
+    """The policy's NaN rule in the trainer too: a row of actions with a NaN or +inf flies
+    the scenario's constant gains of the loop (what the exported policy's fallback holds);
+    −inf squashes to the floor ε; the other rows keep their own gains."""
+    env = PositionLoopEnv(scenario, PositionEnvConfig(num_envs=4))
     env.reset(seed=0)
-    r = env.step(np.full((2, 9), np.nan))
+    action = np.full((4, 9), 0.5)
+    action[0] = np.nan
+    action[1, 4] = np.inf
+    action[2, 7] = -np.inf
+    r = env.step(action)
     g = env.gain_source.value
-    assert np.all(g.k1 == 0.01) and np.all(g.k4 == 0.01)
+    base = smc_gains(scenario.spec.control.translational)
+    for row in (0, 1):
+        for name in ("k1", "k2", "k4"):
+            np.testing.assert_array_equal(getattr(g, name)[row], getattr(base, name))
+    np.testing.assert_array_equal(g.k4[2], [0.51, 0.01, 0.51])
+    for name in ("k1", "k2", "k4"):
+        np.testing.assert_array_equal(getattr(g, name)[3], np.full(3, 0.51))
+    np.testing.assert_array_equal(g.k3, np.tile(base.k3, (4, 1)))
     assert np.all(np.isfinite(r.obs)) and np.all(np.isfinite(r.reward))
 
 

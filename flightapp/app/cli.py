@@ -29,7 +29,8 @@ from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
-from flightapp.control.policy import GainPolicy, PolicyFormatError, PolicyGainSource
+from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
+from flightapp.control.policy import PolicyGainSource
 
 ROOT = Path(__file__).resolve().parents[2]
 log = logging.getLogger("flightapp")
@@ -101,8 +102,8 @@ def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | Non
     if args.no_policy:
         return None, {"path": None}
     stem = args.policies / "position"
-    policy = GainPolicy.load(stem, loop="position")  # PolicyFormatError if missing or bad
-    digest = hashlib.sha256(stem.with_suffix(".npz").read_bytes()).hexdigest()
+    policy = load_policy(stem, loop="position")  # PolicyFormatError if missing or bad
+    digest = hashlib.sha256(policy_paths(stem)[1].read_bytes()).hexdigest()
     info = {"path": str(stem), "sha256": digest, "header": dict(policy.header)}
     return PolicyGainSource(policy, base), info
 

@@ -26,6 +26,7 @@ from flightapp.config.schema import Control
 from flightapp.control.consensus import ConsensusRows, Reference
 from flightapp.control.fntsmc import SmcExponents, SmcGains
 from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.gain_contract import gains_vector as gains_vector  # the log's (9,) row
 from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.policy import PolicyGainSource
@@ -64,14 +65,6 @@ class StepOutput:
     gain_fallback: str | None  # why the constant gains flew this step, or None
     target_m: Array  # (3,) η_d + v_i: where the formation wants this drone now
     neighbour_age_s: dict[int, float]
-
-
-def gains_vector(g: SmcGains) -> Array:
-    """``[k1, k2, k4]`` per axis, (9,), for the flight log (each gain a scalar, (3,) or
-    (1, 3): an assignment broadcasts them all)."""
-    out = np.empty(9)
-    out[0:3], out[3:6], out[6:9] = g.k1, g.k2, g.k4
-    return out
 
 
 class FormationController:

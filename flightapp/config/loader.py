@@ -15,8 +15,8 @@ import yaml
 from pydantic import TypeAdapter, ValidationError
 
 from flightapp.config.errors import ConfigError, FieldError
+from flightapp.config.policy_file import parse_json
 from flightapp.config.schema import PREDICATE_RULES
-from flightapp.control.policy import parse_json
 
 M = TypeVar("M")
 

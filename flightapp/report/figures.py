@@ -13,11 +13,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from flightapp.control.gain_contract import ADAPTABLE, AXES, gain_index
 from flightapp.report.logs import DroneLog
 from flightapp.report.markdown import FIGURES
-
-AXES = "xyz"
-GAINS = ("k1", "k2", "k4")
 
 
 def _colors(n: int) -> list[tuple[float, float, float, float]]:
@@ -129,16 +127,16 @@ def plot_gains(drones: list[DroneLog], path: Path) -> None:
         c = d.formation_control()
         if not len(c):
             continue
-        for row in range(3):
-            for a in range(3):
+        for row, gain in enumerate(ADAPTABLE):
+            for a in range(len(AXES)):
                 axes[row, a].plot(
                     c["t_mission"],
-                    c["gains"][:, 3 * row + a],
+                    c["gains"][:, gain_index(gain, a)],
                     color=color,
                     lw=0.9,
                     label=f"drone {d.drone_id}",
                 )
-    for row, gain in enumerate(GAINS):
+    for row, gain in enumerate(ADAPTABLE):
         for a, name in enumerate(AXES):
             ax = axes[row, a]
             ax.grid(alpha=0.3)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from flightapp.control.gain_contract import ACT_DIM
 from flightapp.flightlog import Flight, read_flight
 
 Array = NDArray[np.float64]
@@ -119,7 +120,7 @@ def load_drone(drone_id: int, path: Path, truth_path: Path | None) -> DroneLog:
     flight = read_flight(path, REPORT_TOPICS)
     truth = read_flight(truth_path, ("/truth",)) if truth_path is not None else None
     topics = flight.topics
-    control = _series(flight, "/control", ("t_mission", 0), ("e", 3), ("z3", 3), ("gains", 9))
+    control = _series(flight, "/control", ("t_mission", 0), ("e", 3), ("z3", 3), ("gains", ACT_DIM))
     lifecycle = [
         (float(r["t"]), str(r.get("phase", "")), str(r.get("detail", "")))
         for r in topics.get("/lifecycle", [])

@@ -15,7 +15,7 @@ from pathlib import Path
 from flightapp.config import ConfigError, Scenario, load_scenario
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
-from flightapp.control.policy import PolicyFormatError
+from flightapp.config.policy_file import PolicyFormatError
 from flightapp.sim import controllers
 from flightapp.sim.compare import SeedListError, compare_table, run_many
 from flightapp.sim.metrics import summarize

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightapp.config import ConfigError, Scenario, ftdo_params, load_tuned_gains, smc_gains
+from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
 from flightapp.control.consensus import ConsensusRows
 from flightapp.control.fntsmc import SmcExponents
 from flightapp.control.ftdo import FixedTimeObserver
@@ -26,12 +27,7 @@ from flightapp.control.loops import (
     TranslationalLaw,
 )
 from flightapp.control.pid import AttitudePid, AttitudePidGains, PositionPid, PositionPidGains
-from flightapp.control.policy import (
-    GainPolicy,
-    PolicyFormatError,
-    PolicyGainSource,
-    policy_paths,
-)
+from flightapp.control.policy import PolicyGainSource
 
 DEFAULT_POLICY_DIR = Path(__file__).resolve().parents[2] / "deploy" / "policies"
 
@@ -159,12 +155,12 @@ def smc_controller(
 def policy_controller(scenario: Scenario, with_observer: bool) -> Controller:
     """The FNTSMC with translational gains ``k1, k2, k4`` from the DRL position policy;
     ``k3`` and the attitude loop keep the scenario's constants."""
-    policy = GainPolicy.load(position_policy_path(scenario), loop="position")
+    policy = load_policy(position_policy_path(scenario), loop="position")
     source = PolicyGainSource(policy, smc_gains(scenario.spec.control.translational))
     ctrl = smc_controller(scenario, with_observer, translational_gains=source)
     att_path = attitude_policy_path(scenario)
     if att_path.with_suffix(".json").is_file() and isinstance(ctrl.attitude, AttitudeSmcLoop):
-        att_policy = GainPolicy.load(att_path, loop="attitude")
+        att_policy = load_policy(att_path, loop="attitude")
         ctrl.attitude.gain_source = PolicyGainSource(
             att_policy, smc_gains(scenario.spec.control.attitude)
         )

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from flightapp.config import Scenario
+from flightapp.control.gain_contract import ADAPTABLE, AXES, gain_index
 from flightapp.sim.runner import SimResult, simulate
 
 
@@ -93,9 +94,9 @@ def plot_observer(r: SimResult, path: Path) -> None:
 def plot_gains(r: SimResult, path: Path, drone: int = 0) -> None:
     """Fig. 18: the translational gains k1, k2, k4 of one drone over time."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
-    for row, name in enumerate(("k1", "k2", "k4")):
-        for a, axis in enumerate("xyz"):
-            axes[row].plot(r.t_s, r.gains[:, drone, 3 * row + a], lw=0.9, label=axis)
+    for row, name in enumerate(ADAPTABLE):
+        for a, axis in enumerate(AXES):
+            axes[row].plot(r.t_s, r.gains[:, drone, gain_index(name, a)], lw=0.9, label=axis)
         axes[row].set_ylabel(name)
         axes[row].grid(alpha=0.3)
     axes[0].legend(ncol=3, fontsize=8)

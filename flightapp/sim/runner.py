@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from flightapp.config import Scenario
 from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
+from flightapp.control.gain_contract import ACT_DIM, gain_rows
 from flightapp.control.graph import Graph
 from flightapp.control.loops import AttitudeLaw, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
@@ -202,7 +203,7 @@ def _simulate(
     out = {
         k: np.zeros((steps, total, 3)) for k in ("e", "f", "pos", "ref", "u", "z3", "dtrue", "dinj")
     }
-    gains = np.zeros((steps, total, 9))
+    gains = np.zeros((steps, total, ACT_DIM))
     t_s = np.arange(steps, dtype=np.float64) * dt
 
     x = np.concatenate([initial_state(scenario, seed) for seed in seeds])
@@ -254,10 +255,7 @@ def _simulate(
         out["ref"][k] = ref.leader_pos + ref.offset_pos
         out["u"][k] = cmd.u
         out["z3"][k] = cmd.z3
-        g = cmd.gains
-        gains[k] = np.concatenate(
-            [np.broadcast_to(a, (total, 3)) for a in (g.k1, g.k2, g.k4)], axis=1
-        )
+        gains[k] = gain_rows(cmd.gains, total)
         lost = _diverged(x, u_prev, z3_pub, copies) & (stopped < 0)
         stopped[lost] = k
         if (stopped >= 0).all():

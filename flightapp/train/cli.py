@@ -21,10 +21,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from flightapp.config import ConfigError, load_scenario, smc_gains
 from flightapp.config import args as args_
+from flightapp.control.gain_contract import gains_vector
 from flightapp.train import ppo
 from flightapp.train.envs import AttitudeLoopEnv, EnvConfig, PositionLoopEnv, attitude_env_config
 from flightapp.train.export import export_actor
@@ -116,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     env_cls = PositionLoopEnv if args.loop == "position" else AttitudeLoopEnv
     control = scenario.spec.control
     base = smc_gains(control.translational if args.loop == "position" else control.attitude)
-    tuned = np.concatenate([base.k1, base.k2, base.k4])
+    tuned = gains_vector(base)
 
     started = time.perf_counter()
     result = ppo.train(

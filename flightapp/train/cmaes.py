@@ -23,7 +23,13 @@ import numpy as np
 
 from flightapp.config import ConfigError, Scenario, load_scenario, smc_gains
 from flightapp.config import args as args_
-from flightapp.train.envs import EnvConfig, PositionLoopEnv, action_to_gains, constant_action
+from flightapp.control.gain_contract import (
+    GAIN_SLICES,
+    constant_action,
+    gains_from_action,
+    gains_vector,
+)
+from flightapp.train.envs import EnvConfig, PositionLoopEnv
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = ROOT / "deploy" / "policies" / "position_cmaes.json"
@@ -74,12 +80,12 @@ def search(
             }
         )
     best = np.asarray(es.result.xbest)
-    gains = action_to_gains(best[None], base.k3, cfg.gain_floor_eps, base.sign_boundary)
+    gains = gains_from_action(best[None], cfg.gain_floor_eps, gains_vector(base))[0][0]
     return {
-        "k1": gains.k1[0].tolist(),
-        "k2": gains.k2[0].tolist(),
+        "k1": gains[GAIN_SLICES["k1"]].tolist(),
+        "k2": gains[GAIN_SLICES["k2"]].tolist(),
         "k3": base.k3.tolist(),
-        "k4": gains.k4[0].tolist(),
+        "k4": gains[GAIN_SLICES["k4"]].tolist(),
         "sign_boundary": base.sign_boundary,
         "episodes": used,
         "generations": generation,

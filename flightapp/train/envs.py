@@ -15,7 +15,10 @@ eq. (6) mapping and RK4 plant of ``flightapp-sim``
 
 Observation ``χ = [e, ė]`` (6); action: 9 raw outputs mapped to the gains
 ``ReLU(a) + ε`` in the order k1 (x, y, z), k2 (x, y, z), k4 (x, y, z); k3 stays at the
-scenario's value. Reward ``−(χᵀ Q χ + uᵀ R u)`` with ``Q = diag(I3, 0.01 I3)``,
+scenario's value. A row of actions that maps to a non-finite gain flies the scenario's
+constant gains of that loop, the policy's NaN rule (the layout, the mapping and the
+observation: :mod:`flightapp.control.gain_contract`).
+Reward ``−(χᵀ Q χ + uᵀ R u)`` with ``Q = diag(I3, 0.01 I3)``,
 ``R = 0.01 I3`` (eqs. 43, 45), ``u`` the loop's command (virtual acceleration or
 torque). An episode ends by time limit (truncation, 10 s) or when ``‖e‖`` leaves the
 bound (termination, with a constant penalty of a whole episode's cost at the bound, so
@@ -34,6 +37,17 @@ from flightapp.config import Scenario, ftdo_params, smc_gains
 from flightapp.control.consensus import ConsensusRows, Reference
 from flightapp.control.fntsmc import SmcExponents, SmcGains
 from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.gain_contract import (
+    ACT_DIM,
+    GAIN_FLOOR_EPS,
+    OBS_DIM,
+    gains_from_action,
+    gains_vector,
+    observation,
+    smc_gains_from_rows,
+    split_observation,
+)
+from flightapp.control.gain_contract import constant_action as constant_action  # baselines
 from flightapp.control.loops import (
     AttitudeSmcLoop,
     ConsensusSmcLoop,
@@ -59,9 +73,7 @@ from flightapp.train.env_api import StepResult
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 
-OBS_DIM = 6
-ACT_DIM = 9
-Q_DIAG = np.array([1.0, 1.0, 1.0, 0.01, 0.01, 0.01])
+Q_DIAG = observation(np.ones(3), np.full(3, 0.01))[0]  # weights of e and ė in the reward
 R_DIAG = 0.01
 
 
@@ -81,7 +93,7 @@ class EnvConfig:
     dist_period_max_s: float = 4.0
     mass_error_max_kg: float = 0.2
     out_of_bounds: float = 5.0  # m or rad
-    gain_floor_eps: float = 0.01
+    gain_floor_eps: float = GAIN_FLOOR_EPS
     with_observer: bool = True
 
 
@@ -108,23 +120,6 @@ class SettableGains:
 
     def gains(self, e: Array, e_dot: Array) -> SmcGains:
         return self.value
-
-
-def action_to_gains(action: Array, k3: Array, eps: float, boundary: float) -> SmcGains:
-    """Raw outputs (K, 9) → ``SmcGains`` with (K, 3) arrays: ``ReLU(a) + ε``."""
-    g = np.maximum(np.nan_to_num(action, nan=0.0, posinf=0.0, neginf=0.0), 0.0) + eps
-    return SmcGains(
-        k1=g[:, 0:3],
-        k2=g[:, 3:6],
-        k3=np.broadcast_to(k3, (g.shape[0], 3)),
-        k4=g[:, 6:9],
-        sign_boundary=boundary,
-    )
-
-
-def constant_action(gains: SmcGains, eps: float) -> Array:
-    """The raw action (9,) whose mapped gains are ``gains`` (for baselines and tests)."""
-    return np.concatenate([gains.k1, gains.k2, gains.k4]) - eps
 
 
 def _reset_rows(observer: FixedTimeObserver | None, idx: Index, y: Array, y_dot: Array) -> None:
@@ -168,6 +163,7 @@ class _TrackingEnv:
         self.max_steps = round(config.episode_s / self.dt)
         self.k3 = base.k3
         self.boundary = base.sign_boundary
+        self.fallback = gains_vector(base)  # what a non-finite action row flies
         self.gain_source = SettableGains(base)
         self.x = np.zeros((k, STATE_SIZE))
         self.t = np.zeros(k)
@@ -226,18 +222,18 @@ class _TrackingEnv:
         raise NotImplementedError
 
     def step(self, action: Array) -> StepResult:
-        self.gain_source.value = action_to_gains(
-            action, self.k3, self.config.gain_floor_eps, self.boundary
-        )
+        g, _ = gains_from_action(action, self.config.gain_floor_eps, self.fallback)
+        self.gain_source.value = smc_gains_from_rows(g, self.k3, self.boundary)
         e, e_dot, u = self._fly()
-        chi = np.concatenate([e, e_dot], axis=1)
+        chi = observation(e, e_dot)
         reward = -(chi**2 @ Q_DIAG + R_DIAG * np.sum(u**2, axis=1))
         self.t += self.dt
         self.steps += 1
         obs = self.observe()
         bad = ~np.all(np.isfinite(obs), axis=1) | ~np.isfinite(reward)
         obs = np.where(bad[:, None], 0.0, obs)
-        terminated = bad | (np.linalg.norm(obs[:, :3], axis=1) > self.config.out_of_bounds)
+        e_norm = np.linalg.norm(split_observation(obs)[0], axis=1)
+        terminated = bad | (e_norm > self.config.out_of_bounds)
         truncated = ~terminated & (self.steps >= self.max_steps)
         # A constant penalty (a function of the state only, as the observation carries no
         # time) at least the cost of a whole episode spent at the bound.
@@ -296,9 +292,7 @@ class PositionLoopEnv(_TrackingEnv):
 
     def observe(self) -> Array:
         ref = self._reference()
-        return np.concatenate(
-            [self.x[:, POS] - ref.offset_pos, self.x[:, VEL] - ref.offset_vel], axis=1
-        )
+        return observation(self.x[:, POS] - ref.offset_pos, self.x[:, VEL] - ref.offset_vel)
 
     def _fly(self) -> tuple[Array, Array, Array]:
         v, k = self.scenario.vehicle, self.num_envs
@@ -366,7 +360,7 @@ class AttitudeLoopEnv(_TrackingEnv):
     def observe(self) -> Array:
         rho_d, rho_d_dot, _ = _sines_at(self.ref, self.t)
         rho_dot = euler_rates(EulerTrig.of(self.x[:, RHO]), self.x[:, OMEGA])
-        return np.concatenate([wrap_angle(self.x[:, RHO] - rho_d), rho_dot - rho_d_dot], axis=1)
+        return observation(wrap_angle(self.x[:, RHO] - rho_d), rho_dot - rho_d_dot)
 
     def _fly(self) -> tuple[Array, Array, Array]:
         v, k = self.scenario.vehicle, self.num_envs
@@ -394,4 +388,5 @@ class AttitudeLoopEnv(_TrackingEnv):
         )
         self.x[:, POS] = before[:, POS]  # the attitude task ignores where the drone drifts
         self.x[:, VEL] = 0.0
-        return obs[:, :3], obs[:, 3:], inputs.torque_n_m
+        e, e_dot = split_observation(obs)
+        return e, e_dot, inputs.torque_n_m

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flightapp.config import Scenario, load_tuned_gains, smc_gains
+from flightapp.config.policy_file import load_policy
 from flightapp.control.fntsmc import SmcGains
 from flightapp.control.policy import GainPolicy
 from flightapp.train.envs import (
@@ -95,7 +96,7 @@ def gain_sources(scenario: Scenario, loop: str, policy_dir: Path) -> dict[str, A
         g = load_tuned_gains(cma_path)  # ConfigError if bad
         sources["CMA-ES constants"] = constant_fn(g, eps)
     if (policy_dir / f"{loop}.json").is_file():
-        sources["DRL policy"] = policy_fn(GainPolicy.load(policy_dir / loop, loop=loop))
+        sources["DRL policy"] = policy_fn(load_policy(policy_dir / loop, loop=loop))
     return sources
 
 

@@ -1,4 +1,4 @@
-"""Export a trained torch actor to the numpy policy format of :mod:`flightapp.control.policy`.
+"""Export a trained torch actor to the numpy policy files of :mod:`flightapp.config.policy_file`.
 
 The actor is an ``nn.Sequential`` of ``nn.Linear`` layers, each followed by at most one
 ``nn.Tanh`` / ``nn.ReLU`` / ``nn.Identity`` (or any module exposing such a Sequential as
@@ -18,7 +18,8 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch import nn
 
-from flightapp.control import policy
+from flightapp.config.policy_file import save_policy
+from flightapp.control.gain_contract import VAR_EPS
 
 Array = NDArray[np.float64]
 
@@ -103,14 +104,14 @@ def export_actor(
 ) -> tuple[Path, Path]:
     """Write ``<path>.json`` + ``<path>.npz``; returns their paths.
 
-    ``fallback_gains`` (9) in :data:`flightapp.control.policy.GAIN_ORDER` are used at
+    ``fallback_gains`` (9) in :data:`flightapp.control.gain_contract.GAIN_ORDER` are used at
     run time for NaN observations: the configured k1, k2, k4 of that loop.
     ``training_info`` (config, seed, episodes, …) goes into the header's ``training``.
     Raises :class:`ExportError` for an unsupported actor and
-    :class:`flightapp.control.policy.PolicyFormatError` for invalid values.
+    :class:`flightapp.config.policy_file.PolicyFormatError` for invalid values.
     """
     weights, biases, acts = actor_layers(actor)
-    return policy.save(
+    return save_policy(
         path,
         weights,
         biases,
@@ -140,7 +141,7 @@ def torch_gains(
     net = copy.deepcopy(_sequential(actor)).to(torch.float64).eval()
     x = torch.as_tensor(_numpy(obs))
     m, v = torch.as_tensor(_numpy(mean)), torch.as_tensor(_numpy(var))
-    z = torch.clamp((x - m) / torch.sqrt(v + policy.VAR_EPS), -clip, clip)
+    z = torch.clamp((x - m) / torch.sqrt(v + VAR_EPS), -clip, clip)
     with torch.no_grad():
         g = torch.relu(net(z)) + eps
     return g.numpy().copy()

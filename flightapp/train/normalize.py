@@ -12,10 +12,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Array = NDArray[np.float64]
+from flightapp.control.gain_contract import normalise_observation, observation_scale
 
-VAR_EPSILON = 1e-8
-"""Added to the variance before the square root, so a constant feature maps to 0, not NaN."""
+Array = NDArray[np.float64]
 
 
 class RunningMeanStd:
@@ -53,9 +52,9 @@ class RunningMeanStd:
         self.count = total
 
     def normalize(self, x: ArrayLike, clip: float = 10.0) -> Array:
-        """``(x - mean) / sqrt(var + 1e-8)``, clipped to ``[-clip, clip]``."""
-        z = (np.asarray(x, dtype=np.float64) - self.mean) / np.sqrt(self.var + VAR_EPSILON)
-        return np.clip(z, -clip, clip)
+        """``(x - mean) / sqrt(var + 1e-8)``, clipped to ``[-clip, clip]``: the runtime's
+        normalisation (:func:`~flightapp.control.gain_contract.normalise_observation`)."""
+        return normalise_observation(x, self.mean, observation_scale(self.var), clip)
 
     def state_dict(self) -> dict[str, Any]:
         """The statistics as plain Python values (lists and floats)."""

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from flightapp.control.gain_contract import squash
 from flightapp.train.env_api import Array, StepResult
 
 Policy = Callable[[Array], Array]
@@ -149,8 +150,8 @@ class ToyGainEnv:
 
 
 def gain_from_action(action: Array, eps: float) -> Array:
-    """``k = ReLU(a) + ε``: positive for any raw action."""
-    return np.maximum(action, 0.0) + eps
+    """``k = ReLU(a) + ε``: positive for any raw action (the policies' own squashing)."""
+    return squash(action, eps)
 
 
 @dataclass(frozen=True)
