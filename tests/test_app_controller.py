@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,25 @@ def test_policy_over_budget_or_non_finite_falls_back_and_counts() -> None:
     ok = SlowPolicy(0.001, 3.0)
     gains = BudgetedGains(ok, constant, budget_s=0.005, clock=lambda: ok.clock[0])  # type: ignore[arg-type]
     assert gains.gains(np.zeros(3), np.zeros(3)).k4 == 3.0 and gains.last_fallback is None
+
+
+def test_the_shipped_policy_on_a_nan_observation_hands_over_and_counts() -> None:
+    """The real network: a NaN error makes it answer its file's fallback row (its own rule),
+    and the step flies the scenario's constants, counted as ``non_finite`` in the log's
+    counters; the next finite observation flies the policy again."""
+    from flightapp.config.policy_file import load_policy
+    from flightapp.control.policy import PolicyGainSource
+
+    constant = smc_gains(SCENARIO.spec.control.translational)
+    network = load_policy(ROOT / "deploy" / "policies" / "position", loop="position")
+    gains = BudgetedGains(PolicyGainSource(network, constant), constant, enforce_budget=False)
+    e = np.array([0.1, math.nan, 0.0])
+    assert gains.gains(e, np.zeros(3)) is constant
+    assert gains.counters == {"non_finite": 1} and gains.last_fallback == "non_finite"
+    assert network.counters.nan_inputs == 1
+    flown = gains.gains(np.array([0.1, 0.0, 0.0]), np.zeros(3))
+    assert flown is not constant and gains.last_fallback is None
+    assert gains.counters == {"non_finite": 1, "policy": 1}
 
 
 def test_in_lockstep_an_overrun_is_counted_and_the_policy_flies() -> None:

@@ -59,6 +59,7 @@ class BudgetedGains:
     def gains(self, e: Array, e_dot: Array) -> SmcGains:
         if self.policy is None:
             return self._fallback("no_policy")
+        handed_over = self._handed_over()
         start = self.clock()
         g = self.policy.gains(e, e_dot)
         self.last_elapsed_s = self.clock() - start
@@ -66,11 +67,22 @@ class BudgetedGains:
             if self.enforce_budget:
                 return self._fallback("over_budget")
             self.counters["over_budget_observed"] += 1
-        if not _finite(g):
+        # A NaN observation or a non-finite output: the network's own rule already gave this
+        # row its file's fallback gains (gain_contract.gains_from_action); this step flies
+        # the scenario's constants and counts it, like any other non-finite result.
+        if self._handed_over() != handed_over or not _finite(g):
             return self._fallback("non_finite")
         self.last_fallback = None
         self.counters["policy"] += 1
         return g
+
+    def _handed_over(self) -> int:
+        """Rows the policy network has answered with its fallback so far (0 without one)."""
+        network = getattr(self.policy, "policy", None)
+        counters = getattr(network, "counters", None)
+        if counters is None:
+            return 0
+        return int(counters.nan_inputs + counters.nonfinite_outputs)
 
     def _fallback(self, reason: str) -> SmcGains:
         self.counters[reason] += 1
