@@ -146,7 +146,7 @@ def test_px4s_own_sitl_and_a_hitl_board_are_reached_where_px4_puts_them(tmp_path
     assert parsed["world"].ids == [3]
     assert parsed["hil-world"].ids == [1, 2] and parsed["hil-world"].hil_port == 4560
     assert parsed["hil-world"].hil_hz == 250  # what PX4 SITL gets from its simulators
-    assert parsed["hil-world"].hil_connect_timeout == r.spec.start_timeout_s  # PX4 by hand
+    assert parsed["hil-world"].hil_connect_timeout == r.spec.start_timeout_s / 2  # PX4 by hand
     hitl = parsed["hitl4"]
     assert hitl.ids == [4] and hitl.hil_serial.path == "/dev/ttyACM0"
     assert hitl.hil_serial.baud == 921_600
@@ -155,3 +155,45 @@ def test_px4s_own_sitl_and_a_hitl_board_are_reached_where_px4_puts_them(tmp_path
         "udpin://127.0.0.1:14540", "udpin://127.0.0.1:14541",
         f"udpin://127.0.0.1:{p[3].app_udp}", f"udpin://127.0.0.1:{p[4].app_udp}",
     ]  # fmt: skip
+
+
+# --- a PX4 that never comes ------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_px4_sitl_that_never_connects_ends_the_rehearsal_in_one_line(tmp_path: Path) -> None:
+    """Real time, drone 1 on PX4 SITL's own firmware, which nobody starts: the wire world
+    waits half of ``start_timeout_s`` for it, then exits 2 with one line, and the rehearsal
+    ends at once with that line (not after waiting for the drones to reach their start)."""
+    import json
+    import subprocess
+    import sys
+
+    data = rehearsal_data()
+    data.update(time="realtime", start_timeout_s=20.0, total_timeout_s=60.0,
+                autopilots={1: {"kind": "px4-sitl", "firmware": "px4"}})  # fmt: skip
+    spec = write(tmp_path, data, "never.yaml")
+    port_free = _tcp_port_free(4560)  # PX4's port: another program may hold it
+    proc = subprocess.run(
+        [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out",
+         str(tmp_path / "logs"), "-q", "--no-figures"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["start_sent"] is False
+    ended = [ln for ln in proc.stderr.splitlines() if "exited before START" in ln]
+    assert len(ended) == 1, proc.stderr[-2000:]
+    why = "did not connect to tcp://127.0.0.1:4560 within 10 s" if port_free else "cannot listen"
+    assert "hil-world (exit 2): mock-px4: error: hil: " in ended[0] and why in ended[0], ended
+    assert "Traceback" not in (tmp_path / "logs" / "hil-world.log").read_text()
+
+
+def _tcp_port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket() as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True

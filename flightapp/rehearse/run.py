@@ -189,8 +189,8 @@ def hil_world_argv(
         wait_s = min(r.spec.member_timeout_s + 5.0, HIL_WAIT_MAX_S)
         argv += ["--sim-time", "--hil-speed", "0", "--hil-wait", f"{wait_s:g}",
                  "--hil-connect-timeout", f"{JOIN_TIMEOUT_S:g}"]  # fmt: skip
-    else:  # PX4 SITL is started by hand: as long as the drones have to reach their start
-        argv += ["--hil-connect-timeout", f"{r.spec.start_timeout_s:g}"]
+    else:  # PX4 SITL is started by hand: half the time the drones have to reach their start
+        argv += ["--hil-connect-timeout", f"{r.spec.start_timeout_s / 2:g}"]
     return argv
 
 
@@ -236,7 +236,7 @@ def hitl_world_argv(
     return [
         *_world_common(r, [drone], ports, world_zenoh, swarm, logdir, None),
         "--hil-serial", device, "--hil-route-sdk", f"127.0.0.1:{ports[drone].app_udp}",
-        "--hil-connect-timeout", f"{r.spec.start_timeout_s:g}",
+        "--hil-connect-timeout", f"{r.spec.start_timeout_s / 2:g}",
     ]  # fmt: skip
 
 
@@ -443,7 +443,7 @@ async def _start_when_ready(
             seen["start_sent"] = True
             log.info("all %d drones at their start points: START at %.3f", len(drones), t0)
             return t0
-        if any(p.poll() is not None for p in procs.apps().values()):
+        if any(p.poll() is not None for p in procs.procs.values()):  # an app or a world
             log.error("%s: exited before START", "; ".join(procs.exited()))
             return None
         progress.show("setup", None, None)
