@@ -266,14 +266,18 @@ def encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
 def _encode(body: Body, sender: int, seq: int, t_send_s: float) -> bytes:
     kind = _KIND_OF[type(body)]
     head = HEADER.pack(MAGIC, VERSION, kind, sender, seq & 0xFFFFFFFF, t_send_s)
+    # Each vector's floats by tolist(), not one concatenated array: a state goes out every
+    # period, and np.concatenate costs more than the four lists.
     if isinstance(body, NeighbourState):
-        vec = np.concatenate([body.eta_m, body.eta_dot_m_s, body.u_m_s2, body.z3])
         return head + _STATE.pack(
-            *vec.tolist(), int(body.status), body.t_state_s, body.hold_origin, body.hold_beat
-        )
+            *body.eta_m.tolist(), *body.eta_dot_m_s.tolist(), *body.u_m_s2.tolist(),
+            *body.z3.tolist(), int(body.status), body.t_state_s, body.hold_origin,
+            body.hold_beat,
+        )  # fmt: skip
     if isinstance(body, MocapPose):
-        vec = np.concatenate([body.position_m, body.quat_wxyz])
-        return head + _MOCAP.pack(body.body, body.t_capture_s, *vec.tolist())
+        return head + _MOCAP.pack(
+            body.body, body.t_capture_s, *body.position_m.tolist(), *body.quat_wxyz.tolist()
+        )
     if isinstance(body, Step):
         if len(body.drones) > MAX_STEP_DRONES:
             raise struct.error(f"{len(body.drones)} drones in a step, at most {MAX_STEP_DRONES}")
@@ -358,13 +362,16 @@ def _state(fields: tuple[float | int, ...]) -> NeighbourState:
 
 
 def _mocap(fields: tuple[float | int, ...]) -> MocapPose:
+    # The struct's "d" and "f" fields unpack as Python floats: checked as they are, and each
+    # vector one array (the app decodes 200 poses a second).
     body, t_capture = int(fields[0]), float(fields[1])
-    vec = _finite((t_capture, *(float(v) for v in fields[2:])), "pose")
-    w, x, y, z = (float(v) for v in fields[5:9])
+    if not all(map(math.isfinite, fields[1:9])):
+        raise PayloadError("nonfinite", "pose")
+    w, x, y, z = fields[5:9]
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise PayloadError("quaternion", f"norm {norm:.4f}, expected 1")
-    return MocapPose(body, t_capture, vec[1:4], vec[4:8])
+    return MocapPose(body, t_capture, np.array(fields[2:5]), np.array(fields[5:9]))
 
 
 def _command(fields: tuple[float | int, ...]) -> Command:

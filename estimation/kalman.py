@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,22 +119,41 @@ class MocapImuFilter:
 
     def predict(self, imu: ImuSample) -> Verdict:
         """Propagate to ``imu.t_s`` with the trapezoid of this and the previous sample."""
-        terms = model.sample_terms(imu.r_world_body, imu.accel_body_m_s2, imu.gyro_body_rad_s)
-        if terms is None or not math.isfinite(imu.t_s):
+        return self.predict_floats(
+            imu.t_s,
+            imu.r_world_body.ravel().tolist(),
+            imu.accel_body_m_s2.tolist(),
+            imu.gyro_body_rad_s.tolist(),
+        )
+
+    def predict_floats(
+        self,
+        t_s: float,
+        r_world_body: Sequence[float],
+        accel_body_m_s2: Sequence[float],
+        gyro_body_rad_s: Sequence[float],
+    ) -> Verdict:
+        """:meth:`predict` of a sample given as plain floats: ``R`` world ← body row-major
+        (9 numbers), the specific force and the rates (3 each), as :class:`ImuSample`
+        documents them. The flight app's IMU path, which keeps its 3-vectors as floats
+        (an :class:`ImuSample` costs more to build and check than the terms to compute)."""
+        floats = model.sample_terms_floats(r_world_body, accel_body_m_s2, gyro_body_rad_s)
+        if floats is None or not math.isfinite(t_s):
             return self._count("imu_rejected_invalid", Verdict.REJECTED_INVALID)
-        if imu.t_s <= self._prev_imu_t_s or (self._t_s is not None and imu.t_s <= self._t_s):
+        if t_s <= self._prev_imu_t_s or (self._t_s is not None and t_s <= self._t_s):
             return self._count("imu_rejected_out_of_order", Verdict.REJECTED_OUT_OF_ORDER)
+        terms = np.array(floats)
         prev = self._prev_terms if self._prev_terms is not None else terms
-        self._prev_terms, self._prev_imu_t_s = terms, imu.t_s
+        self._prev_terms, self._prev_imu_t_s = terms, t_s
         if self._t_s is None:
             return self._count("imu_ignored_uninitialised", Verdict.IGNORED_UNINITIALISED)
         inputs = 0.5 * (prev + terms) + self._gravity_terms
-        f, u, q = model.discretise(imu.t_s - self._t_s, inputs, self._q_basis)
+        f, u, q = model.discretise(t_s - self._t_s, inputs, self._q_basis)
         self._propagate(f, u, q)
         hist = self._history
         phi = f @ hist.phi[hist.newest]
-        self._t_s = imu.t_s
-        hist.push(imu.t_s, self._kf.x[:, 0], self._kf.P, phi)
+        self._t_s = t_s
+        hist.push(t_s, self._kf.x[:, 0], self._kf.P, phi)
         return self._count("imu_applied", Verdict.APPLIED)
 
     def _propagate(self, f: Array, u: Array, q: Array) -> None:
@@ -234,14 +254,22 @@ class MocapImuFilter:
         and every later state, the current one included. With ``G = Φ(j→i) W`` the covariance
         correction ``Φ dP Φᵀ = G Gᵀ`` is symmetric positive semi-definite by construction."""
         hist = self._history
-        sl = slice(j, hist.newest + 1)
-        dx = w @ e
-        phi = hist.phi[sl] @ model.transition_inverse(hist.phi[j])  # Φ(t_j → t_i), (m, 11, 11)
-        hist.x[sl] += phi @ dx
-        g = phi @ w
-        hist.p[sl] -= g @ g.transpose(0, 2, 1)
-        hist.phi[sl] = phi  # re-based on t_j
         newest = hist.newest
+        dx = w @ e
+        if j == newest:
+            # The current state alone, the usual case (a pose is fused once the IMU has passed
+            # its capture): Φ(t_j → t_j) = I, and the batched products below reduce to these
+            # (a third of their numpy calls, at 200 Hz).
+            hist.x[j] += dx
+            hist.p[j] -= w @ w.T
+            hist.phi[j] = self._eye
+        else:
+            sl = slice(j, newest + 1)
+            phi = hist.phi[sl] @ model.transition_inverse(hist.phi[j])  # Φ(t_j → t_i), (m, 11, 11)
+            hist.x[sl] += phi @ dx
+            g = phi @ w
+            hist.p[sl] -= g @ g.transpose(0, 2, 1)
+            hist.phi[sl] = phi  # re-based on t_j
         p_now = hist.p[newest]
         self._kf.x = hist.x[newest][:, None].copy()
         self._kf.P = 0.5 * (p_now + p_now.T)

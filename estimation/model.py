@@ -33,6 +33,7 @@ out). Couplings of the bias walks into p, v, ψ are O(σ_b² dt²) and are left 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,14 +68,24 @@ def sample_terms(
     r_world_body: Array, accel_body_m_s2: Array, gyro_body_rad_s: Array
 ) -> Array | None:
     """One sample's share of the step inputs: ``[R (9), R f (3), r, c]`` (gravity not added),
-    or ``None`` if any input is not finite or the pitch is ±90° (``1 − R₂₀² = 0``).
+    or ``None`` if any input is not finite or the pitch is ±90° (``1 − R₂₀² = 0``)."""
+    terms = sample_terms_floats(
+        r_world_body.ravel().tolist(), accel_body_m_s2.tolist(), gyro_body_rad_s.tolist()
+    )
+    return None if terms is None else np.array(terms)
 
-    Plain floats: on 3-vectors they are cheaper than numpy calls (this runs per IMU sample).
-    """
-    r = r_world_body.ravel().tolist()
+
+def sample_terms_floats(
+    r_world_body: Sequence[float],
+    accel_body_m_s2: Sequence[float],
+    gyro_body_rad_s: Sequence[float],
+) -> list[float] | None:
+    """:func:`sample_terms` of a sample given as plain floats (``R`` row-major, 9 numbers):
+    on 3-vectors they are cheaper than numpy calls (this runs per IMU sample)."""
+    r = list(r_world_body)
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
-    fx, fy, fz = accel_body_m_s2.tolist()
-    wx, wy, wz = gyro_body_rad_s.tolist()
+    fx, fy, fz = accel_body_m_s2
+    wx, wy, wz = gyro_body_rad_s
     cos2_pitch = 1.0 - r6 * r6
     if not (math.isfinite(sum(r) + fx + fy + fz + wx + wy + wz) and cos2_pitch > 0.0):
         return None
@@ -85,7 +96,7 @@ def sample_terms(
         (r7 * wy + r8 * wz) / cos2_pitch,
         r8 / cos2_pitch,
     )
-    return np.array(r)
+    return r
 
 
 def gravity_terms(gravity_m_s2: float) -> Array:
@@ -112,20 +123,25 @@ def process_noise_basis(
     return basis.reshape(3, STATE_SIZE * STATE_SIZE)
 
 
-def discretise(dt_s: float, inputs: Array, q_basis: Array) -> tuple[Array, Array, Array]:
-    """``(F, u, Q)`` of one step of ``dt_s`` with the step inputs ``inputs`` (14,)."""
-    r_bar = inputs[IN_ROT].reshape(3, 3)
-    half_dt2 = 0.5 * dt_s * dt_s
+def discretise(
+    dt_s: float, inputs: Array | Sequence[float], q_basis: Array
+) -> tuple[Array, Array, Array]:
+    """``(F, u, Q)`` of one step of ``dt_s`` with the step inputs ``inputs`` (14: an array or
+    plain floats). The matrices are built from the inputs' floats in a few array calls,
+    where slicing the inputs' array took a dozen (8.2 → 6.5 µs a call here)."""
+    values = inputs.tolist() if isinstance(inputs, np.ndarray) else inputs
+    r0, r1, r2, r3, r4, r5, r6, r7, r8, ax, ay, az, rate, gain = values
+    h, d = 0.5 * dt_s * dt_s, dt_s
     f = _EYE.copy()
-    f[0, 3] = f[1, 4] = f[2, 5] = dt_s
-    f[POS, ACC_BIAS] = -half_dt2 * r_bar
-    f[VEL, ACC_BIAS] = -dt_s * r_bar
-    ax, ay, az, rate, gain = inputs[IN_ACC.start :].tolist()
-    f[YAW, GYRO_BIAS] = -dt_s * gain
-    h, d = half_dt2, dt_s
+    f[0, 3] = f[1, 4] = f[2, 5] = d
+    # −(dt²/2) R̄ and −dt R̄: the position and velocity rows' coupling to the accel bias
+    f[POS.start : VEL.stop, ACC_BIAS] = np.array([
+        -h * r0, -h * r1, -h * r2, -h * r3, -h * r4, -h * r5, -h * r6, -h * r7, -h * r8,
+        -d * r0, -d * r1, -d * r2, -d * r3, -d * r4, -d * r5, -d * r6, -d * r7, -d * r8,
+    ]).reshape(6, 3)  # fmt: skip
+    f[YAW, GYRO_BIAS] = -d * gain
     u = np.array([h * ax, h * ay, h * az, d * ax, d * ay, d * az, 0.0, 0.0, 0.0, d * rate, 0.0])
-    coeffs = np.array([dt_s * half_dt2 * (2.0 / 3.0), half_dt2, dt_s])
-    q = (coeffs @ q_basis).reshape(STATE_SIZE, STATE_SIZE)
+    q = np.dot((d * h * (2.0 / 3.0), h, d), q_basis).reshape(STATE_SIZE, STATE_SIZE)
     return f, u, q
 
 
@@ -170,6 +186,7 @@ __all__ = [
     "initial_state",
     "process_noise_basis",
     "sample_terms",
+    "sample_terms_floats",
     "transition_inverse",
     "wrap_angle",
 ]

@@ -7,9 +7,12 @@ seconds, vectors are lists of floats, frames are ENU world / FLU body unless a f
 otherwise (``_frd``, ``_wxyz``).
 
 Writing is built for the 100 Hz control loop (≈ 6 records per period, measured by
-``bench/bench_flightlog.py``): a record is encoded with one reused C JSON encoder and
-appended to an in-memory chunk; the chunk is LZ4-compressed and written out, with the file
-flushed, once per ``flush_interval_s`` of record time (and whenever it passes ``chunk_size``).
+``bench/bench_flightlog.py``): a record is encoded with one C JSON encoder built once (not
+one per record, as ``json.JSONEncoder.encode`` does) and appended to an in-memory chunk; the
+chunk is LZ4-compressed and written out, with the file flushed, once per ``flush_interval_s``
+of record time (and whenever it passes ``chunk_size``). The flight app hands the writer
+plain floats and lists: a numpy array is written too, but through the encoder's ``default``
+hook, a Python call per array.
 
 Encoding rules, fixed here once:
 
@@ -40,16 +43,35 @@ import collections
 import json
 import logging
 import math
+import struct
+import zlib
+from _json import encode_basestring, make_encoder
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import lz4.frame
 import numpy as np
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import InvalidMagic, RecordLengthLimitExceeded
-from mcap.records import Channel, Message, Metadata
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 __all__ = ["TOPICS", "Flight", "FlightLog", "FlightLogError", "read_flight"]
 
@@ -284,6 +306,195 @@ def _key(key: object) -> object:
     return key if isinstance(key, str | int | float | bool) or key is None else str(key)
 
 
+# --- MCAP out -------------------------------------------------------------------------------
+
+_MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, 2 times
+_MESSAGE_FIELDS = 22  # the bytes of a message record's fields before its data
+
+
+def _taken(records: RecordBuilder) -> bytes:
+    """What ``records`` holds, emptying it."""
+    data: bytes = records.end()  # type: ignore[no-untyped-call]
+    return data
+
+
+class _McapOut:
+    """The MCAP writing a flight log needs: chunked, LZ4, with message indexes, chunk
+    indexes, statistics and summary offsets, as ``mcap.writer.Writer`` writes them (and with
+    its CRCs), for any MCAP reader.
+
+    Written here because ``Writer.add_message`` builds a record object and makes some twenty
+    Python calls per message, as much as encoding the record's JSON; here a message is one
+    ``struct.pack`` into the chunk in progress and one index entry (the log writes some
+    1 300 a second). The rarer records (header, schemas, channels, metadata, chunks, indexes
+    and the summary) are written with mcap's own record classes. Schemas and channels go
+    into the data section ahead of the first chunk, which MCAP allows.
+    """
+
+    def __init__(self, stream: IO[bytes], chunk_size: int) -> None:
+        self._out = stream
+        self._chunk_size = chunk_size
+        self._records = RecordBuilder()
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk = bytearray()  # the uncompressed records of the chunk in progress
+        self._index: dict[int, list[tuple[int, int]]] = {}  # channel -> (log time, offset)
+        self._counts: collections.Counter[int] = collections.Counter()  # messages by channel
+        self._start_ns: int | None = None
+        self._end_ns = 0
+        self._pack = _MESSAGE_HEAD.pack
+
+    def _put(self, record: Schema | Channel | Header | Metadata | DataEnd | Footer) -> int:
+        """Write one record straight to the file; its offset."""
+        offset = self._out.tell()
+        record.write(self._records)
+        self._out.write(_taken(self._records))
+        return offset
+
+    def start(self, library: str) -> None:
+        self._out.write(_MAGIC)
+        self._put(Header(profile="", library=library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._put(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            metadata={},
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+        )
+        self._channels.append(channel)
+        self._put(channel)
+        return channel.id
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._put(Metadata(name=name, metadata=data))
+        length = self._out.tell() - offset
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int
+    ) -> None:
+        chunk = self._chunk
+        entries = self._index.get(channel_id)
+        if entries is None:
+            entries = self._index[channel_id] = []
+        entries.append((log_time, len(chunk)))
+        chunk += self._pack(
+            0x05, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time, publish_time
+        )
+        chunk += data
+        if len(chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        """Compress the chunk in progress and write it, then its message indexes."""
+        if not self._index:
+            return
+        data, index = bytes(self._chunk), self._index
+        self._chunk, self._index = bytearray(), {}
+        times = [t for entries in index.values() for t, _ in entries]
+        start_ns, end_ns = min(times), max(times)
+        self._start_ns = start_ns if self._start_ns is None else min(self._start_ns, start_ns)
+        self._end_ns = max(self._end_ns, end_ns)
+        compressed = lz4.frame.compress(data)
+        chunk = Chunk(
+            compression="lz4",
+            data=compressed,
+            message_start_time=start_ns,
+            message_end_time=end_ns,
+            uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data),
+        )
+        chunk_offset = self._out.tell()
+        chunk.write(self._records)
+        chunk_length = self._records.count
+        self._out.write(_taken(self._records))
+        index_offset = self._out.tell()
+        offsets: dict[int, int] = {}
+        for channel_id, entries in index.items():
+            offsets[channel_id] = index_offset + self._records.count
+            MessageIndex(channel_id=channel_id, records=entries).write(self._records)
+            self._counts[channel_id] += len(entries)
+        index_length = self._records.count
+        self._out.write(_taken(self._records))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start_ns,
+                message_end_time=end_ns,
+                chunk_start_offset=chunk_offset,
+                chunk_length=chunk_length,
+                message_index_offsets=offsets,
+                message_index_length=index_length,
+                compression="lz4",
+                compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
+
+    def flush(self) -> None:
+        """Write the chunk in progress (if it has messages) and flush the file."""
+        self._finish_chunk()
+        self._out.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the data section's end, the summary and the footer."""
+        self._finish_chunk()
+        self._put(DataEnd(data_section_crc=0))
+        summary_start = self._out.tell()
+        summary = RecordBuilder()
+        groups: list[SummaryOffset] = []
+        statistics = Statistics(
+            message_count=sum(self._counts.values()),
+            schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=0,
+            metadata_count=len(self._metadata_indexes),
+            chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start_ns or 0,
+            message_end_time=self._end_ns,
+            channel_message_counts=dict(self._counts),
+        )
+        for opcode, records in (
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [statistics]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, []),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ):
+            group_start = summary.count
+            for record in records:
+                record.write(summary)
+            groups.append(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=summary_start + group_start,
+                    group_length=summary.count - group_start,
+                )
+            )
+        offsets_start = summary_start + summary.count
+        for group in groups:
+            group.write(summary)
+        data = _taken(summary)
+        footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(data))
+        self._out.write(data)
+        self._put(
+            Footer(summary_start=summary_start, summary_offset_start=offsets_start, summary_crc=crc)
+        )
+        self._out.write(_MAGIC)
+
+
 # --- writer ---------------------------------------------------------------------------------
 
 
@@ -315,21 +526,26 @@ class FlightLog:
         self.path = Path(path)
         self.counters: collections.Counter[str] = collections.Counter()
         self._flush_interval_s = flush_interval_s
-        self._encoder = json.JSONEncoder(
-            default=_default, allow_nan=False, separators=(",", ":"), ensure_ascii=False
+        # What json.JSONEncoder(default=_default, allow_nan=False, separators=(",", ":"),
+        # ensure_ascii=False).encode builds on every call, built once: the same C encoder
+        # and the same bytes, without its per-record set-up (half of a small record's cost).
+        # No circular-reference bookkeeping (markers None): a cyclic record ends in a
+        # RecursionError, which the slow path drops as unencodable.
+        self._encoder = make_encoder(
+            None, _default, encode_basestring, None, ":", ",", False, False, False
         )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = self.path.open("wb")
         try:
-            self._writer: Writer | None = self._start(metadata, chunk_size)
+            self._writer: _McapOut | None = self._start(metadata, chunk_size)
         except BaseException:
             self._file.close()
             raise
         self._flushed_t_s: float | None = None
 
-    def _start(self, metadata: dict[str, str], chunk_size: int) -> Writer:
-        writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.LZ4)
-        writer.start(profile="", library=LIBRARY)
+    def _start(self, metadata: dict[str, str], chunk_size: int) -> _McapOut:
+        writer = _McapOut(self._file, chunk_size)
+        writer.start(library=LIBRARY)
         writer.add_metadata(METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
         self._topics: dict[str, _Topic] = {}
         for topic, schema in TOPICS.items():
@@ -384,17 +600,18 @@ class FlightLog:
         last = self._flushed_t_s
         if last is None or abs(t_s - last) >= self._flush_interval_s:
             if last is not None:
-                writer.flush()  # type: ignore[no-untyped-call]
+                writer.flush()
             self._flushed_t_s = t_s
 
     def _encode(self, topic: str, record: dict[str, Any]) -> bytes | None:
+        encoder = self._encoder
         try:
-            return self._encoder.encode(record).encode()
-        except (TypeError, ValueError):
+            return "".join(encoder(record, 0)).encode()
+        except (TypeError, ValueError, RecursionError):
             pass
         seen = [0]
         try:
-            data = self._encoder.encode(_sanitize(record, seen)).encode()
+            data = "".join(encoder(_sanitize(record, seen), 0)).encode()
         except (TypeError, ValueError, RecursionError) as exc:
             self._drop("unencodable", f"{topic}: {exc}")
             return None
@@ -414,7 +631,7 @@ class FlightLog:
         if self._writer is None:
             return
         try:
-            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._writer.flush()
         except OSError as exc:
             self._drop("io_error", exc)
 
@@ -425,7 +642,7 @@ class FlightLog:
         if writer is None:
             return
         try:
-            writer.finish()  # type: ignore[no-untyped-call]
+            writer.finish()
         except Exception as exc:
             self.counters["close_failed"] += 1
             log.error("%s: could not finish the log: %s", self.path, exc)

@@ -1,4 +1,5 @@
-"""The MAVSDK-backed ``Px4`` where it does more than forward a call: asking for OFFBOARD.
+"""The MAVSDK-backed ``Px4`` where it does more than forward a call: asking for OFFBOARD,
+and the frame changes of the streamed sends (setpoint, vision).
 
 MAVSDK drops its offboard setpoint whenever a HEARTBEAT that is not OFFBOARD arrives (more
 than 3 s after its last start), and ``start()`` then answers NO_SETPOINT_SET. PX4 beats at
@@ -14,9 +15,13 @@ import math
 
 import numpy as np
 import pytest
+from mavsdk.asyncio.plugins.mocap import Covariance, VisionPositionEstimate
+from mavsdk.asyncio.plugins.offboard import Attitude
 from mavsdk.plugins.offboard.offboard import OffboardError, OffboardResult
 
+from comms.payloads import SetpointKind
 from flightapp.app.px4 import OFFBOARD_START_TRIES, Px4, Px4Error, Sent, vision_angles
+from flightapp.model import frames
 
 R = OffboardResult
 
@@ -109,3 +114,69 @@ def test_vision_of_a_tilted_pose_keeps_roll_and_pitch_signs() -> None:
 )
 def test_vision_of_a_pose_without_attitude_has_no_heading(quat: list[float]) -> None:
     assert all(math.isnan(a) for a in vision_angles(np.array(quat)))
+
+
+class Recorder:
+    """MAVSDK's synchronous offboard and mocap plugins as ``Px4`` streams to them."""
+
+    def __init__(self) -> None:
+        self.sent: list[object] = []
+
+    def set_attitude(self, command: object) -> None:
+        self.sent.append(command)
+
+    def set_vision_position_estimate(self, estimate: object) -> None:
+        self.sent.append(estimate)
+
+
+def streaming_px4() -> tuple[Px4, Recorder]:
+    px4 = Px4.__new__(Px4)  # no MAVSDK system: only the streamed sends are exercised
+    rec = Recorder()
+    px4._offboard_now = px4._mocap_now = rec
+    px4.sent = Sent()
+    px4._last_setpoint = None
+    px4._cov = Covariance([math.nan])
+    return px4, rec
+
+
+def test_the_attitude_setpoint_is_the_matrix_paths() -> None:
+    """The setpoint's NED/FRD degrees, worked out on floats, are the old matrix path's
+    (``np.degrees(matrix_to_euler(attitude_enu_flu_to_ned_frd(euler_to_matrix(ρ))))``) to
+    1e-12 degrees, yaw modulo 360°, over seeded random attitudes; the thrust as before."""
+    px4, rec = streaming_px4()
+    rng = np.random.default_rng(21)
+    rhos = np.concatenate([rng.uniform([-0.7, -0.7, -4.0], [0.7, 0.7, 4.0], (500, 3)),
+                           rng.uniform(-7.0, 7.0, (500, 3))])  # fmt: skip
+    thrusts = rng.uniform(-0.2, 1.2, len(rhos))
+    for rho, thrust in zip(rhos, thrusts, strict=True):
+        asyncio.run(px4.attitude(rho, float(thrust)))
+        r_ned = frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(rho))
+        want = np.degrees(frames.matrix_to_euler(r_ned))
+        kind, values = px4.sent.setpoint.kind, px4.sent.setpoint.values
+        command = rec.sent[-1]
+        assert isinstance(command, Attitude) and kind is SetpointKind.ATTITUDE
+        got = np.array(values[:3])
+        np.testing.assert_allclose(got[:2], want[:2], rtol=0, atol=1e-12)
+        assert abs(math.remainder(got[2] - want[2], 360.0)) < 1e-12
+        assert (command.roll_deg, command.pitch_deg, command.yaw_deg) == values[:3]
+        assert values[3] == float(np.float32(min(max(thrust, 0.0), 1.0)))
+    assert px4.sent.setpoint.count == len(rhos)
+
+
+def test_the_vision_message_is_the_matrix_paths() -> None:
+    """VISION_POSITION_ESTIMATE's position (NED) and angles, on floats, are the old numpy
+    path's (``enu_to_ned``; ``matrix_to_euler`` of the quaternion's NED/FRD matrix) to 1e-12."""
+    px4, rec = streaming_px4()
+    rng = np.random.default_rng(22)
+    for k in range(1000):
+        pos, quat = rng.normal(scale=3.0, size=3), rng.normal(size=4)
+        asyncio.run(px4.send_vision(pos, quat, 1000 + k))
+        estimate = rec.sent[-1]
+        assert isinstance(estimate, VisionPositionEstimate) and estimate.time_usec == 1000 + k
+        p = estimate.position_body
+        np.testing.assert_array_equal([p.x_m, p.y_m, p.z_m], frames.enu_to_ned(pos))
+        r_ned = frames.attitude_enu_flu_to_ned_frd(frames.quat_wxyz_to_matrix(quat))
+        a = estimate.angle_body
+        np.testing.assert_allclose([a.roll_rad, a.pitch_rad, a.yaw_rad],
+                                   frames.matrix_to_euler(r_ned), rtol=0, atol=1e-12)  # fmt: skip
+    assert px4.sent.visions == 1000

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
+import math
 import socket
 import struct
 import threading
@@ -305,3 +307,42 @@ def test_a_held_link_hands_states_in_only_at_the_step_after_they_were_sent() -> 
     link._on_state(msg(2, 2, 0.03), key, 0.03)
     link.take_held(0.03, fresh_from=frozenset({2}))  # a lower-numbered neighbour's: this step's
     assert link.table.entries[2].header.t_send_s == 0.03 and not link.held
+
+
+def test_mocap_decode_gives_the_wire_floats_and_rejects_any_non_finite_field() -> None:
+    """A pose decodes to the float32 values on the wire (as float64 arrays, the vectors as
+    they were sliced from one array before), and a NaN or infinity in the capture time or in
+    any of the seven vector fields is refused under ``nonfinite``."""
+    rng = np.random.default_rng(51)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        pose = MocapPose(7, float(rng.uniform(0, 1e4)), rng.normal(size=3), q / np.linalg.norm(q))
+        _, body = payloads.decode(payloads.encode(pose, 0, 1, 1.0))
+        assert isinstance(body, MocapPose) and body.body == 7
+        assert body.t_capture_s == pose.t_capture_s
+        for got, sent in ((body.position_m, pose.position_m), (body.quat_wxyz, pose.quat_wxyz)):
+            assert got.dtype == np.float64 and got.shape == sent.shape
+            np.testing.assert_array_equal(got, sent.astype(np.float32).astype(np.float64))
+    good = payloads.encode(MocapPose(1, 5.0, np.zeros(3), np.array([1.0, 0, 0, 0])), 0, 0, 5.0)
+    head = payloads.HEADER.size  # then body u16, t_capture f64, 7 × f32
+    offsets = [head + 2] + [head + 10 + 4 * k for k in range(7)]
+    for offset, bad in itertools.product(offsets, (math.nan, math.inf, -math.inf)):
+        fmt = "<d" if offset == head + 2 else "<f"
+        with pytest.raises(PayloadError) as info:
+            payloads.decode(_corrupt(good, offset, fmt, bad))
+        assert info.value.reason == "nonfinite"
+
+
+def test_state_and_pose_encode_to_the_bytes_of_the_concatenated_vectors() -> None:
+    """The encoder packs each vector's floats: the bytes of the one-array form it replaced."""
+    rng = np.random.default_rng(52)
+    head = payloads.HEADER.pack(payloads.MAGIC, payloads.VERSION, 0, 4, 9, 1.5)
+    for _ in range(200):
+        v = rng.normal(scale=10.0, size=(6, 3))
+        st = NeighbourState(v[0], v[1], v[2], v[3], Status.WAITING, 12.5, 3, 9)
+        old = payloads._STATE.pack(*np.concatenate(v[:4]).tolist(), int(st.status), 12.5, 3, 9)
+        data = payloads.encode(st, 4, 9, 1.5)
+        assert data[len(head):] == old and data[3] == payloads.Kind.STATE
+        pose = MocapPose(2, 7.25, v[4], np.append(v[5], 1.0))
+        old = payloads._MOCAP.pack(2, 7.25, *np.concatenate([v[4], np.append(v[5], 1.0)]).tolist())
+        assert payloads.encode(pose, 0, 9, 1.5)[len(head):] == old

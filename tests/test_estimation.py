@@ -891,3 +891,111 @@ def test_largest_eigenvalue_in_closed_form_matches_lapack() -> None:
         spread = max(exact.max() - exact.min(), abs(exact).max())
         got = largest_eigenvalue_sym3(m)
         assert abs(got - exact.max()) <= 1e-12 * spread + 1e-300, (m, got, exact)
+
+
+def test_predict_on_floats_is_predict_on_a_sample() -> None:
+    """The flight app's float entry (``predict_floats``, row-major R and 3-tuples) runs the
+    filter exactly as :class:`ImuSample` does, verdicts and rejections included."""
+    rng = np.random.default_rng(31)
+    a, b = MocapImuFilter(), MocapImuFilter()
+    pose = MocapPose(0.0, 0.001, np.array([1.0, 2.0, 1.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    for kf in (a, b):
+        kf.update(pose)
+    for k in range(1, 400):
+        rot = frames.euler_to_matrix(rng.uniform(-0.5, 0.5, 3))
+        accel = rng.normal(0.0, 1.0, 3) + np.array([0.0, 0.0, 9.8])
+        gyro = rng.normal(0.0, 1.0, 3)
+        if k % 50 == 0:
+            accel[1] = math.nan  # rejected, counted, the same in both
+        t = 0.005 * k - 0.0075 * (k % 97 == 0)  # now and then out of order
+        va = a.predict(ImuSample(t, accel, gyro, rot))
+        vb = b.predict_floats(t, rot.ravel().tolist(), tuple(accel.tolist()), tuple(gyro))
+        assert va is vb
+    np.testing.assert_array_equal(a.estimate().covariance, b.estimate().covariance)
+    np.testing.assert_array_equal(a.estimate().position_m, b.estimate().position_m)
+    assert a.counts == b.counts
+    assert a.counts.imu_rejected_invalid == 7 and a.counts.imu_rejected_out_of_order > 0
+    terms = model.sample_terms_floats(rot.ravel().tolist(), accel.tolist(), gyro.tolist())
+    assert terms is not None
+    np.testing.assert_array_equal(terms, model.sample_terms(rot, accel, gyro))
+
+
+class _GeneralCorrection(MocapImuFilter):
+    """The correction as it was for every pose: the batched Φ products, also when the pose
+    corrects the current state alone."""
+
+    def _correct(self, j: int, w: Array, e: Array) -> None:
+        hist = self._history
+        sl = slice(j, hist.newest + 1)
+        phi = hist.phi[sl] @ model.transition_inverse(hist.phi[j])
+        hist.x[sl] += phi @ (w @ e)
+        g = phi @ w
+        hist.p[sl] -= g @ g.transpose(0, 2, 1)
+        hist.phi[sl] = phi
+        p_now = hist.p[hist.newest]
+        self._kf.x = hist.x[hist.newest][:, None].copy()
+        self._kf.P = 0.5 * (p_now + p_now.T)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_correcting_the_current_state_alone_is_the_general_correction(seed: int) -> None:
+    """A pose fused at the newest state takes a short path (Φ = I): the same filter as the
+    batched products to 1e-12, over seeded poses captured at, between and before the newest
+    IMU samples (both paths taken)."""
+    rng = np.random.default_rng(seed)
+    cfg = KalmanConfig(accel_noise_m_s2_per_rthz=0.3)  # the flight app's
+    fast, general = MocapImuFilter(cfg), _GeneralCorrection(cfg)
+    level = np.eye(3)
+    t, newest_hits = 0.0, 0
+    for k in range(600):
+        t += 0.005
+        accel = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.05, 3)
+        gyro = rng.normal(0.0, 0.05, 3)
+        for kf in (fast, general):
+            kf.predict(ImuSample(t, accel, gyro, level))
+        if k % 2 == 0:
+            lag = rng.choice([0.0, 0.002, 0.004, 0.007, 0.013])
+            pos = np.array([0.0, 0.0, 1.0]) + rng.normal(0.0, 0.002, 3)
+            pose = MocapPose(t - lag, t, pos, np.array([1.0, 0.0, 0.0, 0.0]))
+            if fast.initialised:
+                hist = fast._history
+                newest_hits += hist.first_at_or_after(t - lag) == hist.newest
+            assert fast.update(pose) is general.update(pose)
+    a, b = fast.estimate(), general.estimate()
+    np.testing.assert_allclose(a.position_m, b.position_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.velocity_m_s, b.velocity_m_s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.accel_bias_body_m_s2, b.accel_bias_body_m_s2, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast._history.x, general._history.x, rtol=0, atol=1e-12)
+    assert a.yaw_rad == pytest.approx(b.yaw_rad, abs=1e-12)
+    assert fast.counts == general.counts and fast.counts.mocap_accepted > 200
+    assert 50 < newest_hits < 250  # both paths taken
+
+
+def _discretise_as_it_was(dt_s: float, inputs: Array, q_basis: Array) -> tuple[Array, ...]:
+    """``model.discretise`` before it took floats: slices of the inputs' array."""
+    r_bar = inputs[model.IN_ROT].reshape(3, 3)
+    half_dt2 = 0.5 * dt_s * dt_s
+    f = np.eye(model.STATE_SIZE)
+    f[0, 3] = f[1, 4] = f[2, 5] = dt_s
+    f[model.POS, model.ACC_BIAS] = -half_dt2 * r_bar
+    f[model.VEL, model.ACC_BIAS] = -dt_s * r_bar
+    ax, ay, az, rate, gain = inputs[model.IN_ACC.start :].tolist()
+    f[model.YAW, model.GYRO_BIAS] = -dt_s * gain
+    h, d = half_dt2, dt_s
+    u = np.array([h * ax, h * ay, h * az, d * ax, d * ay, d * az, 0.0, 0.0, 0.0, d * rate, 0.0])
+    coeffs = np.array([dt_s * half_dt2 * (2.0 / 3.0), half_dt2, dt_s])
+    return f, u, (coeffs @ q_basis).reshape(model.STATE_SIZE, model.STATE_SIZE)
+
+
+def test_discretise_on_floats_is_the_array_slicing_it_replaced() -> None:
+    rng = np.random.default_rng(32)
+    basis = model.process_noise_basis(0.3, 0.002, 3e-4, 1e-4)
+    for _ in range(300):
+        inputs = random_step_inputs(rng)
+        dt = float(rng.uniform(1e-4, 0.02))
+        want = _discretise_as_it_was(dt, inputs, basis)
+        from_floats = model.discretise(dt, inputs.tolist(), basis)
+        for got in (model.discretise(dt, inputs, basis), from_floats):
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_allclose(g, w, rtol=1e-12, atol=0.0)

@@ -8,6 +8,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from flightapp.flightlog import TOPICS, FlightLog, FlightLogError, read_flight
+from flightapp.flightlog import TOPICS, FlightLog, FlightLogError, _default, read_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 T0_S = 1_700_000_000.0
@@ -335,3 +336,94 @@ def test_periodic_flush_puts_records_on_disk(tmp_path: Path) -> None:
     finally:
         flog.close()
     assert os.path.getsize(path) > 0
+
+
+def test_the_reused_encoder_writes_what_json_would(tmp_path: Path) -> None:
+    """The writer's C encoder, built once, gives the bytes of ``json.JSONEncoder`` with the
+    same settings (and the same numpy conversions) on seeded random records."""
+    reference = json.JSONEncoder(
+        default=_default, allow_nan=False, separators=(",", ":"), ensure_ascii=False
+    )
+    rng = np.random.default_rng(41)
+    with FlightLog(tmp_path / "a.mcap", {}) as flog:
+        for _ in range(500):
+            v = rng.normal(size=3) * 10.0 ** rng.integers(-30, 30)
+            record = {
+                "vec": v, "list": v.tolist(), "tuple": tuple(v.tolist()),
+                "scalar": np.float64(v[0]), "int": np.int64(rng.integers(-5, 5)),
+                "text": "é☃\"\\\n\t", "nested": {"2": float(v[1]), "3": None, "ok": True},
+                "ids": [1, 2, 3], "f32": np.float32(v[2]),
+            }  # fmt: skip
+            assert flog._encode("/imu", record) == reference.encode(record).encode()
+
+
+def test_the_lean_mcap_writer_writes_what_mcaps_writer_would(tmp_path: Path) -> None:
+    """The log's own MCAP writing (a message is one ``struct.pack``) against
+    ``mcap.writer.Writer`` on the same seeded messages, many chunks and flushes: the same
+    messages, statistics, chunk time ranges and metadata for mcap's indexed reader, CRCs
+    valid, and every message index entry pointing at its message in its chunk."""
+    import lz4.frame
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import CompressionType, Writer
+
+    from flightapp.flightlog import _McapOut
+
+    rng = np.random.default_rng(43)
+    ours, theirs = tmp_path / "ours.mcap", tmp_path / "theirs.mcap"
+    with ours.open("wb") as fa, theirs.open("wb") as fb:
+        a = _McapOut(fa, chunk_size=3000)
+        b = Writer(fb, chunk_size=3000, compression=CompressionType.LZ4)
+        a.start(library="test")
+        b.start(profile="", library="test")
+        for w in (a, b):
+            w.add_metadata("flight", {"drone_id": "3"})
+            for k in range(3):
+                sid = w.register_schema(f"s{k}", "jsonschema", b"{}")
+                w.register_channel(f"/t{k}", "json", sid)
+        t_ns = 1_700_000_000 * 10**9
+        for seq in range(2000):
+            t_ns += int(rng.integers(1, 10_000_000))
+            channel = int(rng.integers(1, 4))
+            data = json.dumps({"x": rng.normal(size=int(rng.integers(1, 20))).tolist()}).encode()
+            a.add_message(channel, t_ns, data, t_ns, seq)
+            b.add_message(channel, t_ns, data, t_ns, seq)
+            if seq % 301 == 0:
+                a.flush()
+                b.flush()  # type: ignore[no-untyped-call]
+        a.finish()
+        b.finish()  # type: ignore[no-untyped-call]
+    summaries, messages = [], []
+    for path in (ours, theirs):
+        with path.open("rb") as fh:
+            reader = make_reader(fh, validate_crcs=True)
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics is not None
+            summaries.append(summary)
+            messages.append([(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                             for _, c, m in reader.iter_messages()])  # fmt: skip
+            assert [m.metadata for m in reader.iter_metadata()] == [{"drone_id": "3"}]
+    assert messages[0] == messages[1] and len(messages[0]) == 2000
+    sa, sb = summaries[0].statistics, summaries[1].statistics
+    assert (sa.message_count, sa.chunk_count, sa.channel_message_counts,
+            sa.message_start_time, sa.message_end_time, sa.metadata_count) == (
+            sb.message_count, sb.chunk_count, sb.channel_message_counts,
+            sb.message_start_time, sb.message_end_time, sb.metadata_count)  # fmt: skip
+    assert sa.chunk_count > 10
+    ranges = [[(c.message_start_time, c.message_end_time) for c in s.chunk_indexes]
+              for s in summaries]  # fmt: skip
+    assert ranges[0] == ranges[1]
+    with ours.open("rb") as fh:  # the message indexes, record by record
+        chunk: bytes | None = None
+        checked = 0
+        for record in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
+            if isinstance(record, Chunk):
+                chunk = lz4.frame.decompress(record.data)
+            elif isinstance(record, MessageIndex):
+                assert chunk is not None
+                for log_time, offset in record.records:
+                    assert chunk[offset] == 0x05  # a message record
+                    channel, _, t = struct.unpack_from("<HIQ", chunk, offset + 9)
+                    assert (channel, t) == (record.channel_id, log_time)
+                    checked += 1
+    assert checked == 2000

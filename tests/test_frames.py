@@ -126,3 +126,50 @@ def test_world_to_body_on_floats_is_the_matrix_transpose() -> None:
         rho, v = rng.uniform(-3.0, 3.0, 3), rng.normal(size=3)
         got = frames.world_to_body(*rho.tolist(), (v[0], v[1], v[2]))
         np.testing.assert_allclose(got, frames.euler_to_matrix(rho).T @ v, rtol=0, atol=1e-12)
+
+
+def _ned_angles_of_matrix(r_enu: np.ndarray) -> np.ndarray:
+    """The old (matrix) path of the flight app's setpoint and vision sends."""
+    return frames.matrix_to_euler(frames.attitude_enu_flu_to_ned_frd(r_enu))
+
+
+def test_one_attitude_to_ned_frd_on_floats_is_the_matrix_path() -> None:
+    """The flight app's attitude setpoint: Euler ENU/FLU → NED/FRD on floats gives the
+    matrix path's angles to 1e-12 (yaw modulo 2π), for any angles, beyond the canonical
+    ranges too, and takes the matrix path for a non-finite one."""
+    rng = np.random.default_rng(11)
+    wide = rng.uniform(-7.0, 7.0, (1000, 3))
+    tilts = rng.uniform([-0.7, -0.7, -np.pi], [0.7, 0.7, np.pi], (1000, 3))  # as flown
+    for rho in np.concatenate([wide, tilts, [[0.0, 0.0, 0.0], [0.3, -0.2, 0.0]]]):
+        want = _ned_angles_of_matrix(frames.euler_to_matrix(rho))
+        got = np.array(frames.euler_to_ned_frd_euler(*rho.tolist()))
+        np.testing.assert_allclose(got[:2], want[:2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.angle(np.exp(1j * (got[2] - want[2]))), 0.0, atol=1e-12)
+    for bad in ([np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [0.0, 0.0, -np.inf]):
+        with np.errstate(invalid="ignore"):  # (numpy's sin and cos of an infinity)
+            got = np.array(frames.euler_to_ned_frd_euler(*bad))
+            want = _ned_angles_of_matrix(frames.euler_to_matrix(np.array(bad)))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_one_quaternion_to_ned_frd_euler_on_floats_is_the_matrix_path() -> None:
+    """The flight app's vision message: a mocap quaternion (unnormalised too) to NED/FRD
+    Euler angles on floats, the matrix path's to 1e-12; a zero one gives NaN as it did."""
+    rng = np.random.default_rng(12)
+    for q in np.concatenate([rng.normal(size=(2000, 4)), [[1.0, 0.0, 0.0, 0.0]]]):
+        want = _ned_angles_of_matrix(frames.quat_wxyz_to_matrix(q))
+        got = np.array(frames.quat_wxyz_to_ned_frd_euler(*q.tolist()))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert all(np.isnan(frames.quat_wxyz_to_ned_frd_euler(0.0, 0.0, 0.0, 0.0)))
+
+
+def test_one_quaternion_to_rows_is_the_matrix() -> None:
+    rng = np.random.default_rng(13)
+    for q in rng.normal(size=(500, 4)):
+        rows = frames.quat_wxyz_to_rows(*q.tolist())
+        assert rows is not None
+        np.testing.assert_array_equal(np.reshape(rows, (3, 3)), frames.quat_wxyz_to_matrix(q))
+        batched = frames.quat_wxyz_to_matrix(q[None])[0]
+        np.testing.assert_allclose(np.reshape(rows, (3, 3)), batched, rtol=0, atol=1e-12)
+    assert frames.quat_wxyz_to_rows(0.0, 0.0, 0.0, 0.0) is None
+    assert frames.quat_wxyz_to_rows(np.nan, 0.0, 0.0, 1.0) is None

@@ -118,22 +118,24 @@ class ControlCycle:
         status, origin = self._status(d.action, bool(own_causes), operator_hold)
         claim = self.holds.claim(origin, now_s, learned) if d.action is not Action.LAND else (0, 0)
         publish = NeighbourState(own.pos_m, own.vel_m_s, u_flown, z3, status, now_s, *claim)
+        # The log's vectors as lists: the flight log encodes a list in C, an array through
+        # a Python hook per array (flightapp/flightlog.py).
         records: list[tuple[str, dict[str, Any]]] = [
             ("/setpoint", {
                 "t_mission": t_mission_s,
                 "action": d.action.value,
-                "u": u_flown,
-                "rho_d": rho,
+                "u": u_flown.tolist(),
+                "rho_d": rho.tolist(),
                 "thrust_n": thrust,
                 "thrust_frac": thrust / self.thrust_max_n,
-                "target": out.target_m,
+                "target": out.target_m.tolist(),
             }),
             ("/control", {
                 "t_mission": t_mission_s,
-                "e": out.e,
-                "e_dot": out.e_dot,
-                "z3": z3,
-                "gains": gains_vector(out.gains),
+                "e": out.e.tolist(),
+                "e_dot": out.e_dot.tolist(),
+                "z3": z3.tolist(),
+                "gains": gains_vector(out.gains).tolist(),
                 "gain_fallback": out.gain_fallback,
             }),
             ("/neighbours", {

@@ -483,10 +483,10 @@ class FlightApp:
             self.sensing.mocap_age_s(now),
             operator_hold=self.mission.hold_requested,
         )
-        estimate = {
-            "pos": own.pos_m,
-            "vel": own.vel_m_s,
-            "accel_bias": own.accel_bias_m_s2,
+        estimate = {  # lists, not arrays: cheaper for the flight log to encode
+            "pos": own.pos_m.tolist(),
+            "vel": own.vel_m_s.tolist(),
+            "accel_bias": own.accel_bias_m_s2.tolist(),
             "yaw": own.yaw_rad,
             "pos_sigma": health.position_sigma_m,
             "ok": health.ok,
@@ -683,8 +683,8 @@ class FlightApp:
             "/mocap",
             {
                 "t_capture": body.t_capture_s,
-                "pos": body.position_m,
-                "quat_wxyz": body.quat_wxyz,
+                "pos": body.position_m.tolist(),
+                "quat_wxyz": body.quat_wxyz.tolist(),
                 "verdict": "pending" if verdict is None else verdict.value,
             },
             t_recv,

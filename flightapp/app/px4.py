@@ -102,13 +102,17 @@ class Px4State:
         return px4_flags_of(value), px4_flags_of(known)
 
 
-@dataclass(frozen=True)
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
 class ImuReading:
-    """One HIGHRES_IMU sample: PX4's boot-time stamp, body FRD specific force and rate."""
+    """One HIGHRES_IMU sample: PX4's boot-time stamp, body FRD specific force and rate, as
+    plain floats (200 a second, where numpy 3-vectors cost more to build than to use)."""
 
     timestamp_us: int
-    accel_frd_m_s2: Array
-    gyro_frd_rad_s: Array
+    accel_frd_m_s2: Vec3
+    gyro_frd_rad_s: Vec3
 
 
 @dataclass
@@ -148,11 +152,11 @@ def vision_angles(quat_wxyz: Array) -> tuple[float, float, float]:
     """Roll, pitch, yaw (rad) of FRD body → NED for VISION_POSITION_ESTIMATE, from a mocap
     quaternion (FLU body → ENU, w x y z); NaN for one that is not a finite, non-zero
     quaternion."""
-    if not (np.all(np.isfinite(quat_wxyz)) and float(quat_wxyz @ quat_wxyz) > 1e-12):
+    w, x, y, z = quat_wxyz.tolist()  # floats: 50 a second, where the matrix path cost 10×
+    finite = math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+    if not (finite and w * w + x * x + y * y + z * z > 1e-12):
         return math.nan, math.nan, math.nan
-    r_ned = frames.attitude_enu_flu_to_ned_frd(frames.quat_wxyz_to_matrix(quat_wxyz))
-    roll, pitch, yaw = (float(a) for a in frames.matrix_to_euler(r_ned))
-    return roll, pitch, yaw
+    return frames.quat_wxyz_to_ned_frd_euler(w, x, y, z)
 
 
 class Px4:
@@ -236,8 +240,8 @@ class Px4:
                 a, g = s.acceleration_frd, s.angular_velocity_frd
                 yield ImuReading(
                     int(s.timestamp_us),
-                    np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2]),
-                    np.array([g.forward_rad_s, g.right_rad_s, g.down_rad_s]),
+                    (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
+                    (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
                 )
 
     # --- commands -------------------------------------------------------------------------
@@ -247,7 +251,8 @@ class Px4:
         and the attitude (FRD body → NED) as roll, pitch, yaw in rad, which EKF2 fuses as
         the heading when ``EKF2_EV_CTRL`` has its yaw bit (zeros there would pin the heading
         to north). A pose without a valid attitude sends NaN angles (no heading)."""
-        n, e, d = (float(v) for v in frames.enu_to_ned(pos_enu))
+        east, north, up = pos_enu.tolist()  # frames.enu_to_ned on floats
+        n, e, d = north, east, -up
         estimate = VisionPositionEstimate(
             time_usec, PositionBody(n, e, d), AngleBody(*vision_angles(quat_wxyz)), self._cov
         )
@@ -256,10 +261,11 @@ class Px4:
 
     async def attitude(self, rho_enu: Array, thrust_frac: float) -> None:
         """Offboard attitude + thrust: ENU/FLU Euler → NED/FRD degrees for MAVSDK."""
-        r_ned = frames.attitude_enu_flu_to_ned_frd(frames.euler_to_matrix(rho_enu))
-        roll, pitch, yaw = np.degrees(frames.matrix_to_euler(r_ned))
+        roll, pitch, yaw = frames.euler_to_ned_frd_euler(*rho_enu.tolist())
         thrust = min(max(thrust_frac, 0.0), 1.0)
-        values = (float(roll), float(pitch), float(yaw), float(np.float32(thrust)))
+        values = (
+            math.degrees(roll), math.degrees(pitch), math.degrees(yaw), float(np.float32(thrust))
+        )
         command = Attitude(*values[:3], thrust)
         self._setpoint(SetpointKind.ATTITUDE, values, self._offboard_now.set_attitude, command)
 

@@ -12,17 +12,17 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from comms.payloads import MocapPose as WirePose
-from estimation import ImuSample, KalmanConfig, MocapImuFilter, MocapPose, Verdict
+from estimation import KalmanConfig, MocapImuFilter, MocapPose, Verdict
 from flightapp.model import frames
 
 Array = NDArray[np.float64]
-FRD_TO_FLU = np.diag(frames.FLU_TO_FRD)  # element-wise: a NaN stays on its axis
 MAX_EXTRAPOLATION_S = 0.05
 MAX_PENDING = 8
 # In flight the filter's accelerometer noise is PX4's EKF2 default (EKF2_ACC_NOISE, 0.35), not
@@ -32,6 +32,8 @@ MAX_PENDING = 8
 # 0.3 gated 2 (docs/performance.md).
 FLIGHT_KALMAN = KalmanConfig(accel_noise_m_s2_per_rthz=0.3)
 MAX_IMU_GAP_S = 0.2
+_IMU_KEY = {v: f"imu_{v.value}" for v in Verdict}  # the counters' keys, built once
+_MOCAP_KEY = {v: f"mocap_{v.value}" for v in Verdict}
 
 
 class ClockMap:
@@ -54,39 +56,72 @@ class ClockMap:
         return stamp_s + self._min
 
 
-def _rotation(omega: Array, dt_s: float) -> Array:
+Vec3 = tuple[float, float, float]
+Rows9 = frames.Rows9  # a 3×3 matrix as nine floats, row-major
+_EYE9: Rows9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_NAN9: Rows9 = (math.nan,) * 9
+
+
+def _rotation_rows(omega: Sequence[float], dt_s: float) -> Rows9:
     """``exp([ω]× dt)`` by Rodrigues' formula, ``I + sin θ K + (1 − cos θ) K²`` with
     ``K = [k]×``, written out on floats: it runs for every IMU sample and every replayed
     one (some 600 times a second), where a 3-vector's numpy calls cost 8× as much."""
-    wx, wy, wz = omega.tolist()
+    wx, wy, wz = omega
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     angle = rate * dt_s
     if angle < 1e-12:
-        return np.eye(3)
+        return _EYE9
     kx, ky, kz = wx / rate, wy / rate, wz / rate
     s, c = math.sin(angle), 1.0 - math.cos(angle)
-    return np.array(
-        [
-            [1.0 - c * (ky * ky + kz * kz), c * kx * ky - s * kz, c * kx * kz + s * ky],
-            [c * kx * ky + s * kz, 1.0 - c * (kx * kx + kz * kz), c * ky * kz - s * kx],
-            [c * kx * kz - s * ky, c * ky * kz + s * kx, 1.0 - c * (kx * kx + ky * ky)],
-        ]
-    )
+    return (
+        1.0 - c * (ky * ky + kz * kz), c * kx * ky - s * kz, c * kx * kz + s * ky,
+        c * kx * ky + s * kz, 1.0 - c * (kx * kx + kz * kz), c * ky * kz - s * kx,
+        c * kx * kz - s * ky, c * ky * kz + s * kx, 1.0 - c * (kx * kx + ky * ky),
+    )  # fmt: skip
+
+
+def _rotation(omega: Array, dt_s: float) -> Array:
+    """:func:`_rotation_rows` as a 3×3 array."""
+    return np.array(_rotation_rows(omega.tolist(), dt_s)).reshape(3, 3)
+
+
+def _times(a: Rows9, b: Rows9) -> Rows9:
+    """The product ``a @ b`` of two 3×3 matrices on floats (a numpy matmul of two 3×3 costs
+    more in call overhead than these 45 operations)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (
+        a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+        a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+        a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8,
+    )  # fmt: skip
 
 
 class AttitudeTracker:
     """World ← body at the IMU's instants: the newest mocap attitude, carried forward to
     each sample with the gyro. Mocap arrives 5–15 ms after capture while the drone may turn
     at several rad/s, so using the raw mocap attitude would tilt the specific force by
-    tens of mrad and the filter would integrate that as acceleration."""
+    tens of mrad and the filter would integrate that as acceleration.
+
+    The attitude is kept as nine floats (:data:`Rows9`): it is multiplied by a small
+    rotation at every IMU sample, and the filter takes it as floats."""
 
     def __init__(self, window: int = 64) -> None:
-        self.r: Array | None = None
-        self._t: float | None = None  # time of self.r
-        self._gyro: deque[tuple[float, Array]] = deque(maxlen=window)
+        self.rows: Rows9 | None = None
+        self._t: float | None = None  # time of self.rows
+        self._gyro: deque[tuple[float, Sequence[float]]] = deque(maxlen=window)
 
-    def on_pose(self, t_capture_s: float, r_world_body: Array) -> None:
-        r = r_world_body
+    @property
+    def r(self) -> Array | None:
+        """The attitude as a 3×3 array (None before the first pose)."""
+        return None if self.rows is None else np.array(self.rows).reshape(3, 3)
+
+    def on_pose(self, t_capture_s: float, r_world_body: Array | Sequence[float]) -> None:
+        """A mocap attitude (3×3 array, or nine floats row-major) captured at ``t``."""
+        if isinstance(r_world_body, np.ndarray):
+            r_world_body = r_world_body.ravel().tolist()
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = r_world_body
+        r: Rows9 = (r0, r1, r2, r3, r4, r5, r6, r7, r8)
         t = t_capture_s
         gyro = self._gyro
         first = len(gyro)  # the samples after the capture are the newest few: scan back
@@ -95,18 +130,19 @@ class AttitudeTracker:
         for k in range(first, len(gyro)):  # replay the rotation since the capture
             t_k, omega = gyro[k]
             if t_k > t:  # (a stamp mapped to the wall clock may step back a little)
-                r = r @ _rotation(omega, t_k - t)
+                r = _times(r, _rotation_rows(omega, t_k - t))
                 t = t_k
-        self.r, self._t = r, t
+        self.rows, self._t = r, t
 
-    def on_gyro(self, t_s: float, omega_flu: Array) -> Array | None:
+    def on_gyro(self, t_s: float, omega_flu: Sequence[float]) -> Rows9 | None:
+        """The attitude at ``t_s`` (nine floats), after this body rate (FLU, rad/s)."""
         self._gyro.append((t_s, omega_flu))
-        if self.r is None or self._t is None:
+        if self.rows is None or self._t is None:
             return None
         if t_s > self._t:
-            self.r = self.r @ _rotation(omega_flu, t_s - self._t)
+            self.rows = _times(self.rows, _rotation_rows(omega_flu, t_s - self._t))
             self._t = t_s
-        return self.r
+        return self.rows
 
 
 @dataclass(frozen=True)
@@ -141,8 +177,11 @@ class Sensing:
         est_pose = MocapPose(pose.t_capture_s, t_arrival_s, pose.position_m, pose.quat_wxyz)
         # The attitude is its own measurement: it rotates the IMU whatever the position gate
         # decides, or one gated pose would leave the IMU rotated by a stale attitude.
-        if np.all(np.isfinite(pose.quat_wxyz)):
-            self.attitude.on_pose(pose.t_capture_s, frames.quat_wxyz_to_matrix(pose.quat_wxyz))
+        w, x, y, z = pose.quat_wxyz.tolist()
+        if math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            rows = frames.quat_wxyz_to_rows(w, x, y, z)
+            # (a zero quaternion: the NaN matrix of frames.quat_wxyz_to_matrix)
+            self.attitude.on_pose(pose.t_capture_s, _NAN9 if rows is None else rows)
         self.last_pose = est_pose
         if self._t_imu == -float("inf"):  # no IMU yet: the filter would have nothing to run on
             self.counters["mocap_before_imu"] += 1
@@ -156,14 +195,22 @@ class Sensing:
 
     def _fuse(self, pose: MocapPose) -> Verdict:
         verdict = self.filter.update(pose)
-        self.counters[f"mocap_{verdict.value}"] += 1
+        self.counters[_MOCAP_KEY[verdict]] += 1
         return verdict
 
     def on_imu(
-        self, stamp_s: float, accel_frd: Array, gyro_frd: Array, t_arrival_s: float
+        self,
+        stamp_s: float,
+        accel_frd: Sequence[float],
+        gyro_frd: Sequence[float],
+        t_arrival_s: float,
     ) -> Verdict:
+        """Feed one IMU sample (FRD body, three floats each: PX4's 200 Hz stream, kept off
+        numpy, whose calls on a 3-vector cost more than the arithmetic)."""
         t = stamp_s if self.stamps_on_clock else self.clock.wall(stamp_s, t_arrival_s)
-        gyro = gyro_frd * FRD_TO_FLU
+        ax, ay, az = accel_frd
+        gx, gy, gz = gyro_frd
+        gyro = (gx, -gy, -gz)  # FRD → FLU
         r_world_body = self.attitude.on_gyro(t, gyro)
         if r_world_body is None:
             self.counters["imu_before_mocap"] += 1
@@ -174,9 +221,8 @@ class Sensing:
             self.filter = MocapImuFilter(self.config)
             self.pending.clear()
             self.counters["imu_gap_reset"] += 1
-        sample = ImuSample(t, accel_frd * FRD_TO_FLU, gyro, r_world_body)
-        verdict = self.filter.predict(sample)
-        self.counters[f"imu_{verdict.value}"] += 1
+        verdict = self.filter.predict_floats(t, r_world_body, (ax, -ay, -az), gyro)
+        self.counters[_IMU_KEY[verdict]] += 1
         self._t_imu = max(self._t_imu, t)
         while self.pending and self.pending[0].t_capture_s <= self._t_imu:
             self._fuse(self.pending.popleft())

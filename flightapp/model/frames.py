@@ -159,17 +159,11 @@ def quat_wxyz_to_matrix(q: Array) -> Array:
     matrix, and forty numpy calls on four numbers cost twenty times their arithmetic."""
     q = np.asarray(q, dtype=np.float64)
     if q.shape == (4,):
-        w, x, y, z = q.tolist()
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        if not n > 0.0:  # zero or NaN: the array path's NaN matrix (data, not an exception)
+        rows = quat_wxyz_to_rows(*q.tolist())
+        if rows is None:  # zero or NaN: the array path's NaN matrix (data, not an exception)
             nan_matrix: Array = quat_wxyz_to_matrix(q[None])[0]
             return nan_matrix
-        w, x, y, z = w / n, x / n, y / n, z / n
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])  # fmt: skip
+        return np.array(rows).reshape(3, 3)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     r = np.empty((*q.shape[:-1], 3, 3))
@@ -183,6 +177,24 @@ def quat_wxyz_to_matrix(q: Array) -> Array:
     r[..., 2, 1] = 2 * (y * z + w * x)
     r[..., 2, 2] = 1 - 2 * (x * x + y * y)
     return r
+
+
+Rows9 = tuple[float, float, float, float, float, float, float, float, float]
+
+
+def quat_wxyz_to_rows(w: float, x: float, y: float, z: float) -> Rows9 | None:
+    """The rotation matrix of one quaternion ``[w, x, y, z]`` (normalised here) as nine
+    floats, row-major; None for a zero or NaN one. The float form of
+    :func:`quat_wxyz_to_matrix`, for the flight app's mocap path (200 Hz)."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not n > 0.0:
+        return None
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
 
 
 def attitude_enu_flu_to_ned_frd(r_enu_flu: Array) -> Array:
@@ -239,6 +251,49 @@ def wrap_angle(a: float | Array) -> float | Array:
 
 
 euler_enu_flu_to_ned_frd = euler_ned_frd_to_enu_flu  # the same map: it is an involution
+
+
+def _ned_frd_euler(
+    r00: float, r10: float, r20: float, r21: float, r22: float
+) -> tuple[float, float, float]:
+    """:func:`matrix_to_euler` of ``attitude_enu_flu_to_ned_frd(R)``, from the five entries of
+    the ENU/FLU matrix ``R`` it reads: the frame change swaps rows x and y and negates row z
+    (world), negates columns y and z (body), so the NED/FRD matrix's ``(2, 1)``, ``(2, 2)``,
+    ``(2, 0)``, ``(1, 0)`` and ``(0, 0)`` are ``R₂₁``, ``R₂₂``, ``−R₂₀``, ``R₀₀`` and ``R₁₀``."""
+    roll = math.atan2(r21, r22)
+    pitch = math.asin(min(max(r20, -1.0), 1.0))
+    yaw = math.atan2(r00, r10)
+    return roll, pitch, yaw
+
+
+def euler_to_ned_frd_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """``matrix_to_euler(attitude_enu_flu_to_ned_frd(euler_to_matrix(ρ)))`` for one attitude,
+    on floats and for any angles (those outside the canonical ranges come back in them, as
+    from the matrix path; a non-finite one takes the matrix path). The flight app sends one
+    attitude setpoint a period, where the matrix path costs ten times as much (numpy calls on
+    one 3×3); :func:`euler_enu_flu_to_ned_frd` is the short form for canonical angles."""
+    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
+        r_enu = euler_to_matrix(np.array([roll, pitch, yaw]))
+        r, p, y = matrix_to_euler(attitude_enu_flu_to_ned_frd(r_enu)).tolist()
+        return r, p, y
+    sf, st, sp = math.sin(roll), math.sin(pitch), math.sin(yaw)
+    cf, ct, cp = math.cos(roll), math.cos(pitch), math.cos(yaw)
+    # the entries of euler_to_matrix's R that the NED/FRD angles read
+    return _ned_frd_euler(cp * ct, sp * ct, -st, ct * sf, ct * cf)
+
+
+def quat_wxyz_to_ned_frd_euler(
+    w: float, x: float, y: float, z: float
+) -> tuple[float, float, float]:
+    """``matrix_to_euler(attitude_enu_flu_to_ned_frd(quat_wxyz_to_matrix(q)))`` for one
+    quaternion (FLU body → ENU world, normalised here), on floats: the Euler ZYX angles of the
+    same attitude as FRD body → NED world (the flight app's vision message, 50 Hz). NaN for a
+    zero quaternion, as the matrix path."""
+    rows = quat_wxyz_to_rows(w, x, y, z)
+    if rows is None:
+        return math.nan, math.nan, math.nan
+    r00, _, _, r10, _, _, r20, r21, r22 = rows
+    return _ned_frd_euler(r00, r10, r20, r21, r22)
 
 
 def world_to_body(
