@@ -97,6 +97,30 @@ def initial_state(scenario: Scenario, seed: int) -> Array:
     return x
 
 
+class MotorLag:
+    """First-order motor lag of time constant ``τ`` on every drone's thrust (N,) and torque
+    (N, 3), applied after saturation: over a step ``h`` of held command ``c`` the output
+    moves ``y ← y + (1 − e^{−h/τ}) (c − y)``, exact for a first-order lag (τ = 0: ``y = c``).
+    The flown inputs stay within the limits, as the command's do."""
+
+    def __init__(self, time_constant_s: float, n_drones: int) -> None:
+        self.time_constant_s = time_constant_s
+        self.thrust_n = np.zeros(n_drones)
+        self.torque_n_m = np.zeros((n_drones, 3))
+
+    def start(self, rows: NDArray[np.bool_], thrust_n: Array) -> None:
+        """Drones in ``rows`` start settled: at ``thrust_n`` (their first command), no torque."""
+        self.thrust_n[rows] = thrust_n[rows]
+        self.torque_n_m[rows] = 0.0
+
+    def apply(self, thrust_n: Array, torque_n_m: Array, h_s: float) -> tuple[Array, Array]:
+        tc = self.time_constant_s
+        a = 1.0 if tc <= 0.0 else -math.expm1(-h_s / tc)
+        self.thrust_n = self.thrust_n + a * (thrust_n - self.thrust_n)
+        self.torque_n_m = self.torque_n_m + a * (torque_n_m - self.torque_n_m)
+        return self.thrust_n, self.torque_n_m
+
+
 def fly_period(
     vehicle: VehicleParams,
     x: Array,
@@ -107,15 +131,19 @@ def fly_period(
     inputs: PlantInputs,
     dt_s: float,
     substeps: int,
+    lag: MotorLag | None = None,
 ) -> Array:
     """One translational period: the attitude loop and the plant at ``dt_s / substeps``,
     the thrust command and the disturbances held. Shared by the simulator and the
-    training environments so both fly the same physics."""
+    training environments so both fly the same physics; ``lag`` (the training
+    environment's motor model) sits between the saturated command and the plant."""
     h = dt_s / substeps
     for j in range(substeps):
         # Within a period the attitude reference moves on at the commanded rate.
         tau = attitude.step(x[:, RHO], x[:, OMEGA], rho_d + rho_d_dot * (j * h), rho_d_dot, h)
         inputs.thrust_n, inputs.torque_n_m = saturate_inputs(vehicle, thrust_n, tau)
+        if lag is not None:
+            inputs.thrust_n, inputs.torque_n_m = lag.apply(inputs.thrust_n, inputs.torque_n_m, h)
         x = rk4_step(vehicle, x, inputs, h)
     return x
 

@@ -3,6 +3,7 @@
     .venv/bin/flightapp-train --loop position            # full schedule (Table 2), ~minutes
     .venv/bin/flightapp-train --loop position --resume   # continue from runs/position
     .venv/bin/flightapp-train --loop attitude --total-episodes 400 --stages 2  # a short run
+    .venv/bin/flightapp-train --loop position --env formation  # on whole formations
 
 Every PPO setting is a flag (``--help`` lists them with their meaning). The run folder
 holds ``progress.csv`` (one row per iteration), ``checkpoint.pt`` and ``reward_curve.png``;
@@ -21,12 +22,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from flightapp.config import ConfigError, load_scenario, smc_gains
+from flightapp.config import ConfigError, Scenario, load_scenario, smc_gains
 from flightapp.config import args as args_
 from flightapp.control.gain_contract import gains_vector
 from flightapp.train import ppo
+from flightapp.train.env_api import BatchedEnv
 from flightapp.train.envs import AttitudeLoopEnv, EnvConfig, PositionLoopEnv, attitude_env_config
 from flightapp.train.export import export_actor
+from flightapp.train.formation_env import FormationEnv, FormationEnvConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 EXIT_USAGE = args_.EXIT_USAGE
@@ -35,6 +38,8 @@ MAX_BUFFER_STEPS = 10_000_000
 """Most transitions one rollout buffer holds (``--envs`` × ``--rollout-steps``): checked
 before anything is allocated."""
 MAX_LAYERS, MAX_WIDTH = 16, 4096
+MAX_FORMATION = 8
+"""Most drones of one formation episode (``--env formation``: one buffer row per drone)."""
 """Most hidden layers and widest layer of ``--hidden-sizes``."""
 
 
@@ -56,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--envs", type=args_.integer(1, 4096), default=16, help="episodes stepped together (K)"
+    )
+    p.add_argument(
+        "--env",
+        choices=("single", "formation"),
+        default="single",
+        help="single-drone episodes, or whole formations (position loop; one row per drone, "
+        "--envs formations of 3 to 8 drones: flightapp.train.formation_env)",
     )
     p.add_argument("--out", type=args_.output_dir, help="run folder (default runs/<loop>)")
     p.add_argument(
@@ -89,8 +101,16 @@ def _ppo_config(args: argparse.Namespace) -> ppo.PPOConfig:
         raise args_.UsageError(f"argument --{field.replace('_', '-')}: {rule}") from None
 
 
-def env_config(loop: str, envs: int) -> EnvConfig:
+def env_config(loop: str, envs: int, env: str = "single") -> EnvConfig | FormationEnvConfig:
+    if env == "formation":
+        return FormationEnvConfig(episodes=envs)
     return EnvConfig(num_envs=envs) if loop == "position" else attitude_env_config(num_envs=envs)
+
+
+def _env_factory(loop: str, scenario: Scenario, cfg: EnvConfig | FormationEnvConfig) -> BatchedEnv:
+    if isinstance(cfg, FormationEnvConfig):
+        return FormationEnv(scenario, cfg)
+    return PositionLoopEnv(scenario, cfg) if loop == "position" else AttitudeLoopEnv(scenario, cfg)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -98,10 +118,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         config = _ppo_config(args)
-        if args.envs * config.rollout_steps > MAX_BUFFER_STEPS:
+        if args.env == "formation" and args.loop != "position":
+            raise args_.UsageError("argument --env: formation trains the position loop only")
+        rows = args.envs * (MAX_FORMATION if args.env == "formation" else 1)
+        if rows * config.rollout_steps > MAX_BUFFER_STEPS:
             raise args_.UsageError(
                 f"argument --rollout-steps: {config.rollout_steps} x --envs {args.envs} "
-                f"transitions in one buffer; at most {MAX_BUFFER_STEPS}"
+                f"({rows} rows) transitions in one buffer; at most {MAX_BUFFER_STEPS}"
             )
         scenario = load_scenario(args.scenario)
         out = args.out or ROOT / "runs" / args.loop
@@ -111,15 +134,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise args_.UsageError(f"argument --resume: no checkpoint at {checkpoint}")
     except (args_.UsageError, ConfigError) as exc:
         return args_.fail(PROG, exc)
-    cfg = env_config(args.loop, args.envs)
-    env_cls = PositionLoopEnv if args.loop == "position" else AttitudeLoopEnv
+    cfg = env_config(args.loop, args.envs, args.env)
     control = scenario.spec.control
     base = smc_gains(control.translational if args.loop == "position" else control.attitude)
     tuned = gains_vector(base)
 
     started = time.perf_counter()
     result = ppo.train(
-        lambda: env_cls(scenario, cfg),
+        lambda: _env_factory(args.loop, scenario, cfg),
         config,
         out,
         resume_from=checkpoint if args.resume else None,

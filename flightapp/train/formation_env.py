@@ -1,0 +1,683 @@
+"""A batched formation environment: K whole formations per array call, on the simulator's loops
+(docs/equations.md §4–§7, §10).
+
+Each of the K episodes is a formation of ``N_k`` drones on its own graph, its own leader path
+``η_d``, offsets ``v_i``, disturbances and masses. All the episodes' drones are one swarm whose
+graph is block-diagonal (no episode hears another, as :func:`flightapp.sim.runner.replicate`
+builds it, but with a different graph per block), so one call of
+:class:`~flightapp.control.loops.ConsensusSmcLoop`, the eq. (6) mapping and
+:func:`~flightapp.sim.runner.fly_period` steps every drone of every episode. As in the
+simulator, each neighbour's virtual acceleration ``u_j`` is the one it commanded a period
+earlier, its disturbance estimate ``z3_j`` the one it published then, and the consensus error
+carries each drone's ``(d_i + b_i)`` factor (eq. 7).
+
+The trainer sees one row per drone (parameter sharing: one policy, each drone acting on its own
+observation): observation ``χ = [e, ė]`` of the drone's own consensus error as the drone
+measures it (eqs. 7–8), action the 9 raw outputs that :func:`gain_contract.gains_from_action`
+maps to the drone's translational ``k1, k2, k4`` (its NaN rule included); the attitude loop flies
+the scenario's constant gains. Reward per drone ``−(χᵀ Q χ + uᵀ R u)`` on its true consensus
+error (eqs. 43, 45, the weights of :mod:`flightapp.train.envs`). An episode ends for all of its
+drones together: by time limit (truncation) or when any drone's ``‖e‖`` leaves the bound or its
+state stops being finite (termination, every drone of the formation paid the constant penalty of
+:mod:`flightapp.train.envs`: the team failed, and no drone gains from an early end).
+
+Episodes are drawn from one seeded generator (:meth:`FormationEnv.reset`): a graph among
+:attr:`FormationEnvConfig.graphs` of the slot's size (the deploy graphs s1, s2, p1, p2 with their
+offsets; stars and rings of 3–8 drones on a circle of random radius, turning at a random rate),
+the leader's sines per axis, the scenario's disturbance sines (as ``flightapp-sim`` draws them),
+each drone's mass (±10 %) and a mass change on some drones. Flight-like options, each a flag of
+:class:`FormationEnvConfig`, on by default: a first-order motor lag on thrust and torque (the
+vehicle's ``motor_time_constant_s``), and mocap noise and latency on the position and velocity
+that the controllers and the observation see. With them off and one graph fixed, every drone
+flies exactly what ``flightapp-sim`` flies (tests/test_formation_env.py).
+
+Slots keep their size: the trainer's row count ``num_envs`` (drones) is fixed, so a slot's new
+episode draws among the graphs of its size. ``episodes_started`` counts drone episodes (rows),
+as the single-drone environments count theirs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flightapp.config import FormationConfig, Scenario, ftdo_params, load_formation, smc_gains
+from flightapp.config.paths import DEPLOY
+from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
+from flightapp.control.fntsmc import SmcExponents
+from flightapp.control.ftdo import FixedTimeObserver
+from flightapp.control.gain_contract import (
+    ACT_DIM,
+    GAIN_FLOOR_EPS,
+    OBS_DIM,
+    gains_from_action,
+    gains_vector,
+    observation,
+    smc_gains_from_rows,
+)
+from flightapp.control.graph import Graph, make_graph
+from flightapp.control.loops import (
+    AttitudeSmcLoop,
+    ConsensusSmcLoop,
+    ConstantGains,
+    NeighbourStates,
+)
+from flightapp.control.mapping import attitude_thrust_from_accel
+from flightapp.control.trajectory import SineSignals
+from flightapp.model.dynamics import OMEGA, POS, RHO, STATE_SIZE, VEL, PlantInputs
+from flightapp.sim.disturbance import draw_sines
+from flightapp.sim.runner import MotorLag, fly_period, mapping_limits
+from flightapp.train.env_api import StepResult
+from flightapp.train.envs import Q_DIAG, R_DIAG, SettableGains
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+DEPLOY_GRAPHS = ("s1", "s2", "p1", "p2")
+CIRCLE_SIZES = tuple(range(3, 9))
+DEFAULT_GRAPHS = (
+    *DEPLOY_GRAPHS,
+    *(f"star{n}" for n in CIRCLE_SIZES),
+    *(f"ring{n}" for n in CIRCLE_SIZES),
+)
+"""Graph names: a deploy graph file's name, or ``star<N>`` / ``ring<N>`` (N drones on a circle)."""
+
+
+@dataclass(frozen=True)
+class FormationEnvConfig:
+    """Episodes, their sampling ranges and the flight-like options (docs/equations.md §10)."""
+
+    episodes: int = 16
+    """formations stepped together (K)"""
+    slot_sizes: tuple[int, ...] = ()
+    """drones of each slot; empty: ``episodes`` slots of the graphs' sizes in turn (sorted)"""
+    graphs: tuple[str, ...] = DEFAULT_GRAPHS
+    """graphs to draw from (a slot draws among those of its size)"""
+    episode_s: float = 10.0
+    leader_amp_max_m: tuple[float, float, float] = (2.5, 2.5, 0.5)
+    """per axis: the leader's sine amplitude is U(0, max)"""
+    leader_period_min_s: float = 5.0
+    leader_period_max_s: float = 10.0
+    circle_radius_min_m: float = 0.5
+    circle_radius_max_m: float = 2.0
+    circle_rate_max_rad_s: float = 0.4 * math.pi
+    """a circle formation turns at U(−max, max) (p1 turns at 0.4π rad/s, s1 at 0.2π)"""
+    mass_error_frac: float = 0.1
+    """each drone's mass is the vehicle's × U(1 − f, 1 + f); the controllers assume the nominal"""
+    mass_change_probability: float = 0.5
+    """chance that an episode has a mass change (a payload picked up or dropped)"""
+    mass_change_max_kg: float = 0.2
+    initial_spread_m: float = 0.0
+    """each drone starts within this distance of its reference point (the scenarios: 0)"""
+    motor_lag: bool = True
+    """first-order lag of thrust and torque, the vehicle file's motor_time_constant_s"""
+    mocap_noise: bool = True
+    mocap_noise_m: float = 0.001
+    """std of the white noise on every measured position coordinate (the velocity, an
+    estimator's output, is delayed but not noised)"""
+    mocap_latency: bool = True
+    mocap_latency_s: float = 0.006
+    """age of the measured state, rounded to whole periods (6 ms at 100 Hz: one period)"""
+    out_of_bounds: float = 5.0
+    """termination bound on ‖e‖ of the consensus error (m)"""
+    gain_floor_eps: float = GAIN_FLOOR_EPS
+    with_observer: bool = True
+    """both FTDOs (``fntsmc-ftdo``); off: no observer (``fntsmc``)"""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One formation's draw: its graph, leader path (M = 1), offsets and disturbances (M = N),
+    mass error (N,) and mass change (``mass_change_kg`` (N,), active for
+    ``start_s < t ≤ end_s`` as :class:`~flightapp.sim.disturbance.MassSchedule`)."""
+
+    name: str
+    graph: Graph
+    leader: SineSignals
+    offsets: SineSignals
+    force_n: SineSignals
+    torque_n_m: SineSignals
+    mass_error_kg: Array
+    mass_change_kg: Array
+    mass_change_start_s: float = 0.0
+    mass_change_end_s: float = 0.0
+
+    @property
+    def size(self) -> int:
+        return self.graph.size
+
+    def permuted(self, order: Sequence[int]) -> Episode:
+        """The same formation with its drones renumbered: drone ``i`` is the old ``order[i]``."""
+        p = np.asarray(order)
+
+        def rows(s: SineSignals) -> SineSignals:
+            return SineSignals(s.offset[p], s.amp[p], s.omega_rad_s[p], s.phase_rad[p])
+
+        return Episode(
+            name=self.name,
+            graph=make_graph(self.graph.adjacency[np.ix_(p, p)], self.graph.leader[p]),
+            leader=self.leader,
+            offsets=rows(self.offsets),
+            force_n=rows(self.force_n),
+            torque_n_m=rows(self.torque_n_m),
+            mass_error_kg=self.mass_error_kg[p],
+            mass_change_kg=self.mass_change_kg[p],
+            mass_change_start_s=self.mass_change_start_s,
+            mass_change_end_s=self.mass_change_end_s,
+        )
+
+
+def star_graph(n: int) -> Graph:
+    """Drone 1 the hub, hearing the leader (as s1 and p1)."""
+    a = np.zeros((n, n))
+    a[0, 1:] = a[1:, 0] = 1.0
+    return make_graph(a, np.eye(n)[0])
+
+
+def ring_graph(n: int) -> Graph:
+    """Drone i hears i ± 1 (mod N); drone 1 hears the leader."""
+    a = np.zeros((n, n))
+    for i in range(n):
+        a[i, (i + 1) % n] = a[(i + 1) % n, i] = 1.0
+    return make_graph(a, np.eye(n)[0])
+
+
+def circle_offsets(n: int, radius_m: float, rate_rad_s: float, phase_rad: float) -> SineSignals:
+    """``v_i = r (cos(ωt + θ_i), sin(ωt + θ_i), 0)``, ``θ_i = θ_0 + 2π i / N``."""
+    theta = phase_rad + 2.0 * math.pi * np.arange(n) / n
+    amp = np.zeros((n, 3, 1))
+    amp[:, 0:2] = radius_m
+    omega = np.zeros((n, 3, 1))
+    omega[:, 0:2] = rate_rad_s
+    phase = np.zeros((n, 3, 1))
+    phase[:, 0, 0] = theta + 0.5 * math.pi
+    phase[:, 1, 0] = theta
+    return SineSignals(np.zeros((n, 3)), amp, omega, phase)
+
+
+def deploy_formations(names: Sequence[str] = DEPLOY_GRAPHS) -> dict[str, FormationConfig]:
+    """The graph files ``deploy/graphs/<name>.yaml`` (validated by the config loader)."""
+    return {name: load_formation(DEPLOY / "graphs" / f"{name}.yaml") for name in names}
+
+
+def _at(s: SineSignals, t: Array) -> tuple[Array, Array, Array]:
+    """Value and two derivatives of M signals, each at its own time ``t`` (M,): the
+    arithmetic of :meth:`SineSignals.evaluate`, so a fixed time gives its very numbers."""
+    arg = s.omega_rad_s * t[:, None, None] + s.phase_rad
+    sin, cos = np.sin(arg), np.cos(arg)
+    aw = s.amp * s.omega_rad_s
+    pos = s.offset + np.sum(s.amp * sin, axis=2)
+    return pos, np.sum(aw * cos, axis=2), -np.sum(aw * s.omega_rad_s * sin, axis=2)
+
+
+def _value_at(s: SineSignals, t: Array) -> Array:
+    """:meth:`SineSignals.position` of M signals at their own times ``t`` (M,)."""
+    out: Array = s.offset + np.sum(
+        s.amp * np.sin(s.omega_rad_s * t[:, None, None] + s.phase_rad), axis=2
+    )
+    return out
+
+
+class BlockDiagonal(np.ndarray):
+    """The swarm's adjacency (D, D), block-diagonal by slot, whose ``@`` multiplies block by
+    block: the slots of one size are one stacked product ``(G, N, N) @ (G, N, c)``, each
+    block the very (N, N) product that the simulator computes for that formation alone, at a
+    cost linear in D instead of D². It stays a dense array for everything else (reading,
+    indexing); write a block with :meth:`set_block` so both views agree."""
+
+    _runs: list[tuple[slice, int, int]] | None = None  # rows, slots, drones per slot
+    _blocks: list[Array]
+
+    @staticmethod
+    def of(sizes: Sequence[int]) -> BlockDiagonal:
+        d = int(sum(sizes))
+        out = np.zeros((d, d)).view(BlockDiagonal)
+        out._runs, out._blocks = [], []
+        start = 0
+        for n, run in itertools.groupby(sizes):
+            g = len(list(run))
+            out._runs.append((slice(start, start + g * n), g, n))
+            out._blocks.append(np.zeros((g, n, n)))
+            start += g * n
+        return out
+
+    def set_block(self, start: int, a: Array) -> None:
+        """Write block ``a`` (N, N) at rows and columns ``start : start + N``."""
+        n = a.shape[0]
+        self[start : start + n, start : start + n] = a
+        assert self._runs is not None
+        for (rows, _, size), blocks in zip(self._runs, self._blocks, strict=True):
+            if size == n and rows.start <= start < rows.stop:
+                blocks[(start - rows.start) // n] = a
+
+    def __matmul__(self, x: Array) -> Array:  # type: ignore[override]
+        if self._runs is None or x.ndim != 2:  # a view or a slice of it: the dense product
+            dense: Array = np.asarray(self) @ x
+            return dense
+        out = np.empty(x.shape)
+        for (rows, g, n), blocks in zip(self._runs, self._blocks, strict=True):
+            out[rows] = (blocks @ x[rows].reshape(g, n, x.shape[1])).reshape(g * n, x.shape[1])
+        return out
+
+
+@dataclass
+class _Signals:
+    """Per-drone rows (D, 3, terms) of one kind of signal, every slot's episode written in."""
+
+    rows: SineSignals
+
+    @staticmethod
+    def empty(drones: int, terms: int) -> _Signals:
+        z = np.zeros((drones, 3, terms))
+        return _Signals(SineSignals(np.zeros((drones, 3)), z, z.copy(), z.copy()))
+
+    def write(self, block: slice, s: SineSignals) -> None:
+        terms = self.rows.amp.shape[2]
+        if s.amp.shape[2] > terms:
+            raise ValueError(f"a signal of {s.amp.shape[2]} sine terms; this env holds {terms}")
+        n = block.stop - block.start
+        if s.count not in (1, n):
+            raise ValueError(f"{s.count} signals for {n} drones")
+        s = SineSignals.stack([s] * (n // s.count))  # a leader (M = 1) repeated per drone
+        self.rows.offset[block] = s.offset
+        for dst, src in (
+            (self.rows.amp, s.amp),
+            (self.rows.omega_rad_s, s.omega_rad_s),
+            (self.rows.phase_rad, s.phase_rad),
+        ):
+            dst[block] = 0.0
+            dst[block, :, : src.shape[2]] = src
+
+
+@dataclass
+class _Measured:
+    """What the drones measure of their state: the true state ``latency`` periods ago plus
+    white position noise (mocap)."""
+
+    latency: int
+    noise_m: float
+    rng: np.random.Generator
+    history: deque[tuple[Array, Array]] = field(default_factory=deque)
+
+    def fill(self, pos: Array, vel: Array) -> None:
+        self.history = deque((pos.copy(), vel.copy()) for _ in range(self.latency + 1))
+
+    def restart(self, rows: BoolArray, pos: Array, vel: Array) -> None:
+        for p, v in self.history:
+            p[rows], v[rows] = pos[rows], vel[rows]
+
+    def push(self, pos: Array, vel: Array) -> None:
+        self.history.append((pos.copy(), vel.copy()))
+        while len(self.history) > self.latency + 1:
+            self.history.popleft()
+
+    def read(self, rows: BoolArray) -> tuple[Array, Array]:
+        """The measured position and velocity of the drones in ``rows``."""
+        pos, vel = self.history[0]
+        pos, vel = pos[rows], vel[rows]
+        if self.noise_m > 0.0:
+            pos = pos + self.rng.normal(0.0, self.noise_m, pos.shape)
+        return pos, vel
+
+
+class FormationEnv:
+    """K formation episodes (one row per drone) stepped in one array call per period."""
+
+    obs_dim = OBS_DIM
+    act_dim = ACT_DIM
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: FormationEnvConfig,
+        formations: Mapping[str, FormationConfig] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.config = config
+        c, v = scenario.spec.control, scenario.vehicle
+        deploy = [g for g in config.graphs if g in DEPLOY_GRAPHS]
+        self.formations = dict(formations) if formations is not None else deploy_formations(deploy)
+        self.candidates = self._candidates()
+        self.slot_sizes = self._slot_sizes()
+        starts = np.concatenate([[0], np.cumsum(self.slot_sizes)])
+        self.blocks = [slice(int(a), int(b)) for a, b in itertools.pairwise(starts)]
+        self.num_envs = d = int(starts[-1])
+        self.slot_of = np.repeat(np.arange(len(self.slot_sizes)), self.slot_sizes)
+        self.dt = scenario.spec.dt_s
+        self.max_steps = round(config.episode_s / self.dt)
+        self.limits = mapping_limits(scenario)
+
+        base = smc_gains(c.translational)
+        self.k3, self.boundary = base.k3, base.sign_boundary
+        self.fallback = gains_vector(base)  # what a non-finite action row flies
+        self.gain_source = SettableGains(base)
+        self.adjacency = BlockDiagonal.of(self.slot_sizes)
+        self.rows = ConsensusRows(adjacency=self.adjacency, leader=np.zeros(d), gain=np.zeros(d))
+        observed = config.with_observer
+        self.trans = ConsensusSmcLoop(
+            rows=self.rows,
+            gains=self.gain_source,
+            exponents=SmcExponents(),
+            observer=FixedTimeObserver(ftdo_params(c.translational_ftdo), d) if observed else None,
+            drag_over_mass=v.drag_trans_n_s_m / v.mass_kg,
+            accel_limit_m_s2=c.accel_limit_m_s2,
+        )
+        self.att = AttitudeSmcLoop(
+            gains=ConstantGains(smc_gains(c.attitude)),
+            exponents=SmcExponents(),
+            observer=FixedTimeObserver(ftdo_params(c.attitude_ftdo), d) if observed else None,
+            inertia=v.inertia,
+            drag_rot=v.drag_rot_n_m_s,
+            torque_max=v.torque_max,
+        )
+        self.lag = MotorLag(v.motor_time_constant_s, d) if config.motor_lag else None
+
+        terms = max([1, *(f.offsets.amp.shape[2] for f in self.formations.values())])
+        self.leader = _Signals.empty(d, terms)
+        self.offsets = _Signals.empty(d, terms)
+        dist = scenario.spec.disturbances
+        self.force = _Signals.empty(d, dist.force_n.sines_per_axis)
+        self.torque = _Signals.empty(d, dist.torque_n_m.sines_per_axis)
+        self.mass_error = np.zeros(d)
+        self.mass_change = np.zeros(d)
+        self.mass_change_start = np.zeros(d)
+        self.mass_change_end = np.zeros(d)
+        self.episodes: list[Episode | None] = [None] * len(self.blocks)
+
+        self.x = np.zeros((d, STATE_SIZE))
+        self.steps = np.zeros(d, dtype=np.int64)
+        self.u_prev = np.zeros((d, 3))
+        self.z3_pub = np.zeros((d, 3))
+        self.rho_d_prev = np.zeros((d, 3))
+        self.fresh = np.ones(d, dtype=bool)
+        latency = round(config.mocap_latency_s / self.dt) if config.mocap_latency else 0
+        noise = config.mocap_noise_m if config.mocap_noise else 0.0
+        self.measured = _Measured(latency, noise, np.random.default_rng(0))
+        self.seen_pos = np.zeros((d, 3))
+        self.seen_vel = np.zeros((d, 3))
+        self.ref = Reference(*(np.zeros((d, 3)) for _ in range(6)))
+        self._rng = np.random.default_rng(0)
+        self._episodes = 0
+
+    # ------------------------------------------------------------------ what to draw from
+
+    def _candidates(self) -> dict[int, list[str]]:
+        by_size: dict[int, list[str]] = {}
+        for name in self.config.graphs:
+            by_size.setdefault(self._graph_of(name).size, []).append(name)
+        return by_size
+
+    def _slot_sizes(self) -> list[int]:
+        sizes = list(self.config.slot_sizes)
+        if not sizes:
+            pool = sorted(self.candidates)  # the sizes in turn, then sorted: one run per size
+            sizes = sorted(pool[k % len(pool)] for k in range(self.config.episodes))
+        missing = sorted({n for n in sizes if n not in self.candidates})
+        if missing:
+            raise ValueError(f"no graph of {missing} drones among {self.config.graphs}")
+        return sizes
+
+    def _graph_of(self, name: str) -> Graph:
+        if name in self.formations:
+            return self.formations[name].graph
+        for kind, build in (("star", star_graph), ("ring", ring_graph)):
+            if name.startswith(kind) and name[len(kind) :].isdigit():
+                return build(int(name[len(kind) :]))
+        raise ValueError(f"unknown graph '{name}' (a deploy graph, star<N> or ring<N>)")
+
+    # ------------------------------------------------------------------ episodes
+
+    @property
+    def episodes_started(self) -> int:
+        return self._episodes
+
+    def draw_episode(self, size: int) -> Episode:
+        """One formation of ``size`` drones from the env's generator."""
+        rng, cfg = self._rng, self.config
+        names = self.candidates[size]
+        name = names[int(rng.integers(len(names)))]
+        graph = self._graph_of(name)
+        if name in self.formations:
+            offsets = self.formations[name].offsets
+        else:
+            radius = rng.uniform(cfg.circle_radius_min_m, cfg.circle_radius_max_m)
+            rate = rng.uniform(-cfg.circle_rate_max_rad_s, cfg.circle_rate_max_rad_s)
+            offsets = circle_offsets(size, radius, rate, rng.uniform(0.0, 2.0 * math.pi))
+        shape = (1, 3, 1)
+        leader = SineSignals(
+            np.zeros((1, 3)),
+            rng.uniform(0.0, 1.0, shape) * np.asarray(cfg.leader_amp_max_m)[None, :, None],
+            2.0 * math.pi / rng.uniform(cfg.leader_period_min_s, cfg.leader_period_max_s, shape),
+            rng.uniform(0.0, 2.0 * math.pi, shape),
+        )
+        dist = self.scenario.spec.disturbances
+        force, torque = draw_sines(rng, dist.force_n, size), draw_sines(rng, dist.torque_n_m, size)
+        mass = self.scenario.vehicle.mass_kg
+        mass_error = mass * rng.uniform(-cfg.mass_error_frac, cfg.mass_error_frac, size)
+        changed = rng.uniform(size=size) < 0.5
+        delta = rng.uniform(-cfg.mass_change_max_kg, cfg.mass_change_max_kg)
+        start, end = np.sort(rng.uniform(0.0, cfg.episode_s, 2))
+        if rng.uniform() >= cfg.mass_change_probability:
+            changed[:] = False
+        return Episode(
+            name=name,
+            graph=graph,
+            leader=leader,
+            offsets=offsets,
+            force_n=force,
+            torque_n_m=torque,
+            mass_error_kg=mass_error,
+            mass_change_kg=np.where(changed, delta, 0.0),
+            mass_change_start_s=float(start),
+            mass_change_end_s=float(end),
+        )
+
+    def reset(self, seed: int) -> Array:
+        """K fresh episodes from ``seed``: the episodes from one stream, the mocap noise
+        from another (switching the noise off leaves the episodes as they were)."""
+        self._rng = np.random.default_rng([seed, 0])
+        self.measured.rng = np.random.default_rng([seed, 1])
+        self._episodes = 0
+        for slot, n in enumerate(self.slot_sizes):
+            self._install(slot, self.draw_episode(n))
+        self.measured.fill(self.x[:, POS], self.x[:, VEL])
+        return self._observe()
+
+    def set_episode(self, slot: int, episode: Episode) -> Array:
+        """Restart ``slot`` on ``episode`` (a fixed formation: evaluation, tests) after
+        :meth:`reset`; returns every drone's observation."""
+        if not self.measured.history:
+            raise ValueError("set_episode restarts one slot of a running env: reset it first")
+        if episode.size != self.slot_sizes[slot]:
+            raise ValueError(
+                f"slot {slot} holds {self.slot_sizes[slot]} drones, not {episode.size}"
+            )
+        rows = self._install(slot, episode)
+        self.measured.restart(rows, self.x[:, POS], self.x[:, VEL])
+        return self._observe(rows)
+
+    def _install(self, slot: int, ep: Episode) -> BoolArray:
+        """Write ``ep`` into ``slot``'s rows and start it at its reference (as
+        :func:`flightapp.sim.runner.initial_state`); returns the slot's rows."""
+        b = self.blocks[slot]
+        self.episodes[slot] = ep
+        self.adjacency.set_block(b.start, ep.graph.adjacency)
+        self.rows.leader[b] = ep.graph.leader
+        self.rows.gain[b] = ep.graph.gain
+        self.leader.write(b, ep.leader)
+        self.offsets.write(b, ep.offsets)
+        self.force.write(b, ep.force_n)
+        self.torque.write(b, ep.torque_n_m)
+        self.mass_error[b] = ep.mass_error_kg
+        self.mass_change[b] = ep.mass_change_kg
+        self.mass_change_start[b] = ep.mass_change_start_s
+        self.mass_change_end[b] = ep.mass_change_end_s
+        self.steps[b] = 0
+        self._episodes += ep.size
+
+        ref = self._reference_rows(b)
+        n = ep.size
+        pos = ref.leader_pos + ref.offset_pos
+        spread = self.config.initial_spread_m
+        if spread > 0.0:
+            direction = self._rng.normal(size=(n, 3))
+            direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-12)
+            pos = pos + spread * self._rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0) * direction
+        v = self.scenario.vehicle
+        self.x[b] = 0.0
+        self.x[b, POS] = pos
+        self.x[b, VEL] = ref.leader_vel + ref.offset_vel
+        self.x[b, RHO], _ = attitude_thrust_from_accel(
+            ref.leader_acc + ref.offset_acc, np.zeros(n), v.mass_kg, v.gravity_m_s2, self.limits
+        )
+        self.u_prev[b] = 0.0
+        self.z3_pub[b] = 0.0
+        self.fresh[b] = True
+        obs = self.trans.observer
+        if obs is not None:
+            obs.z1[b], obs.z2[b], obs.z3[b] = self.x[b, POS], self.x[b, VEL], 0.0
+        rows = np.zeros(self.num_envs, dtype=bool)
+        rows[b] = True
+        return rows
+
+    # ------------------------------------------------------------------ one period
+
+    def _time(self) -> Array:
+        """Every drone's episode time ``k · dt``, as the simulator's (not a running sum)."""
+        return np.asarray(self.steps * self.dt, dtype=np.float64)
+
+    def _reference_rows(self, b: slice) -> Reference:
+        t = self._time()[b]
+        lead = _at(SineSignals(*(a[b] for a in _fields(self.leader.rows))), t)
+        off = _at(SineSignals(*(a[b] for a in _fields(self.offsets.rows))), t)
+        return Reference(*lead, *off)
+
+    def _update_reference(self) -> None:
+        """Every drone's leader ``η_d`` (its episode's, (D, 3)) and offset ``v_i`` with
+        derivatives, each at its episode's time: ``self.ref`` until the time moves on."""
+        t = self._time()
+        self.ref = Reference(*_at(self.leader.rows, t), *_at(self.offsets.rows, t))
+
+    def _consensus(self, pos: Array, vel: Array) -> tuple[Array, Array]:
+        """Eqs. (7)–(8) for every drone of the swarm from the states ``pos``, ``vel``."""
+        ref = self.ref
+        e = consensus_error(self.rows, pos, ref.offset_pos, pos, ref.offset_pos, ref.leader_pos)
+        e_dot = consensus_error(self.rows, vel, ref.offset_vel, vel, ref.offset_vel, ref.leader_vel)
+        return e, e_dot
+
+    def _observe(self, rows: BoolArray | None = None) -> Array:
+        """Measure the drones in ``rows`` (all by default); returns every drone's χ of
+        what it measures (eqs. 7–8)."""
+        rows = np.ones(self.num_envs, dtype=bool) if rows is None else rows
+        self.seen_pos[rows], self.seen_vel[rows] = self.measured.read(rows)
+        self._update_reference()
+        return observation(*self._consensus(self.seen_pos, self.seen_vel))
+
+    def _mass_delta(self) -> Array:
+        t = self._time()
+        active = (self.mass_change_start < t) & (t <= self.mass_change_end)
+        return self.mass_error + np.where(active, self.mass_change, 0.0)
+
+    def _fly(self, action: Array) -> Array:
+        """One period of every drone on the gains of ``action``; returns the commanded ``u``."""
+        g, _ = gains_from_action(action, self.config.gain_floor_eps, self.fallback)
+        self.gain_source.value = smc_gains_from_rows(g, self.k3, self.boundary)
+        v, d, t = self.scenario.vehicle, self.num_envs, self._time()
+        ref = self.ref
+        pos, vel = self.seen_pos, self.seen_vel
+        nb = NeighbourStates(
+            pos, vel, self.u_prev, self.z3_pub, ref.offset_pos, ref.offset_vel, ref.offset_acc
+        )
+        cmd = self.trans.step(pos, vel, nb, ref, self.dt)
+        rho_d, thrust = attitude_thrust_from_accel(
+            cmd.u, np.zeros(d), v.mass_kg, v.gravity_m_s2, self.limits
+        )
+        if self.fresh.any():
+            f = self.fresh
+            self.att.reset_rows(f, self.x[:, RHO], self.x[:, OMEGA], rho_d)
+            self.rho_d_prev[f] = rho_d[f]
+            if self.lag is not None:
+                self.lag.start(f, thrust)
+            self.fresh = np.zeros(d, dtype=bool)
+        rho_d_dot = (rho_d - self.rho_d_prev) / self.dt
+        self.rho_d_prev = rho_d
+        inputs = PlantInputs(
+            thrust_n=thrust,
+            torque_n_m=np.zeros((d, 3)),
+            force_dist_n=_value_at(self.force.rows, t),
+            torque_dist_n_m=_value_at(self.torque.rows, t),
+            mass_delta_kg=self._mass_delta(),
+        )
+        self.x = fly_period(
+            v,
+            self.x,
+            self.att,
+            rho_d,
+            rho_d_dot,
+            thrust,
+            inputs,
+            self.dt,
+            self.scenario.spec.attitude_substeps,
+            self.lag,
+        )
+        self.u_prev = cmd.u
+        self.z3_pub = self.trans.z3
+        return cmd.u
+
+    def step(self, action: Array) -> StepResult:
+        """Apply raw actions (D, 9), one row per drone, and advance one period."""
+        e, e_dot = self._consensus(self.x[:, POS], self.x[:, VEL])  # the true error
+        u = self._fly(action)
+        chi = observation(e, e_dot)
+        reward = -(chi**2 @ Q_DIAG + R_DIAG * np.sum(u**2, axis=1))
+        self.steps += 1
+
+        # A formation with a non-finite drone fails whole; its rows are zeroed first, as a
+        # NaN would reach every drone through the swarm's matrix products (0 · NaN is NaN).
+        broken = ~np.isfinite(self.x).all(axis=1) | ~np.isfinite(u).all(axis=1)
+        broken |= ~np.isfinite(self.z3_pub).all(axis=1) | ~np.isfinite(reward)
+        broken = self._whole_slots(broken)
+        self._zero_rows(broken)
+        self.measured.push(self.x[:, POS], self.x[:, VEL])
+        obs = self._observe()  # at the new time
+        e_true, _ = self._consensus(self.x[:, POS], self.x[:, VEL])
+        obs[broken] = 0.0
+        terminated = self._whole_slots(
+            broken | (np.linalg.norm(e_true, axis=1) > self.config.out_of_bounds)
+        )
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        penalty = -self.max_steps * self.config.out_of_bounds**2
+        reward = np.where(terminated, penalty, reward)
+        final_obs = obs.copy()
+        ended = terminated | truncated
+        if ended.any():
+            for slot in np.unique(self.slot_of[ended]):
+                self._install(int(slot), self.draw_episode(self.slot_sizes[slot]))
+            self.measured.restart(ended, self.x[:, POS], self.x[:, VEL])
+            obs[ended] = self._observe(ended)[ended]
+        return StepResult(obs, reward, terminated, truncated, final_obs)
+
+    def _whole_slots(self, rows: BoolArray) -> BoolArray:
+        """Every drone of a slot where any drone is in ``rows``."""
+        hit = np.zeros(len(self.blocks), dtype=bool)
+        hit[self.slot_of[rows]] = True
+        return np.asarray(hit[self.slot_of])
+
+    def _zero_rows(self, rows: BoolArray) -> None:
+        if not rows.any():
+            return
+        self.x[rows] = 0.0
+        self.u_prev[rows] = 0.0
+        self.z3_pub[rows] = 0.0
+        for p, v in self.measured.history:
+            p[rows], v[rows] = 0.0, 0.0
+
+
+def _fields(s: SineSignals) -> tuple[Array, Array, Array, Array]:
+    return s.offset, s.amp, s.omega_rad_s, s.phase_rad

@@ -1,0 +1,292 @@
+"""The batched formation environment flies the simulator's formation, drone by drone."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightapp.config import FormationConfig, Scenario, load_scenario, schema, smc_gains
+from flightapp.control.gain_contract import constant_action
+from flightapp.sim.disturbance import Disturbance
+from flightapp.sim.runner import simulate
+from flightapp.train.formation_env import DEFAULT_GRAPHS, Episode, FormationEnv, FormationEnvConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+# A gain floor of 0.25 makes (g − ε) + ε == g exactly for the scenario's gains, so the
+# constant action and the constant-gain controller fly bit-identical gains.
+EXACT_EPS = 0.25
+PLAIN = {
+    "motor_lag": False,
+    "mocap_noise": False,
+    "mocap_latency": False,
+    "mass_error_frac": 0.0,
+    "mass_change_probability": 0.0,
+}
+"""The flight-like options off: what ``flightapp-sim`` flies."""
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(ROOT / "deploy" / "scenarios" / "s1.yaml")
+
+
+def _constant(scenario: Scenario, env: FormationEnv, eps: float) -> np.ndarray:
+    gains = smc_gains(scenario.spec.control.translational)
+    return np.tile(constant_action(gains, eps), (env.num_envs, 1))
+
+
+def _plain_run(base: Scenario, ep: Episode, duration_s: float) -> np.ndarray:
+    """Positions (K, N, 3) that ``flightapp-sim`` flies for the episode's formation, leader,
+    offsets and disturbance draw, with ``fntsmc-ftdo``'s constant gains."""
+    formation = FormationConfig(
+        path=base.formation.path,
+        name=ep.name,
+        drone_ids=tuple(range(1, ep.size + 1)),
+        graph=ep.graph,
+        leader=ep.leader,
+        offsets=ep.offsets,
+    )
+    spec = dataclasses.replace(
+        base.spec,
+        duration_s=duration_s,
+        mass_changes=[],
+        initial=schema.Initial(spread_m=0.0, match_reference_velocity=True),
+    )
+    single = dataclasses.replace(base, spec=spec, formation=formation)
+    dist = Disturbance(force_n=ep.force_n, torque_n_m=ep.torque_n_m)
+    return simulate(single, "fntsmc-ftdo", seed=0, disturbance=dist).pos
+
+
+def test_star_and_ring_equal_the_plain_simulator_drone_by_drone(scenario: Scenario) -> None:
+    """One batch holds s1's star, a 5-drone ring and p2's chain (heterogeneous blocks of one
+    swarm); each formation's every drone flies what the simulator flies alone, for 10 s."""
+    cfg = FormationEnvConfig(
+        slot_sizes=(6, 5, 4), graphs=("s1", "ring5", "p2"), gain_floor_eps=EXACT_EPS, **PLAIN
+    )
+    env = FormationEnv(scenario, cfg)
+    env.reset(seed=3)
+    episodes = list(env.episodes)
+    assert [ep.name for ep in episodes if ep is not None] == ["s1", "ring5", "p2"]
+    action = _constant(scenario, env, EXACT_EPS)
+    positions = np.zeros((env.max_steps, env.num_envs, 3))
+    for k in range(env.max_steps):
+        positions[k] = env.x[:, 0:3]
+        r = env.step(action)
+        assert not r.terminated.any()
+    assert r.truncated.all()  # the 10 s time limit, every drone at once
+    for slot, ep in enumerate(episodes):
+        assert ep is not None
+        plain = _plain_run(scenario, ep, cfg.episode_s)
+        flown = positions[:, env.blocks[slot]]
+        assert np.ptp(flown[:, :, 0]) > 1.0  # the drones do move along the leader's path
+        np.testing.assert_allclose(flown, plain, rtol=0, atol=1e-9)
+
+
+def _rollout(
+    scenario: Scenario, cfg: FormationEnvConfig, seed: int, steps: int = 60
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    env = FormationEnv(scenario, cfg)
+    obs = [env.reset(seed)]
+    rewards = []
+    rng = np.random.default_rng(0)  # the same actions for every seed
+    base = _constant(scenario, env, cfg.gain_floor_eps)
+    for _ in range(steps):
+        r = env.step(base + rng.normal(0.0, 0.3, base.shape))
+        going = ~(r.terminated | r.truncated)
+        np.testing.assert_array_equal(r.final_obs[going], r.obs[going])
+        obs.append(r.obs)
+        rewards.append(r.reward)
+    names = [ep.name for ep in env.episodes if ep is not None]
+    return names, np.array(obs), np.array(rewards)
+
+
+def test_the_same_seed_gives_the_same_episodes_bit_for_bit(scenario: Scenario) -> None:
+    # 0.25 s episodes: the 60 steps restart every slot twice, so the redraws are covered.
+    cfg = FormationEnvConfig(episodes=6, episode_s=0.25)
+    names, obs, rewards = _rollout(scenario, cfg, seed=5)
+    names_again, obs_again, rewards_again = _rollout(scenario, cfg, seed=5)
+    assert names == names_again
+    np.testing.assert_array_equal(obs, obs_again)
+    np.testing.assert_array_equal(rewards, rewards_again)
+    other_names, other_obs, _ = _rollout(scenario, cfg, seed=6)
+    assert other_names != names or not np.array_equal(other_obs[0], obs[0])
+    assert not np.any(np.all(other_obs == obs, axis=(1, 2))[1:])  # no step alike
+
+
+def test_mixed_slots_draw_every_kind_of_graph(scenario: Scenario) -> None:
+    env = FormationEnv(scenario, FormationEnvConfig(episodes=6, episode_s=0.05))
+    assert env.slot_sizes == [3, 4, 5, 6, 7, 8]
+    env.reset(seed=1)
+    action = _constant(scenario, env, env.config.gain_floor_eps)
+    seen: set[str] = set()
+    for _ in range(150):  # 30 episodes per slot
+        seen |= {ep.name for ep in env.episodes if ep is not None}
+        env.step(action)
+    assert seen == set(DEFAULT_GRAPHS)  # s1, s2, p1, p2, stars and rings of 3 to 8
+    assert env.episodes_started == 31 * env.num_envs
+
+
+def test_a_nan_action_row_flies_the_constant_gains(scenario: Scenario) -> None:
+    """gains_from_action's rule per drone: a row with a NaN or +inf flies the scenario's
+    constant gains, exactly as the constant action does; the other rows keep theirs."""
+    cfg = FormationEnvConfig(slot_sizes=(6, 5), graphs=("s1", "ring5"), gain_floor_eps=EXACT_EPS)
+    constant = _constant(scenario, FormationEnv(scenario, cfg), EXACT_EPS)
+    action = constant + 0.3
+    with_nan, with_const = action.copy(), action.copy()
+    with_nan[1] = np.nan
+    with_nan[7, 4] = np.inf
+    with_const[[1, 7]] = constant[[1, 7]]
+    envs = [FormationEnv(scenario, cfg) for _ in range(2)]
+    results = []
+    for env, a in zip(envs, (with_nan, with_const), strict=True):
+        env.reset(seed=2)
+        results.append([env.step(a) for _ in range(30)])
+    g = envs[0].gain_source.value
+    base = smc_gains(scenario.spec.control.translational)
+    for name in ("k1", "k2", "k4"):
+        np.testing.assert_array_equal(
+            getattr(g, name)[[1, 7]], np.tile(getattr(base, name), (2, 1))
+        )
+        np.testing.assert_array_equal(getattr(g, name)[0], getattr(base, name) + 0.3)
+    for a, b in zip(*results, strict=True):
+        np.testing.assert_array_equal(a.obs, b.obs)
+        np.testing.assert_array_equal(a.reward, b.reward)
+    assert np.all(np.isfinite(results[0][-1].obs))
+
+
+@pytest.mark.parametrize("graph", ["s1", "ring5"])
+def test_every_drone_observes_its_own_error(scenario: Scenario, graph: str) -> None:
+    """Renumbering the drones of a formation renumbers their observations and rewards (each
+    row is its own drone's χ), from the first period on, with motor lag and latency on."""
+    cfg = FormationEnvConfig(slot_sizes=(6 if graph == "s1" else 5,), graphs=(graph,))
+    cfg = dataclasses.replace(cfg, mocap_noise=False)  # noise rows would not follow the drones
+    envs = [FormationEnv(scenario, cfg) for _ in range(2)]
+    for env in envs:
+        env.reset(seed=1)
+    ep = envs[0].draw_episode(cfg.slot_sizes[0])
+    order = np.random.default_rng(4).permutation(ep.size)
+    assert not np.array_equal(order, np.arange(ep.size))
+    obs_a = envs[0].set_episode(0, ep)
+    obs_b = envs[1].set_episode(0, ep.permuted(order))
+    np.testing.assert_array_equal(obs_b, obs_a[order])
+    rng = np.random.default_rng(9)
+    base = _constant(scenario, envs[0], cfg.gain_floor_eps)
+    for _ in range(100):
+        action = base + rng.normal(0.0, 0.3, base.shape)  # each drone its own gains
+        a, b = envs[0].step(action), envs[1].step(action[order])
+        np.testing.assert_allclose(b.obs, a.obs[order], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.reward, a.reward[order], rtol=1e-9)
+    # The rows are not all alike: the drones of a formation see different errors.
+    assert np.ptp(a.obs, axis=0).max() > 1e-3
+
+
+def test_latency_shows_the_state_of_one_period_ago(scenario: Scenario) -> None:
+    cfg = FormationEnvConfig(slot_sizes=(4,), graphs=("p1",), mocap_noise=False)
+    env = FormationEnv(scenario, cfg)
+    env.reset(seed=0)
+    action = _constant(scenario, env, cfg.gain_floor_eps)
+    env.step(action)
+    before = env.x.copy()
+    env.step(action)
+    np.testing.assert_array_equal(env.seen_pos, before[:, 0:3])
+    np.testing.assert_array_equal(env.seen_vel, before[:, 3:6])
+    assert not np.array_equal(env.seen_pos, env.x[:, 0:3])
+    noisy = FormationEnv(scenario, dataclasses.replace(cfg, mocap_noise=True))
+    noisy.reset(seed=0)
+    for _ in range(2):
+        noisy.step(action)
+    err = noisy.seen_pos - before[:, 0:3]
+    assert 0.0 < np.abs(err).max() < 0.006  # 1 mm std noise on that same state
+
+
+def test_a_broken_formation_ends_alone_and_whole(scenario: Scenario) -> None:
+    """A NaN in one formation's state terminates all of its drones with the penalty; the
+    other formation flies on, bit for bit as it would have (0 · NaN never reaches it)."""
+    # Mocap noise off: the restart draws noise for the star, which would shift the ring's.
+    cfg = FormationEnvConfig(slot_sizes=(6, 5), graphs=("s1", "ring5"), mocap_noise=False)
+    envs = [FormationEnv(scenario, cfg) for _ in range(2)]
+    action = _constant(scenario, envs[0], cfg.gain_floor_eps)
+    for env in envs:
+        env.reset(seed=8)
+        env.step(action)
+    envs[0].force.rows.amp[2] = np.nan  # a NaN force on drone 3 for the next period
+    a, b = envs[0].step(action), envs[1].step(action)
+    star, ring = envs[0].blocks
+    assert a.terminated[star].all() and not a.terminated[ring].any()
+    assert not a.truncated.any()
+    np.testing.assert_array_equal(a.reward[star], -envs[0].max_steps * cfg.out_of_bounds**2)
+    np.testing.assert_array_equal(a.final_obs[star], 0.0)
+    assert np.all(np.isfinite(a.obs))  # the star restarted on a new draw
+    for key in ("obs", "reward"):
+        np.testing.assert_array_equal(getattr(a, key)[ring], getattr(b, key)[ring])
+    for _ in range(20):
+        a, b = envs[0].step(action), envs[1].step(action)
+        np.testing.assert_array_equal(a.obs[ring], b.obs[ring])
+
+
+def test_leaving_the_bound_terminates_the_formation(scenario: Scenario) -> None:
+    cfg = FormationEnvConfig(slot_sizes=(4,), graphs=("p1",), out_of_bounds=0.05)
+    env = FormationEnv(scenario, cfg)
+    env.reset(seed=3)
+    action = np.full((env.num_envs, 9), -1.0)  # the gain floor cannot hold 5 cm for long
+    for _ in range(env.max_steps):
+        r = env.step(action)
+        if r.terminated.any():
+            break
+    assert r.terminated.all() and not r.truncated.any()
+    assert env.episodes_started == 2 * env.num_envs
+
+
+def test_bad_configurations_are_refused(scenario: Scenario) -> None:
+    with pytest.raises(ValueError, match="no graph of \\[9\\] drones"):
+        FormationEnv(scenario, FormationEnvConfig(slot_sizes=(9,)))
+    with pytest.raises(ValueError, match="unknown graph 'hex6'"):
+        FormationEnv(scenario, FormationEnvConfig(graphs=("hex6",)))
+    env = FormationEnv(scenario, FormationEnvConfig(slot_sizes=(4,), graphs=("p1",)))
+    with pytest.raises(ValueError, match="reset it first"):
+        env.set_episode(0, env.draw_episode(4))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="slot 0 holds 4 drones, not 6"):
+        env.set_episode(
+            0, FormationEnv(scenario, FormationEnvConfig(graphs=("s1",))).draw_episode(6)
+        )
+
+
+def test_the_trainer_trains_on_formations_and_exports_a_loadable_policy(tmp_path: Path) -> None:
+    """``flightapp-train --env formation``: two seeded PPO iterations on 3 formations (3, 4
+    and 5 drones: 12 rows), exported as a policy the simulator and the app load."""
+    from flightapp.config.policy_file import load_policy
+    from flightapp.train import cli
+
+    argv = [
+        "--loop", "position", "--env", "formation", "--envs", "3",
+        "--total-episodes", "4", "--stages", "2", "--rollout-steps", "50",
+        "--min-buffer-steps", "0", "--minibatch-size", "64", "--update-epochs", "1",
+        "--seed", "0", "--stop-after-iterations", "2", "--no-progress-bar",
+        "--out", str(tmp_path / "run"), "--export", str(tmp_path / "pos"),
+    ]  # fmt: skip
+    assert cli.main(argv) == 0
+    policy = load_policy(tmp_path / "pos", loop="position")
+    gains = policy.gains(np.zeros((2, 6)))
+    assert gains.shape == (2, 9) and np.all(gains >= 0.01)
+    rows = (tmp_path / "run" / "progress.csv").read_text(encoding="utf-8").splitlines()
+    assert len(rows) == 3 and rows[2].split(",")[4] == str(2 * 12 * 50)  # env_steps
+    header = json.loads((tmp_path / "pos.json").read_text(encoding="utf-8"))
+    assert header["training"]["env"]["episodes"] == 3
+    assert header["training"]["env"]["motor_lag"] is True
+
+
+def test_the_formation_env_trains_the_position_loop_only(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from flightapp.train import cli
+
+    argv = ["--loop", "attitude", "--env", "formation", "--out", str(tmp_path / "run")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [err] and "formation trains the position loop only" in err
+    assert not (tmp_path / "run").exists()
