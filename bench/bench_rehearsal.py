@@ -108,7 +108,7 @@ def rehearse(
     out = tmp / spec.stem
     proc = subprocess.run(
         [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],
-        cwd=ROOT, capture_output=True, text=True, timeout=seconds + 300,
+        cwd=ROOT, capture_output=True, text=True, timeout=seconds * 30 + 300,
     )  # fmt: skip
     return json.loads(proc.stdout), out
 

@@ -1,7 +1,8 @@
 """The swarm clock (lockstep) on this machine (not a test).
 
     .venv/bin/python bench/bench_swarm_clock.py [--members 8] [--steps 2000]
-        [--seconds 20] [--sizes 8] [--skip-rehearsals] [--logs DIR]
+        [--seconds 20] [--sizes 8] [--skip-rehearsals] [--skip-contract] [--logs DIR]
+        [--autopilot mock|px4-sitl]
 
 1. **The step contract alone**: a clock and ``--members`` members, each its own process on
    loopback Zenoh, answering every step at once. CPU per step of a member and of the
@@ -117,10 +118,12 @@ async def contract(members: int, steps: int) -> dict[str, Any]:
     }
 
 
-def rehearse(tmp: Path, seconds: float, graph: Path | None) -> dict[str, Any]:
-    """One lockstep rehearsal, as fast as the machine goes (bench_rehearsal's runner)."""
+def rehearse(tmp: Path, seconds: float, graph: Path | None, autopilot: str) -> dict[str, Any]:
+    """One lockstep rehearsal, as fast as the machine goes (bench_rehearsal's runner), every
+    drone on ``autopilot`` (``px4-sitl``: the HIL wire, a mock firmware process per drone)."""
     wall0 = time.monotonic()
-    result, _ = run_rehearsal(tmp, seconds, graph, extra="time: lockstep\nspeed_factor: 0\n")
+    extra = f"time: lockstep\nspeed_factor: 0\nautopilot: {autopilot}\n"
+    result, _ = run_rehearsal(tmp, seconds, graph, extra=extra)
     return {
         "exit_codes": result["exit_codes"],
         "simulated_s": result["sim_s"],
@@ -139,6 +142,9 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--sizes", default="", help="also stars of these sizes, e.g. 8")
     p.add_argument("--skip-rehearsals", action="store_true")
+    p.add_argument("--autopilot", default="mock", choices=("mock", "px4-sitl"),
+                   help="the rehearsals' autopilot (px4-sitl: on the HIL wire)")  # fmt: skip
+    p.add_argument("--skip-contract", action="store_true")
     p.add_argument("--logs", type=Path, help="keep the rehearsals' logs here (default: dropped)")
     p.add_argument("--member", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -147,22 +153,26 @@ def main() -> None:
         member_main(int(drone), role, int(listen), int(connect), args.steps)
         return
     out: dict[str, Any] = {"speed_probe_before": probe(), "cpus": os.cpu_count()}
-    out["contract"] = asyncio.run(contract(args.members, args.steps))
+    out["autopilot"] = args.autopilot
+    if not args.skip_contract:
+        out["contract"] = asyncio.run(contract(args.members, args.steps))
     if not args.skip_rehearsals:
         with tempfile.TemporaryDirectory() as tmp_name:
             tmp = args.logs or Path(tmp_name)
             tmp.mkdir(parents=True, exist_ok=True)
-            out["p1"] = rehearse(tmp, args.seconds, None)
+            out["p1"] = rehearse(tmp, args.seconds, None, args.autopilot)
             eight = two_star_graph(tmp / "two_stars8.yaml")
-            out["two_stars8"] = rehearse(tmp, args.seconds, eight)
+            out["two_stars8"] = rehearse(tmp, args.seconds, eight, args.autopilot)
             for n in (int(v) for v in args.sizes.split(",") if v.strip()):
-                out[f"star{n}"] = rehearse(tmp, args.seconds, star_graph(n, tmp / f"star{n}.yaml"))
+                star = star_graph(n, tmp / f"star{n}.yaml")
+                out[f"star{n}"] = rehearse(tmp, args.seconds, star, args.autopilot)
     out["speed_probe_after"] = probe()
     scale = (out["speed_probe_before"]["scale_to_reference"]
              + out["speed_probe_after"]["scale_to_reference"]) / 2  # fmt: skip
-    c = out["contract"]
-    c["member_cpu_us_per_step_reference"] = c["member_cpu_us_per_step_median"] / scale
-    c["clock_cpu_us_per_step_reference"] = c["clock_cpu_us_per_step"] / scale
+    if "contract" in out:
+        c = out["contract"]
+        c["member_cpu_us_per_step_reference"] = c["member_cpu_us_per_step_median"] / scale
+        c["clock_cpu_us_per_step_reference"] = c["clock_cpu_us_per_step"] / scale
     print(json.dumps(out, indent=2))
 
 
