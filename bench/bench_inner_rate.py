@@ -22,14 +22,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+from bench_lockstep import swarm  # noqa: E402
 from speed import probe  # noqa: E402
 
 from comms.payloads import NeighbourState, Status  # noqa: E402
-from flightapp.app.controller import FormationController  # noqa: E402
 from flightapp.config import load_scenario  # noqa: E402
-from flightapp.sim.disturbance import Disturbance  # noqa: E402
 from mock_px4.autopilot import Guidance, GuidanceKind  # noqa: E402
-from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law  # noqa: E402
+from mock_px4.vehicle import MockVehicleConfig  # noqa: E402
 
 PERIOD_S = 0.01
 
@@ -37,17 +36,10 @@ PERIOD_S = 0.01
 def fly(rate_hz: int, law: str, seconds: float = 20.0) -> tuple[float, float]:
     """Formation RMS over the last 10 s (m) and the largest tilt (rad)."""
     sc = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml")
-    f, ids = sc.formation, sc.formation.drone_ids
     attitude_hz = 250 if rate_hz % 250 == 0 else rate_hz
     cfg = MockVehicleConfig(physics_hz=rate_hz, attitude_hz=attitude_hz,
                             motor_time_constant_s=sc.vehicle.motor_time_constant_s)  # fmt: skip
-    vehicles = [MockVehicle(sc.vehicle, attitude_law(sc, law), cfg) for _ in ids]
-    apps = [FormationController(f, d, sc.spec.control, sc.vehicle, None, start_ramp_s=0.0)
-            for d in ids]  # fmt: skip
-    dist = Disturbance.draw(sc.spec.disturbances, len(ids), 1)
-    for app, v in zip(apps, vehicles, strict=True):
-        v.x[0, 0:3] = app.target(0.0)
-        app.reset(v.pos, v.vel)
+    ids, vehicles, apps, dist = swarm(sc, cfg, law)
     published: dict[int, NeighbourState] = {}
     errors: list[float] = []
     flown: list[tuple[np.ndarray, float]] = []

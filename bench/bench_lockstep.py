@@ -38,16 +38,25 @@ def with_boundary(sc: Scenario, boundary: float) -> Scenario:
     return dataclasses.replace(sc, spec=spec)
 
 
-def fly(sc: Scenario, delay: int, motor_lag_s: float, seconds: float = 30.0) -> float:
+def swarm(
+    sc: Scenario, cfg: MockVehicleConfig, law: str = "fntsmc"
+) -> tuple[tuple[int, ...], list[MockVehicle], list[FormationController], Disturbance]:
+    """The scenario's drones: a mock vehicle each (inner loop ``law`` at ``cfg``'s rates) at
+    its formation place, the app's controller each (no policy), the seeded disturbance."""
     f, ids = sc.formation, sc.formation.drone_ids
-    cfg = MockVehicleConfig(physics_hz=500, attitude_hz=250, motor_time_constant_s=motor_lag_s)
-    vehicles = [MockVehicle(sc.vehicle, attitude_law(sc, "fntsmc"), cfg) for _ in ids]
+    vehicles = [MockVehicle(sc.vehicle, attitude_law(sc, law), cfg) for _ in ids]
     apps = [FormationController(f, d, sc.spec.control, sc.vehicle, None, start_ramp_s=0.0)
             for d in ids]  # fmt: skip
     dist = Disturbance.draw(sc.spec.disturbances, len(ids), 1)
     for app, v in zip(apps, vehicles, strict=True):
         v.x[0, 0:3] = app.target(0.0)
         app.reset(v.pos, v.vel)
+    return ids, vehicles, apps, dist
+
+
+def fly(sc: Scenario, delay: int, motor_lag_s: float, seconds: float = 30.0) -> float:
+    cfg = MockVehicleConfig(physics_hz=500, attitude_hz=250, motor_time_constant_s=motor_lag_s)
+    ids, vehicles, apps, dist = swarm(sc, cfg)
     published: dict[int, NeighbourState] = {}
     pipeline: list[list[tuple[np.ndarray, float]]] = []
     errors: list[float] = []
