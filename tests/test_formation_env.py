@@ -290,3 +290,138 @@ def test_the_formation_env_trains_the_position_loop_only(
     err = capsys.readouterr().err.strip()
     assert err.splitlines() == [err] and "formation trains the position loop only" in err
     assert not (tmp_path / "run").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Saving and restoring: a resumed training run continues bit for bit
+# ---------------------------------------------------------------------------------------------
+
+RESUME_ENV = FormationEnvConfig(
+    slot_sizes=(3, 4),
+    graphs=("star3", "ring3", "ring4", "p1"),
+    episode_s=0.15,
+    initial_spread_m=0.05,
+    mass_change_probability=1.0,
+)
+"""Two slots that draw among two graphs each, every flight-like option on (motor lag, mocap
+noise and latency), a mass change in every episode and a random start: all of the state.
+15-period episodes, so a 10-step rollout checkpoints mid-episode after a redraw."""
+
+
+def _stepped(scenario: Scenario, cfg: FormationEnvConfig, seed: int, steps: int) -> FormationEnv:
+    env = FormationEnv(scenario, cfg)
+    env.reset(seed)
+    base = _constant(scenario, env, cfg.gain_floor_eps)
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        env.step(base + rng.normal(0.0, 0.3, base.shape))
+    return env
+
+
+def test_a_restored_env_continues_bit_for_bit(scenario: Scenario, tmp_path: Path) -> None:
+    """The state survives torch.save / torch.load(weights_only=True) (a checkpoint's path), and
+    an env of the same configuration that ran other episodes continues exactly: every step's
+    result, redraws included, and the drones' states. One slot flies a renumbered formation
+    (its leader link on drone 3), which no draw gives: the saved graph rows are what it flies."""
+    import torch
+
+    env = _stepped(scenario, RESUME_ENV, seed=5, steps=23)
+    base = _constant(scenario, env, RESUME_ENV.gain_floor_eps)
+    env.set_episode(1, env.draw_episode(4).permuted([2, 0, 3, 1]))
+    for _ in range(5):
+        env.step(base)
+    assert env.rows.leader[3 + 1] == 1.0 and env.rows.leader[3] == 0.0
+    torch.save(env.state_dict(), tmp_path / "env.pt")
+    other = _stepped(scenario, RESUME_ENV, seed=9, steps=4)
+    assert not np.array_equal(other.x, env.x)
+    other.load_state_dict(torch.load(tmp_path / "env.pt", weights_only=True))
+    rng = np.random.default_rng(1)
+    redraws = 0
+    for _ in range(40):
+        action = base + rng.normal(0.0, 0.3, base.shape)
+        a, b = env.step(action), other.step(action)
+        for f in ("obs", "reward", "terminated", "truncated", "final_obs"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+        redraws += int(a.truncated.any() or a.terminated.any())
+    assert redraws >= 2  # the slots were redrawn from the restored generator
+    np.testing.assert_array_equal(other.x, env.x)
+    assert [e.name for e in other.episodes if e] == [e.name for e in env.episodes if e]
+    assert other.episodes_started == env.episodes_started > 2 * env.num_envs
+
+
+def test_a_state_of_another_layout_is_refused(
+    scenario: Scenario, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A one-line ValueError, and the env it was loaded into is left as it was. A state of
+    the same layout under other settings loads, with a warning that names them."""
+    saved = _stepped(scenario, RESUME_ENV, seed=5, steps=3).state_dict()
+    noisier = _stepped(scenario, dataclasses.replace(RESUME_ENV, mocap_noise_m=0.002), 7, 2)
+    with caplog.at_level("WARNING", logger="flightapp.train.formation_env"):
+        noisier.load_state_dict(saved)
+    assert "settings differ: mocap_noise_m" in caplog.text
+    np.testing.assert_array_equal(noisier.x, np.array(saved["arrays"]["x"]))
+    for cfg, message in (
+        (dataclasses.replace(RESUME_ENV, slot_sizes=(3, 3)), r"slots of \[3, 4\] drones, not"),
+        (dataclasses.replace(RESUME_ENV, motor_lag=False), "differ in lag.thrust_n"),
+        (dataclasses.replace(RESUME_ENV, with_observer=False), "differ in att.z1"),
+    ):
+        env = _stepped(scenario, cfg, seed=7, steps=2)
+        before = env.state_dict()
+        with pytest.raises(ValueError, match=message) as err:
+            env.load_state_dict(saved)
+        assert "\n" not in str(err.value)
+        assert env.state_dict() == before
+
+
+def test_training_on_formations_resumes_bit_for_bit(scenario: Scenario, tmp_path: Path) -> None:
+    """Four seeded PPO iterations at once, and two then two more from the checkpoint: the
+    same actor and critic weights, normaliser, progress rows and final checkpoint."""
+    import torch
+
+    from flightapp.train.ppo import CHECKPOINT_NAME, PPOConfig, read_progress, train
+
+    config = PPOConfig(
+        seed=3,
+        total_episodes=100,
+        stages=1,
+        rollout_steps=10,
+        min_buffer_steps=0,
+        update_epochs=2,
+        minibatch_size=16,
+        std_decay_every_episodes=5,
+        hidden_sizes=(16, 16),
+        progress_bar=False,
+        stop_after_iterations=4,
+    )
+
+    def factory() -> FormationEnv:
+        return FormationEnv(scenario, RESUME_ENV)
+
+    full = train(factory, config, tmp_path / "full")
+    part = train(factory, dataclasses.replace(config, stop_after_iterations=2), tmp_path / "part")
+    saved = torch.load(part.checkpoint_path, weights_only=True)
+    assert saved["env_state"] is not None and saved["counters"]["iteration"] == 2
+    rest = train(factory, config, tmp_path / "part", resume_from=part.checkpoint_path)
+
+    def same(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+        sa, sb = a.state_dict(), b.state_dict()
+        return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+    assert not same(part.actor, full.actor)  # the last two iterations do train
+    assert same(rest.actor, full.actor) and same(rest.critic, full.critic)
+    np.testing.assert_array_equal(rest.normalizer.mean, full.normalizer.mean)
+    np.testing.assert_array_equal(rest.normalizer.var, full.normalizer.var)
+    assert rest.normalizer.count == full.normalizer.count
+
+    def timeless(path: Path) -> list[dict[str, float]]:
+        return [{k: v for k, v in r.items() if k != "steps_per_s"} for r in read_progress(path)]
+
+    rows = timeless(full.progress_csv)
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert rows[-1]["episodes"] >= 2 * factory().num_envs  # episodes ended (and redrew)
+    np.testing.assert_equal(timeless(rest.progress_csv), rows)  # NaN-aware: equal rows
+    a = torch.load(tmp_path / "full" / CHECKPOINT_NAME, weights_only=True)
+    b = torch.load(tmp_path / "part" / CHECKPOINT_NAME, weights_only=True)
+    for key in ("env_state", "obs", "episode_returns", "discounted_returns", "np_rng"):
+        assert a[key] == b[key], key
+    assert torch.equal(a["torch_rng"], b["torch_rng"])

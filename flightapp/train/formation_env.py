@@ -38,11 +38,14 @@ as the single-drone environments count theirs.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import logging
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,6 +78,8 @@ from flightapp.sim.disturbance import draw_sines
 from flightapp.sim.runner import MotorLag, fly_period, mapping_limits
 from flightapp.train.env_api import StepResult
 from flightapp.train.envs import Q_DIAG, R_DIAG, SettableGains
+
+logger = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -546,6 +551,124 @@ class FormationEnv:
         rows[b] = True
         return rows
 
+    # ------------------------------------------------------------------ saving and restoring
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that changes as the env runs, as plain Python values (a checkpoint's
+        ``env_state``, :func:`flightapp.train.ppo.save_checkpoint`, read back with
+        ``torch.load(weights_only=True)``): both generators' states, the counters, every
+        slot's episode and the per-drone arrays written from it (graph block, consensus rows,
+        signals, masses), the drones' states, the observers, the motor lag, the mocap history
+        and what was last measured. :meth:`load_state_dict` into an env built with the same
+        scenario and configuration continues bit for bit. (The gains the loop flies are not
+        state: each step sets them from its action before use.)"""
+        return {
+            "format": STATE_FORMAT,
+            "config": dataclasses.asdict(self.config),
+            "slot_sizes": list(self.slot_sizes),
+            "rng": self._rng.bit_generator.state,
+            "noise_rng": self.measured.rng.bit_generator.state,
+            "episodes_started": self._episodes,
+            "episodes": [None if ep is None else _episode_state(ep) for ep in self.episodes],
+            "blocks": [np.asarray(self.adjacency[b, b]).tolist() for b in self.blocks],
+            "arrays": {name: a.tolist() for name, a in self._state_arrays().items()},
+            "history": [[p.tolist(), v.tolist()] for p, v in self.measured.history],
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned. A state of another layout (format, slot
+        sizes, mocap latency, observers, motor lag, array shapes) is refused with a one-line
+        ``ValueError`` before anything changes."""
+        where = "FormationEnv.load_state_dict"
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"{where}: state format {state.get('format')!r}, not {STATE_FORMAT}")
+        sizes = [int(n) for n in state["slot_sizes"]]
+        if sizes != list(self.slot_sizes):
+            raise ValueError(f"{where}: saved for slots of {sizes} drones, not {self.slot_sizes}")
+        targets = self._state_arrays()
+        saved = state["arrays"]
+        if set(saved) != set(targets):
+            odd = sorted(set(saved) ^ set(targets))
+            raise ValueError(f"{where}: saved and built envs differ in {', '.join(odd)}")
+        arrays = {k: np.array(saved[k], dtype=a.dtype).reshape(-1) for k, a in targets.items()}
+        for k, a in targets.items():
+            if arrays[k].size != a.size:
+                raise ValueError(f"{where}: {k} holds {arrays[k].size} values, not {a.size}")
+        history = [
+            (np.array(p, dtype=np.float64), np.array(v, dtype=np.float64))
+            for p, v in state["history"]
+        ]
+        if history and (
+            len(history) != self.measured.latency + 1
+            or any(p.shape != (self.num_envs, 3) or v.shape != p.shape for p, v in history)
+        ):
+            raise ValueError(
+                f"{where}: a mocap history of {len(history)} periods, "
+                f"not {self.measured.latency + 1} of ({self.num_envs}, 3)"
+            )
+        blocks = [np.array(a, dtype=np.float64) for a in state["blocks"]]
+        if [a.shape for a in blocks] != [(n, n) for n in self.slot_sizes]:
+            raise ValueError(f"{where}: graph blocks do not fit slots of {self.slot_sizes}")
+        episodes = [None if e is None else _episode_from_state(e) for e in state["episodes"]]
+        if len(episodes) != len(self.blocks):
+            raise ValueError(f"{where}: {len(episodes)} episodes for {len(self.blocks)} slots")
+        rng = np.random.default_rng(0)
+        noise_rng = np.random.default_rng(0)
+        rng.bit_generator.state = state["rng"]
+        noise_rng.bit_generator.state = state["noise_rng"]
+
+        # Validated: from here on nothing fails. After a step the published z3 is the
+        # observer's very array; untied first, each is written with its own saved values
+        # (always equal: every write of the env goes to both).
+        self.z3_pub = self.z3_pub.copy()
+        for k, a in self._state_arrays().items():
+            a[...] = arrays[k].reshape(a.shape)
+        for b, a in zip(self.blocks, blocks, strict=True):
+            self.adjacency.set_block(b.start, a)
+        self.episodes = episodes
+        self.measured.history = deque(history)
+        self._rng, self.measured.rng = rng, noise_rng
+        self._episodes = int(state["episodes_started"])
+        now = dataclasses.asdict(self.config)
+        changed = sorted(k for k in now if state.get("config", {}).get(k) != now[k])
+        if changed:
+            logger.warning("%s: this env's settings differ: %s", where, ", ".join(changed))
+
+    def _state_arrays(self) -> dict[str, Array]:
+        """The arrays of the state, by name: each restored in place."""
+        out: dict[str, Array] = {
+            "x": self.x,
+            "steps": self.steps,
+            "u_prev": self.u_prev,
+            "z3_pub": self.z3_pub,
+            "rho_d_prev": self.rho_d_prev,
+            "fresh": self.fresh,
+            "seen_pos": self.seen_pos,
+            "seen_vel": self.seen_vel,
+            "mass_error": self.mass_error,
+            "mass_change": self.mass_change,
+            "mass_change_start": self.mass_change_start,
+            "mass_change_end": self.mass_change_end,
+            "rows.leader": self.rows.leader,
+            "rows.gain": self.rows.gain,
+        }
+        for kind, signals in (
+            ("leader", self.leader),
+            ("offsets", self.offsets),
+            ("force", self.force),
+            ("torque", self.torque),
+        ):
+            for f, a in zip(_SINE_FIELDS, _fields(signals.rows), strict=True):
+                out[f"{kind}.{f}"] = a
+        for loop, obs in (("trans", self.trans.observer), ("att", self.att.observer)):
+            if obs is not None:
+                out |= {f"{loop}.z1": obs.z1, f"{loop}.z2": obs.z2, f"{loop}.z3": obs.z3}
+        if self.lag is not None:
+            out |= {"lag.thrust_n": self.lag.thrust_n, "lag.torque_n_m": self.lag.torque_n_m}
+        for f in _REFERENCE_FIELDS:
+            out[f"ref.{f}"] = getattr(self.ref, f)
+        return out
+
     # ------------------------------------------------------------------ one period
 
     def _time(self) -> Array:
@@ -681,3 +804,48 @@ class FormationEnv:
 
 def _fields(s: SineSignals) -> tuple[Array, Array, Array, Array]:
     return s.offset, s.amp, s.omega_rad_s, s.phase_rad
+
+
+STATE_FORMAT = 1
+"""Layout of :meth:`FormationEnv.state_dict`."""
+_SINE_FIELDS = ("offset", "amp", "omega_rad_s", "phase_rad")
+_REFERENCE_FIELDS = tuple(f.name for f in dataclasses.fields(Reference))
+
+
+def _sines_state(s: SineSignals) -> dict[str, Any]:
+    return {f: a.tolist() for f, a in zip(_SINE_FIELDS, _fields(s), strict=True)}
+
+
+def _sines_from_state(state: Mapping[str, Any]) -> SineSignals:
+    return SineSignals(*(np.array(state[f], dtype=np.float64) for f in _SINE_FIELDS))
+
+
+def _episode_state(ep: Episode) -> dict[str, Any]:
+    return {
+        "name": ep.name,
+        "adjacency": ep.graph.adjacency.tolist(),
+        "leader_links": ep.graph.leader.tolist(),
+        "leader": _sines_state(ep.leader),
+        "offsets": _sines_state(ep.offsets),
+        "force_n": _sines_state(ep.force_n),
+        "torque_n_m": _sines_state(ep.torque_n_m),
+        "mass_error_kg": ep.mass_error_kg.tolist(),
+        "mass_change_kg": ep.mass_change_kg.tolist(),
+        "mass_change_start_s": ep.mass_change_start_s,
+        "mass_change_end_s": ep.mass_change_end_s,
+    }
+
+
+def _episode_from_state(state: Mapping[str, Any]) -> Episode:
+    return Episode(
+        name=str(state["name"]),
+        graph=make_graph(state["adjacency"], state["leader_links"]),
+        leader=_sines_from_state(state["leader"]),
+        offsets=_sines_from_state(state["offsets"]),
+        force_n=_sines_from_state(state["force_n"]),
+        torque_n_m=_sines_from_state(state["torque_n_m"]),
+        mass_error_kg=np.array(state["mass_error_kg"], dtype=np.float64),
+        mass_change_kg=np.array(state["mass_change_kg"], dtype=np.float64),
+        mass_change_start_s=float(state["mass_change_start_s"]),
+        mass_change_end_s=float(state["mass_change_end_s"]),
+    )
