@@ -17,6 +17,7 @@ from flightapp.train.normalize import RunningMeanStd
 from flightapp.train.ppo import (
     PROGRESS_COLUMNS,
     Actor,
+    CheckpointError,
     Critic,
     PPOConfig,
     ProgressBar,
@@ -414,6 +415,23 @@ class StatelessToy:
     @property
     def episodes_started(self) -> int:
         return self._env.episodes_started
+
+
+def test_a_checkpoint_of_another_network_is_one_line_and_changes_nothing(
+    full_run: TrainResult, tmp_path: Path
+) -> None:
+    """Resuming with other hidden sizes (torch's size mismatch) or from a torn file is a
+    :class:`CheckpointError` of one line naming the file, before any iteration runs."""
+    wider = dataclasses.replace(SMALL, hidden_sizes=(32, 16))
+    with pytest.raises(CheckpointError) as info:
+        train(small_env, wider, tmp_path / "wider", resume_from=full_run.checkpoint_path)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(f"{full_run.checkpoint_path}: does not fit")
+    assert not (tmp_path / "wider").exists() or not any((tmp_path / "wider").iterdir())
+    torn = tmp_path / "torn.pt"
+    torn.write_bytes(full_run.checkpoint_path.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="cannot read the checkpoint"):
+        train(small_env, SMALL, tmp_path / "torn", resume_from=torn)
 
 
 def test_resume_without_env_state_continues_the_counters(

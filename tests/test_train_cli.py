@@ -79,6 +79,25 @@ def test_resume_without_checkpoint_is_refused(tmp_path: Path) -> None:
     assert_usage_error(proc, "flightapp-train", "no checkpoint")
 
 
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"not a checkpoint at all", ["cannot read the checkpoint"]),
+        (b"", ["cannot read the checkpoint"]),
+    ],
+)
+def test_resume_from_a_checkpoint_that_cannot_be_read_is_one_line(
+    tmp_path: Path, content: bytes, words: list[str]
+) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(content)
+    proc = run_main(train_main, "--loop", "position", "--resume", "--out", out,
+                    "--export", tmp_path / "p")  # fmt: skip
+    assert_usage_error(proc, "flightapp-train", "--resume", *words)
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]  # nothing written
+
+
 def test_cmaes_smoke(tmp_path: Path) -> None:
     out = tmp_path / "cma.json"
     proc = subprocess.run(

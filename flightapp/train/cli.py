@@ -140,13 +140,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     tuned = gains_vector(base)
 
     started = time.perf_counter()
-    result = ppo.train(
-        lambda: _env_factory(args.loop, scenario, cfg),
-        config,
-        out,
-        resume_from=checkpoint if args.resume else None,
-        actor_init_bias=list(tuned - cfg.gain_floor_eps) if args.warm_start else None,
-    )
+    try:
+        result = ppo.train(
+            lambda: _env_factory(args.loop, scenario, cfg),
+            config,
+            out,
+            resume_from=checkpoint if args.resume else None,
+            actor_init_bias=list(tuned - cfg.gain_floor_eps) if args.warm_start else None,
+        )
+    except ppo.CheckpointError as exc:  # --resume on a checkpoint of another run
+        return args_.fail(PROG, f"argument --resume: {exc}")
     wall = time.perf_counter() - started
     curve = ppo.plot_curve(result.progress_csv, out / "reward_curve.png")
     command = "flightapp-train " + " ".join(shlex.quote(a) for a in argv)

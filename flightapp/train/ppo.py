@@ -514,13 +514,39 @@ def save_checkpoint(path: Path, state: TrainState, env: BatchedEnv, config: PPOC
 _COUNTERS = ("stage", "stage_episodes", "episodes", "iteration", "env_steps")
 
 
+class CheckpointError(ValueError):
+    """A checkpoint this run cannot resume from (unreadable, another format, or saved for
+    another environment or network): one line naming the file and why."""
+
+
 def load_checkpoint(path: Path, env: BatchedEnv, config: PPOConfig) -> TrainState:
-    """Rebuild a TrainState from :func:`save_checkpoint`'s file and restore the env."""
-    ckpt = torch.load(path, weights_only=True)
-    if ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: checkpoint format {ckpt.get('format')!r} is not supported")
+    """Rebuild a TrainState from :func:`save_checkpoint`'s file and restore the env;
+    :class:`CheckpointError` if it cannot be."""
+    try:
+        ckpt = torch.load(path, weights_only=True)
+    except Exception as exc:  # a torn, foreign or unreadable file: torch raises many kinds
+        raise CheckpointError(f"{path}: cannot read the checkpoint ({_one_line(exc)})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointError(f"{path}: checkpoint format {found!r} is not supported")
+    try:
+        return _restored(path, ckpt, env, config)
+    except CheckpointError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: does not fit this run ({_one_line(exc)})") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text[:300] + (" ..." if len(text) > 300 else "") if text else type(exc).__name__
+
+
+def _restored(
+    path: Path, ckpt: Mapping[str, Any], env: BatchedEnv, config: PPOConfig
+) -> TrainState:
     if (ckpt["obs_dim"], ckpt["act_dim"]) != (env.obs_dim, env.act_dim):
-        raise ValueError(
+        raise CheckpointError(
             f"{path}: saved for obs/act dims {ckpt['obs_dim']}/{ckpt['act_dim']}, "
             f"env has {env.obs_dim}/{env.act_dim}"
         )
