@@ -30,7 +30,7 @@ from flightapp.control.gain_contract import gains_vector as gains_vector  # the 
 from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.policy import PolicyGainSource
-from flightapp.control.trajectory import SineSignals
+from flightapp.control.trajectory import PreparedSines, SineSignals
 from flightapp.model.dynamics import VehicleParams
 
 Array = NDArray[np.float64]
@@ -49,7 +49,9 @@ def mission_clock(t_s: float, ramp_s: float) -> tuple[float, float, float]:
     return t_s * t_s / (2.0 * ramp_s), t_s / ramp_s, 1.0 / ramp_s
 
 
-def _warped(signals: SineSignals, t_s: float, ramp_s: float) -> tuple[Array, Array, Array]:
+def _warped(
+    signals: SineSignals | PreparedSines, t_s: float, ramp_s: float
+) -> tuple[Array, Array, Array]:
     s, s_dot, s_ddot = mission_clock(t_s, ramp_s)
     p, v, a = signals.evaluate(s)
     return p, v * s_dot, a * s_dot * s_dot + v * s_ddot
@@ -110,10 +112,11 @@ class FormationController:
         )
         # The leader's path (row 0) and every drone's offset (rows 1..N), evaluated in one
         # call a period.
-        self._signals = SineSignals.stack([formation.leader, formation.offsets])
+        self._signals = SineSignals.stack([formation.leader, formation.offsets]).prepared()
         n = graph.size
-        self._pos, self._vel = np.zeros((n, 3)), np.zeros((n, 3))
-        self._u, self._z3 = np.zeros((n, 3)), np.zeros((n, 3))
+        # What this drone knows of every drone: pos, vel, u, z3 (4, n, 3), one plane each.
+        self._neighbours = np.zeros((4, n, 3))
+        self._pos, self._vel, self._u, self._z3 = self._neighbours
 
     def target(self, t_mission_s: float) -> Array:
         """Where the formation wants this drone at mission time ``t``: ``η_d + v_i``."""
@@ -140,7 +143,7 @@ class FormationController:
         ages = self._take_neighbours(neighbours, now_s)
         p, v, a = _warped(self._signals, t_mission_s, self.start_ramp_s)
         op, ov, oa = p[1:], v[1:], a[1:]
-        i = [self.index]
+        i = slice(self.index, self.index + 1)  # this drone's row, (1, 3)
         ref = Reference(p[0], v[0], a[0], op[i], ov[i], oa[i])
         nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)
         out = self.loop.step(pos[None], vel[None], nb, ref, dt_s, observe)
@@ -167,18 +170,31 @@ class FormationController:
         """Copy the neighbours' latest states into the graph-sized arrays; a missing one
         keeps its last value (the safety monitor decides what a gap means)."""
         ages: dict[int, float] = {}
+        k = -self.loop.drag_over_mass
         for drone, j in self.listens_to.items():
             s = neighbours.get(drone)
             if s is None:
                 continue
             age = now_s - s.t_state_s
             ages[drone] = age
-            ahead = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
-            acc = -self.loop.drag_over_mass * s.eta_dot_m_s + s.u_m_s2 + s.z3
-            self._pos[j] = s.eta_m + (s.eta_dot_m_s + 0.5 * acc * ahead) * ahead
-            self._vel[j] = s.eta_dot_m_s + acc * ahead
-            self._u[j] = s.u_m_s2
-            self._z3[j] = s.z3
+            h = min(max(age, 0.0), MAX_EXTRAPOLATION_S)
+            # Axis by axis on floats: the operations of the (3,) arrays, in the same order,
+            # the four rows written in one assignment.
+            p0, p1, p2 = s.eta_m.tolist()
+            v0, v1, v2 = s.eta_dot_m_s.tolist()
+            u = u0, u1, u2 = s.u_m_s2.tolist()
+            z3 = d0, d1, d2 = s.z3.tolist()
+            a0, a1, a2 = k * v0 + u0 + d0, k * v1 + u1 + d1, k * v2 + u2 + d2
+            self._neighbours[:, j] = (
+                (
+                    p0 + (v0 + 0.5 * a0 * h) * h,
+                    p1 + (v1 + 0.5 * a1 * h) * h,
+                    p2 + (v2 + 0.5 * a2 * h) * h,
+                ),
+                (v0 + a0 * h, v1 + a1 * h, v2 + a2 * h),
+                u,
+                z3,
+            )
         return ages
 
     def attitude_thrust(self, u_m_s2: Array, yaw_rad: float = 0.0) -> tuple[Array, float]:

@@ -14,7 +14,6 @@ flight that must be the same on any machine), and it must not change the flight.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -22,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from flightapp.control.checks import all_finite
 from flightapp.control.fntsmc import SmcGains
 from flightapp.control.policy import PolicyGainSource
 
@@ -31,9 +31,7 @@ DEFAULT_BUDGET_S = 0.005
 
 def _finite(g: SmcGains) -> bool:
     """Every gain finite (on the twelve floats: eight numpy calls cost more)."""
-    return all(
-        math.isfinite(k) for v in (g.k1, g.k2, g.k3, g.k4) for k in np.ravel(v).tolist()
-    )
+    return all_finite(g.k1, g.k2, g.k3, g.k4)
 
 
 class BudgetedGains:

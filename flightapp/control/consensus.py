@@ -11,7 +11,7 @@ a drone that only knows its neighbours fills the rest with anything finite.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +28,13 @@ class ConsensusRows:
     adjacency: Array
     leader: Array
     gain: Array
+    # (R, 1) views of ``leader`` and ``gain``, taken once (they follow in-place writes).
+    leader_col: Array = field(init=False, repr=False, compare=False)
+    gain_col: Array = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "leader_col", self.leader[:, None])
+        object.__setattr__(self, "gain_col", self.gain[:, None])
 
     @staticmethod
     def of(graph: Graph, indices: Sequence[int] | None = None) -> ConsensusRows:
@@ -59,9 +66,9 @@ def consensus_error(
     """Eq. (7) (or (8) when fed velocities):
     ``e_i = (d_i + b_i)(η_i − v_i) − Σ_j a_ij (η_j − v_j) − b_i η_d``."""
     return (
-        rows.gain[:, None] * (own - own_offset)
+        rows.gain_col * (own - own_offset)
         - rows.adjacency @ (all_ - all_offset)
-        - rows.leader[:, None] * leader
+        - rows.leader_col * leader
     )
 
 
@@ -81,8 +88,8 @@ def lambda0(
     simulator feeds the same one-period-old value so that it flies what the app can fly.
     """
     return (
-        rows.leader[:, None] * leader_acc
-        + rows.gain[:, None] * own_offset_acc
+        rows.leader_col * leader_acc
+        + rows.gain_col * own_offset_acc
         + rows.adjacency @ (-drag_over_mass * neighbour_vel + neighbour_u - neighbour_offset_acc)
     )
 

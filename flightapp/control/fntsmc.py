@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from flightapp.control.sig import abs_pow, sig, smooth_sign
+from flightapp.control.sig import sig, smooth_sign
 from flightapp.model.dynamics import (
     EulerTrig,
     body_rates,
@@ -81,14 +81,37 @@ class SmcGains:
 
 def sliding_surface(e: Array, e_dot: Array, k1: Array, k2: Array, ex: SmcExponents) -> Array:
     """``s = e + k1 sig^{p1/p2}(e) + k2 sig^{p3/p4}(ė)``."""
-    return e + k1 * sig(e, ex.p1 / ex.p2) + k2 * sig(e_dot, ex.p3 / ex.p4)
+    return _surface(e, np.abs(e), np.abs(e_dot), np.sign(e_dot), k1, k2, ex)
 
 
-def _surface_cancellation(e: Array, e_dot: Array, k1: Array, k2: Array, ex: SmcExponents) -> Array:
-    """``(p4/(k2 p3)) sig^{2−p3/p4}(ė) ∘ (1 + (k1 p1/p2) |e|^{p1/p2−1})``: cancels the
-    ``ė`` terms of ``ṡ`` (the corrected (19)/(31))."""
+def _surface(
+    e: Array, abs_e: Array, abs_ed: Array, sign_ed: Array, k1: Array, k2: Array, ex: SmcExponents
+) -> Array:
+    """:func:`sliding_surface` given ``|e|``, ``|ė|`` and ``sgn ė`` (``sig^a(x) = sgn x |x|^a``)."""
+    return (
+        e
+        + k1 * (np.sign(e) * abs_e ** (ex.p1 / ex.p2))
+        + k2 * (sign_ed * abs_ed ** (ex.p3 / ex.p4))
+    )
+
+
+def _surface_terms(
+    e: Array, e_dot: Array, k1: Array, k2: Array, ex: SmcExponents
+) -> tuple[Array, Array]:
+    """``(s, c)``: the surface ``s`` (:func:`sliding_surface`) and the cancellation
+    ``c = (p4/(k2 p3)) sig^{2−p3/p4}(ė) ∘ (1 + (k1 p1/p2) |e|^{p1/p2−1})`` of the ``ė``
+    terms of ``ṡ`` (the corrected (19)/(31)), taking ``|e|``, ``|ė|`` and ``sgn ė`` once."""
     r12, r34 = ex.p1 / ex.p2, ex.p3 / ex.p4
-    return (ex.p4 / (k2 * ex.p3)) * sig(e_dot, 2.0 - r34) * (1.0 + k1 * r12 * abs_pow(e, r12 - 1.0))
+    if r12 < 1.0:
+        raise ValueError(f"abs_pow exponent must be >= 0, got {r12 - 1.0}")
+    abs_e, abs_ed, sign_ed = np.abs(e), np.abs(e_dot), np.sign(e_dot)
+    s = _surface(e, abs_e, abs_ed, sign_ed, k1, k2, ex)
+    cancellation = (
+        (ex.p4 / (k2 * ex.p3))
+        * (sign_ed * abs_ed ** (2.0 - r34))
+        * (1.0 + k1 * r12 * abs_e ** (r12 - 1.0))
+    )
+    return s, cancellation
 
 
 def _reaching(
@@ -127,12 +150,8 @@ def translational_fntsmc(
     ``z3_neighbour_sum`` is ``Σ_j a_ij Δ̂_j`` (zeros when the loop runs without observer).
     """
     gain = terms.gain[:, None]
-    s = sliding_surface(e, e_dot, gains.k1, gains.k2, ex)
-    u_eq = (
-        gain * terms.drag_over_mass * terms.vel
-        + terms.lambda0
-        - _surface_cancellation(e, e_dot, gains.k1, gains.k2, ex)
-    ) / gain
+    s, cancellation = _surface_terms(e, e_dot, gains.k1, gains.k2, ex)
+    u_eq = (gain * terms.drag_over_mass * terms.vel + terms.lambda0 - cancellation) / gain
     u_sw = (
         -(
             gain * z3_own
@@ -185,12 +204,7 @@ def rotational_fntsmc(
     ``B_ρ⁻¹ = J W⁻¹`` in closed form.
     """
     e, e_dot = terms.e, terms.e_dot
-    s = sliding_surface(e, e_dot, gains.k1, gains.k2, ex)
-    v = (
-        -terms.a_rho
-        - _surface_cancellation(e, e_dot, gains.k1, gains.k2, ex)
-        - z3
-        - _reaching(s, gains.k3, gains.k4, gains.sign_boundary, ex)
-    )
+    s, cancellation = _surface_terms(e, e_dot, gains.k1, gains.k2, ex)
+    v = -terms.a_rho - cancellation - z3 - _reaching(s, gains.k3, gains.k4, gains.sign_boundary, ex)
     torque = terms.inertia * body_rates(terms.trig, v)
     return torque, s

@@ -30,6 +30,7 @@ from typing import Final, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flightapp.control.checks import all_finite, any_nan
 from flightapp.control.fntsmc import SmcGains
 
 Array = NDArray[np.float64]
@@ -90,9 +91,18 @@ GAIN_FLOOR_EPS: Final = 0.01
 """ε of ``ReLU(a) + ε``, the smallest gain a policy can set (the trainer's default)."""
 
 
+_QUIET_EPS: Final = 1.0e6
+"""For ``0 <= ε <= this``, ``max(a, 0) + ε`` can neither overflow (the largest float plus
+ε rounds to itself) nor be invalid (NaN is quiet, ``max(−inf, 0)`` is 0): no error state
+to set."""
+
+
 def squash(action: ArrayLike, eps: float) -> Array:
     """``ReLU(a) + ε``: raw outputs → gains, elementwise (NaN stays NaN, +inf stays +inf;
     :func:`gains_from_action` applies the NaN rule on top)."""
+    if 0.0 <= eps <= _QUIET_EPS:
+        out: Array = np.maximum(action, 0.0) + eps
+        return out
     with np.errstate(over="ignore", invalid="ignore"):
         return np.maximum(action, 0.0) + eps
 
@@ -120,10 +130,10 @@ def gains_from_action(
     that is).
     """
     g = squash(action, eps)
+    if fallback_rows is None and all_finite(g):  # every period in flight: nothing to replace
+        return g, 0
     finite = np.isfinite(g).all(axis=1)
     if fallback_rows is None:
-        if finite.all():  # every period in flight: nothing to replace
-            return g, 0
         bad = ~finite
         g[bad] = fallback
     else:
@@ -160,14 +170,36 @@ def observation_scale(var: ArrayLike) -> Array:
     return np.sqrt(np.asarray(var, dtype=np.float64) + VAR_EPS)
 
 
-def normalise_observation(obs: ArrayLike, mean: Array, scale: Array, clip: float) -> Array:
+def normalise_observation(
+    obs: ArrayLike, mean: Array, scale: Array, clip: float, *, finite_stats: bool = False
+) -> Array:
     """``clip((χ − mean) / scale, −clip, clip)`` with ``scale`` from :func:`observation_scale`;
-    ±inf becomes ±clip, NaN stays NaN (see :func:`nan_rows`)."""
-    with np.errstate(invalid="ignore"):
-        z = (np.asarray(obs, dtype=np.float64) - mean) / scale
-    return np.clip(z, -clip, clip)
+    ±inf becomes ±clip, NaN stays NaN (see :func:`nan_rows`).
+
+    ``finite_stats``: the caller has checked that ``mean`` and ``scale`` are finite and
+    ``scale > 0`` (:func:`finite_statistics`), so no operation here can be invalid and the
+    error state is left alone (it costs more than the arithmetic on one drone's row)."""
+    x = np.asarray(obs, dtype=np.float64)
+    if finite_stats:
+        z = (x - mean) / scale
+    else:
+        with np.errstate(invalid="ignore"):
+            z = (x - mean) / scale
+    out: Array = np.minimum(np.maximum(z, -clip), clip)  # np.clip, without its wrappers
+    return out
+
+
+def finite_statistics(mean: ArrayLike, scale: ArrayLike) -> bool:
+    """``mean`` and ``scale`` finite and ``scale > 0``: see :func:`normalise_observation`."""
+    s = np.asarray(scale, dtype=np.float64)
+    return all_finite(mean, s) and bool((s > 0.0).all())
 
 
 def nan_rows(z: Array) -> BoolArray:
     """Rows (R,) of normalised observations (R, 6) that hold a NaN: they fly the fallback."""
     return cast(BoolArray, np.isnan(z).any(axis=1))
+
+
+def any_nan_row(z: Array) -> bool:
+    """Some row of ``z`` holds a NaN (``nan_rows(z).any()``, cheaper on one drone's row)."""
+    return any_nan(z)

@@ -32,7 +32,7 @@ def attitude_thrust_from_accel(
     ux, uy = u[:, 0], u[:, 1]
     uz_g = np.maximum(u[:, 2] + gravity_m_s2, limits.min_vertical_accel_m_s2)
     cpsi, spsi = np.cos(yaw_rad), np.sin(yaw_rad)
-    thrust = mass_kg * np.sqrt(ux**2 + uy**2 + uz_g**2)
+    thrust = mass_kg * np.sqrt(ux * ux + uy * uy + uz_g * uz_g)  # x**2 is numpy's x * x
     tilt = limits.tilt_max_rad
     rho_d = np.empty((u.shape[0], 3))
     # |m (u_x sψ − u_y cψ)| ≤ u_f in exact arithmetic; clip the rounding so arcsin stays real.

@@ -22,6 +22,7 @@ Each weight ``w{i}`` has the ``torch.nn.Linear`` layout (out, in), so a layer is
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -29,6 +30,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from flightapp.control.checks import all_finite
 from flightapp.control.fntsmc import SmcGains
 from flightapp.control.gain_contract import (
     ACT_DIM,
@@ -37,6 +39,8 @@ from flightapp.control.gain_contract import (
     GAIN_SLICES,
     OBS_DIM,
     VAR_EPS,
+    any_nan_row,
+    finite_statistics,
     gains_from_action,
     nan_rows,
     normalise_observation,
@@ -70,6 +74,7 @@ _ACTIVATIONS: Final[dict[str, Callable[[Array], Array]]] = {
     "linear": lambda x: x,
 }
 ACTIVATIONS: Final = tuple(_ACTIVATIONS)
+_K1, _K2, _K4 = (GAIN_SLICES[k] for k in ADAPTABLE)
 
 
 @dataclass
@@ -97,9 +102,23 @@ class GainPolicy:
     header: Mapping[str, Any]
     counters: FallbackCounters = field(default_factory=FallbackCounters)
     _obs_std: Array = field(init=False, repr=False)  # sqrt(obs_var + 1e-8), once
+    _finite_stats: bool = field(init=False, repr=False)  # see normalise_observation
+    # Each layer's (w.T, b, activation), looked up once: views, so they follow the weights.
+    _layers: tuple[tuple[Array, Array, Callable[[Array], Array]], ...] = field(
+        init=False, repr=False
+    )
+    _quiet: bool = field(init=False, repr=False)  # see _cannot_overflow
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_obs_std", observation_scale(self.obs_var))
+        std = observation_scale(self.obs_var)
+        object.__setattr__(self, "_obs_std", std)
+        object.__setattr__(self, "_finite_stats", finite_statistics(self.obs_mean, std))
+        layers = tuple(
+            (w.T, b, _ACTIVATIONS[act])
+            for w, b, act in zip(self.weights, self.biases, self.activations, strict=True)
+        )
+        object.__setattr__(self, "_layers", layers)
+        object.__setattr__(self, "_quiet", _cannot_overflow(layers, self.clip_obs))
 
     @property
     def nan_fallbacks(self) -> int:
@@ -112,15 +131,29 @@ class GainPolicy:
 
     def normalise(self, obs: ArrayLike) -> Array:
         """``clip((χ − mean) / sqrt(var + 1e-8), ±clip_obs)`` of ``obs`` (R, 6); NaN stays."""
-        return normalise_observation(_obs_rows(obs), self.obs_mean, self._obs_std, self.clip_obs)
+        return normalise_observation(
+            _obs_rows(obs),
+            self.obs_mean,
+            self._obs_std,
+            self.clip_obs,
+            finite_stats=self._finite_stats,
+        )
 
     def forward(self, z: Array) -> Array:
         """The MLP on already normalised rows ``z`` (R, 6) → raw outputs (R, 9)."""
-        x = z
         with np.errstate(over="ignore", invalid="ignore"):
-            for w, b, act in zip(self.weights, self.biases, self.activations, strict=True):
-                x = _ACTIVATIONS[act](x @ w.T + b)
+            return self._mlp(z)
+
+    def _mlp(self, z: Array) -> Array:
+        x = z
+        for w_t, b, act in self._layers:
+            x = act(x @ w_t + b)
         return x
+
+    def _forward_normalised(self, z: Array) -> Array:
+        """:meth:`forward` on the rows of :meth:`normalise` (NaN rows zeroed), which are
+        bounded by ``clip_obs``: without numpy's error state where no layer can overflow."""
+        return self._mlp(z) if self._quiet else self.forward(z)
 
     def evaluate_raw(self, obs: ArrayLike) -> Array:
         """Raw outputs ``a`` (R, 9) for ``obs`` (R, 6): normalise + MLP, no floor, no fallback."""
@@ -134,14 +167,16 @@ class GainPolicy:
         (:func:`~flightapp.control.gain_contract.gains_from_action`).
         """
         z = self.normalise(obs)
-        nan = nan_rows(z)
-        if not nan.any():  # every period in flight
-            g, n_bad = gains_from_action(self.forward(z), self.eps, self.fallback_gains)
+        if not any_nan_row(z):  # every period in flight
+            g, n_bad = gains_from_action(self._forward_normalised(z), self.eps, self.fallback_gains)
             if n_bad:
                 self._count(0, n_bad)
             return g
+        nan = nan_rows(z)
         z[nan] = 0.0
-        g, n_bad = gains_from_action(self.forward(z), self.eps, self.fallback_gains, nan)
+        g, n_bad = gains_from_action(
+            self._forward_normalised(z), self.eps, self.fallback_gains, nan
+        )
         self._count(int(nan.sum()), n_bad)
         return g
 
@@ -157,8 +192,32 @@ class GainPolicy:
         c.nonfinite_outputs += n_bad
 
 
+def _cannot_overflow(
+    layers: Sequence[tuple[Array, Array, Callable[[Array], Array]]], clip_obs: float
+) -> bool:
+    """No layer can overflow (nor then meet an infinity) on inputs bounded by ``clip_obs``:
+    every weight and bias finite and a bound on each layer's output, ``Σ|w| · bound + |b|``
+    (tanh: at most 1), doubled for rounding, far below the largest float. Numpy's error
+    state would then never be consulted."""
+    bound = float(clip_obs)
+    if not math.isfinite(bound):
+        return False
+    for w_t, b, act in layers:
+        if w_t.size == 0 or not all_finite(w_t, b):
+            return False
+        row_sums = float(np.abs(w_t).sum(axis=0).max())
+        bound = 2.0 * (row_sums * bound + float(np.abs(b).max(initial=0.0)))
+        if act is np.tanh:
+            bound = min(bound, 1.0)
+        if not bound < 1.0e300:
+            return False
+    return True
+
+
 def _obs_rows(obs: ArrayLike) -> Array:
-    x = np.array(obs, dtype=np.float64, ndmin=2)
+    x = np.asarray(obs, dtype=np.float64)  # read, never written: no copy
+    if x.ndim < 2:
+        x = np.array(x, ndmin=2)
     if x.ndim != 2 or x.shape[1] != OBS_DIM:
         raise ValueError(f"gain policy observations must have shape (R, {OBS_DIM}), got {x.shape}")
     return x
@@ -184,25 +243,35 @@ class PolicyGainSource:
         self.base = base
         self.adapted = tuple(adapted)
         self.last_gains: Array = np.zeros((0, ACT_DIM))
+        # Every gain adapted (the deployed policies): the policy's rows are the log's already.
+        self._every = all(name in self.adapted for name in ADAPTABLE)
 
     def gains(self, e: Array, e_dot: Array) -> SmcGains:
         one_row = np.ndim(e) == 1  # one drone (the flight app): its observation as one row
         g = self.policy.gains(observation(e, e_dot))
         rows = g.shape[0]
-        ks: dict[str, Array] = {}
-        for name in ADAPTABLE:
-            if name in self.adapted:
-                ks[name] = g[:, GAIN_SLICES[name]]
-            else:
-                ks[name] = np.broadcast_to(getattr(self.base, name), (rows, 3)).copy()
-        # Every gain adapted (the deployed policies): the policy's rows are the log's already.
-        every = len(self.adapted) == len(ADAPTABLE)
-        self.last_gains = g if every else np.concatenate([ks[k] for k in ADAPTABLE], axis=1)
-        if one_row:
-            ks = {k: v[0] for k, v in ks.items()}
-            k3 = self.base.k3.copy()
+        base = self.base
+        if self._every:
+            k1, k2, k4 = g[:, _K1], g[:, _K2], g[:, _K4]
+            self.last_gains = g
         else:
-            k3 = np.broadcast_to(self.base.k3, (rows, 3)).copy()
-        return SmcGains(
-            k1=ks["k1"], k2=ks["k2"], k3=k3, k4=ks["k4"], sign_boundary=self.base.sign_boundary
-        )
+            ks: dict[str, Array] = {}
+            for name in ADAPTABLE:
+                ks[name] = (
+                    g[:, GAIN_SLICES[name]]
+                    if name in self.adapted
+                    else _rows_of(getattr(base, name), rows)
+                )
+            k1, k2, k4 = ks["k1"], ks["k2"], ks["k4"]
+            self.last_gains = np.concatenate([ks[k] for k in ADAPTABLE], axis=1)
+        if one_row:
+            return SmcGains(k1[0], k2[0], base.k3.copy(), k4[0], base.sign_boundary)
+        return SmcGains(k1, k2, _rows_of(base.k3, rows), k4, base.sign_boundary)
+
+
+def _rows_of(k: Array, rows: int) -> Array:
+    """A fresh (rows, 3) array of gain ``k`` (a scalar, (3,) or (rows, 3)) broadcast:
+    ``np.broadcast_to(k, (rows, 3)).copy()`` at a fraction of its cost."""
+    out = np.empty((rows, 3))
+    out[...] = k
+    return out

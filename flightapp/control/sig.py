@@ -42,7 +42,7 @@ def smooth_sign(x: Array, boundary: float) -> Array:
 
 def clip_norm(v: Array, max_norm: float) -> Array:
     """Scale each row of ``v`` (shape (N, 3)) down so that its 2-norm is at most ``max_norm``."""
-    norm = np.sqrt((v * v).sum(axis=-1, keepdims=True))
+    norm = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
     scale = np.minimum(1.0, max_norm / np.maximum(norm, 1e-12))
     out: Array = v * scale
     return out

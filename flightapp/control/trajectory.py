@@ -30,18 +30,18 @@ class SineSignals:
     def position(self, t_s: float) -> Array:
         """Value at ``t_s``, shape (M, 3)."""
         arg = self.omega_rad_s * t_s + self.phase_rad
-        out: Array = self.offset + np.sum(self.amp * np.sin(arg), axis=2)
+        out: Array = self.offset + np.add.reduce(self.amp * np.sin(arg), axis=2)
         return out
 
     def evaluate(self, t_s: float) -> tuple[Array, Array, Array]:
         """Value, first and second derivative at ``t_s``, each of shape (M, 3)."""
-        arg = self.omega_rad_s * t_s + self.phase_rad
-        s, c = np.sin(arg), np.cos(arg)
         aw = self.amp * self.omega_rad_s
-        pos = self.offset + np.sum(self.amp * s, axis=2)
-        vel = np.sum(aw * c, axis=2)
-        acc = -np.sum(aw * self.omega_rad_s * s, axis=2)
-        return pos, vel, acc
+        return _evaluate(self, aw, aw * self.omega_rad_s, t_s)
+
+    def prepared(self) -> PreparedSines:
+        """These signals for evaluating every period: see :class:`PreparedSines`."""
+        aw = self.amp * self.omega_rad_s
+        return PreparedSines(self, aw, aw * self.omega_rad_s)
 
     @staticmethod
     def zeros(count: int) -> SineSignals:
@@ -62,3 +62,31 @@ class SineSignals:
             omega_rad_s=np.concatenate([pad(p.omega_rad_s) for p in parts]),
             phase_rad=np.concatenate([pad(p.phase_rad) for p in parts]),
         )
+
+
+class PreparedSines:
+    """:meth:`SineSignals.evaluate` with the products ``amp·ω`` and ``amp·ω²`` taken once
+    (the same numbers): for a fixed signal evaluated every period. The products are a
+    snapshot; signals whose arrays are changed in place are evaluated with
+    :meth:`SineSignals.evaluate`."""
+
+    __slots__ = ("_aw", "_aw2", "signals")
+
+    def __init__(self, signals: SineSignals, aw: Array, aw2: Array) -> None:
+        self.signals = signals
+        self._aw, self._aw2 = aw, aw2
+
+    def evaluate(self, t_s: float) -> tuple[Array, Array, Array]:
+        """Value, first and second derivative at ``t_s``, each of shape (M, 3)."""
+        return _evaluate(self.signals, self._aw, self._aw2, t_s)
+
+
+def _evaluate(sig: SineSignals, aw: Array, aw2: Array, t_s: float) -> tuple[Array, Array, Array]:
+    """The sums of sines and their derivatives, given ``aw = amp·ω`` and ``aw2 = aw·ω``."""
+    arg = sig.omega_rad_s * t_s + sig.phase_rad
+    s, c = np.sin(arg), np.cos(arg)
+    add = np.add.reduce  # np.sum's own reduction, without its wrappers
+    pos = sig.offset + add(sig.amp * s, axis=2)
+    vel = add(aw * c, axis=2)
+    acc = -add(aw2 * s, axis=2)
+    return pos, vel, acc
