@@ -142,6 +142,7 @@ class FakePx4:
         self.on_mocap: MocapSink | None = None
         self.on_command: Callable[[str], None] | None = None  # told of each command sent
         self.mocap_on = True
+        self.mocap_offset_m = np.zeros(3)  # added to every pose (a mocap that jumped)
         self.refuse: dict[str, MavResult] = {}
         self.silent: set[str] = set()
         self.ignore: set[str] = set()
@@ -263,7 +264,7 @@ class FakePx4:
         exception handler, as it would from Zenoh)."""
         assert self._loop is not None and self.on_mocap is not None
         x = self.vehicle.x[0]
-        pos = x[0:3] + self.mocap_noise_m * self.rng.standard_normal(3)
+        pos = x[0:3] + self.mocap_offset_m + self.mocap_noise_m * self.rng.standard_normal(3)
         quat = frames.matrix_to_quat_wxyz(frames.euler_to_matrix(x[6:9]))
         t_capture = self._boot_s + t
         pose = MocapPose(self.drone_id, t_capture, pos, quat)

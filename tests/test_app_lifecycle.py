@@ -663,6 +663,31 @@ def test_motion_capture_lost_in_formation_lands_the_drone(tmp_path: Path) -> Non
     assert_safe_on_the_ground(out)
 
 
+def test_motion_capture_that_the_filter_gates_lands_the_drone(tmp_path: Path) -> None:
+    """Poses keep coming but jump 0.5 m for 0.8 s (a rigid body re-assigned, a calibration
+    lost): the filter gates every one of them and flies on the IMU alone, so for the fence
+    file's 0.5 s mocap timeout it is a blackout: the app lands, saying no pose was
+    accepted (and stays landing when the poses are right again)."""
+
+    async def script(app: FlightApp, px4: FakePx4 | None) -> None:
+        assert px4 is not None
+        await start(app)
+        await phase(app, "formation", 0.3)
+        px4.mocap_offset_m = np.array([0.0, 0.0, 0.5])
+        await asyncio.sleep(0.8)  # over the 0.5 s timeout; then PX4's vision is right again,
+        px4.mocap_offset_m = np.zeros(3)  # so that its land detector sees the floor
+
+    cfg = config(tmp_path, duration_s=30.0)
+    out = fly(cfg, fake(cfg), script)
+    assert out.code == 0
+    [record] = out.safety("mocap_lost")
+    assert record["action"] == "land" and record["detail"].startswith("no accepted mocap for")
+    assert out.phases[-3:] == ["formation", "land", "done"], out.lifecycle
+    gated = out.log.topics["/counters"][-1]["sensing"]["mocap_rejected_gate"]
+    assert gated >= 0.5 * 50  # the mocap timeout's worth of poses, every one refused
+    assert_safe_on_the_ground(out)
+
+
 # --- no PX4 -----------------------------------------------------------------------------------
 
 

@@ -474,13 +474,20 @@ class FlightApp:
             return None
         health = self.sensing.filter.health(now)
         neighbours = {j: e.state for j, e in link.neighbours().items()}
+        # While the filter gates pose after pose (it has diverged, or the mocap jumped), the
+        # fence file's mocap timeout counts from the last pose it accepted: the estimate is
+        # on the IMU alone, as in a blackout. Poses that wait for a late IMU (a PX4 link
+        # outage) are not gated and do not count here: that is the link's failsafe.
+        mocap_age = self.sensing.mocap_age_s(now)
+        if health.consecutive_rejections:
+            mocap_age = max(mocap_age, health.time_since_mocap_s)
         result = self.cycle.step(
             now,
             t_mission,
             own,
             neighbours,
             link.missing(),
-            self.sensing.mocap_age_s(now),
+            mocap_age,
             operator_hold=self.mission.hold_requested,
         )
         estimate = {  # lists, not arrays: cheaper for the flight log to encode

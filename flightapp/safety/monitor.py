@@ -83,7 +83,8 @@ class SafetyMonitor:
         events: list[SafetyEvent] = []
         c = self.config
         if self.action is not Action.LAND and mocap_age_s > c.mocap_timeout_s:
-            self._to(Action.LAND, "mocap_lost", f"no mocap for {mocap_age_s:.2f} s", t_s, events)
+            detail = f"no accepted mocap for {mocap_age_s:.2f} s"
+            self._to(Action.LAND, "mocap_lost", detail, t_s, events)
         if self.action is Action.LAND:
             return Decision(Action.LAND, np.zeros(3), events=tuple(events))
         if self._neighbours(t_s, causes, events):
