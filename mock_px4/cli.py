@@ -57,9 +57,9 @@ and exit status 2), and each HIL_SENSOR is one tick of its firmware, on the trut
 simulator streams, answered with HIL_ACTUATOR_CONTROLS (:mod:`mock_px4.hil_firmware`). A
 simulator that closes the stream is one line and that vehicle's motors off; the process
 ends when every stream is gone. With ``--sim-time`` (and ``--zenoh-listen``) each vehicle
-is its drone's world member of the swarm clock: it ticks up to each granted step and holds
-the next HIL_SENSOR's answer until the clock grants the step after (so a world run with
-``--hil-sitl --sim-time`` keeps the swarm's time).
+is its drone's world member of the swarm clock: it ticks up to each granted step, and the
+answer to the HIL_SENSOR at the step's end waits until the clock grants the step after (so
+a world run with ``--hil-sitl --sim-time`` keeps the swarm's time).
 """
 
 from __future__ import annotations

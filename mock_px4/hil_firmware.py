@@ -195,6 +195,7 @@ class SimLink(asyncio.Protocol):
         # and tells ``on_held``: the step is done for this vehicle.
         self.granted_usec: int | None = 0 if mock.lockstep else None
         self.held: HilSensor | None = None
+        self._sensed = False  # the held sample's sensing half has run (it ended the step)
         self.on_held: Callable[[SimLink], None] = lambda link: None
 
     @property
@@ -352,29 +353,44 @@ class SimLink(asyncio.Protocol):
         wire; on the swarm clock, held instead if it lies beyond the step granted."""
         sample, self._pending = self._pending, None
         assert sample is not None
-        if self.granted_usec is not None and sample.time_usec > self.granted_usec:
+        granted = self.granted_usec
+        if granted is not None and sample.time_usec >= granted:
             if self.held is not None:  # the simulator gave up waiting and went on
                 self.counters["sensor_skipped"] += 1
-            self.held = sample
+            # At the step's end (as the in-process mock's physics does) what the firmware
+            # senses and streams goes out now and the step is done; what it commands waits
+            # for the app's next setpoint. A sample beyond the step's end waits whole.
+            self.held, self._sensed = sample, sample.time_usec == granted
+            if self._sensed:
+                self._sense(sample)
             self.on_held(self)
             return
-        self._run_tick(sample)
+        self._sense(sample)
+        self._control(sample)
 
     def grant(self, t_usec: int) -> None:
-        """The swarm clock's step to ``t_usec`` (its inputs taken): tick the held sample if
-        it is within it; the next beyond it is held again and ends the step."""
+        """The swarm clock's step to ``t_usec`` (its inputs taken): the held sample's tick
+        (its commands only, if it was sensed at the last step's end); the first sample at
+        or beyond the new step's end is held again and ends the step."""
         self.granted_usec = t_usec
         sample = self.held
         if sample is None or self.gone.is_set():
             return
         self.last_sensor_wall = time.monotonic()  # the wait was the clock's, not the stream's
-        if sample.time_usec <= t_usec:
+        if self._sensed or sample.time_usec < t_usec:
             self.held = None
-            self._run_tick(sample)
+            if not self._sensed:
+                self._sense(sample)
+            self._control(sample)
+        elif sample.time_usec == t_usec:
+            self._sensed = True
+            self._sense(sample)
+            self.on_held(self)
         else:
             self.on_held(self)
 
-    def _run_tick(self, sample: HilSensor) -> None:
+    def _sense(self, sample: HilSensor) -> None:
+        """The first half of a tick: the estimate moved on, HIGHRES_IMU, the telemetry due."""
         mock, t = self.mock, sample.t_s
         if self._ticked:
             mock.after_tick(t)  # the estimate predicts over the step that just ended
@@ -384,7 +400,10 @@ class SimLink(asyncio.Protocol):
             self._next_imu_s = next_due(self._next_imu_s, t, 1.0 / hz)
             mock.sensing.deliver(sample)
         mock.after_physics(t)  # its own vision if it has one, then the telemetry due
-        mock.before_tick(t)  # the commander and the outer loops
+
+    def _control(self, sample: HilSensor) -> None:
+        """The second half: the commander, the loops and the mixer, the motors on the wire."""
+        self.mock.before_tick(sample.t_s)  # the commander and the outer loops
         self.inner.run()  # the attitude loop and the mixer: the shadow's motor commands
         self._answer(sample.time_usec)
 
@@ -480,10 +499,11 @@ async def _serve_steps(links: list[SimLink], session: Any, swarm: str) -> None:
     """On the swarm clock (``mock-px4 --sim ... --sim-time``): each vehicle is the world
     member of its drone (``docs/lockstep.md``). For each step granted, the app's inputs of the
     step before (its setpoint, its vision) are taken as in the in-process mock, then the
-    firmware ticks on every HIL_SENSOR up to the step's end; the first beyond it is held
-    (the simulator waits for its answer, so the world stays on the swarm's time) and the
-    vehicle's DONE goes out: what it streamed up to the step's end. Returns when the clock
-    is gone or has gone on without one of these vehicles."""
+    firmware ticks on every HIL_SENSOR up to the step's end. The one at the end is sensed
+    and streamed, and the vehicle's DONE goes out (what it streamed up to the step's end);
+    its commands wait for the next step's inputs, as the in-process mock's physics orders
+    them, and the simulator waits for that answer, so the world stays on the swarm's time.
+    Returns when the clock is gone or has gone on without one of these vehicles."""
     loop = asyncio.get_running_loop()
     steps: asyncio.Queue[Step | None] = asyncio.Queue()
     names = ", ".join(str(link.system_id) for link in links)
