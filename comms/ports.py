@@ -56,13 +56,8 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
     for _ in range(HIGH - LOW):
         port = _next
         _next = LOW if _next >= HIGH else _next + 1
-        if (kind, port) in _handed:
+        if (kind, port) in _handed or not _bindable(kind, port):
             continue
-        with socket.socket(socket.AF_INET, kind) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
         _handed.add((kind, port))
         return port
     raise NoFreePortError(f"no free 127.0.0.1 port in {LOW}-{HIGH}")
