@@ -131,6 +131,18 @@ def test_px4_sitl_drones_get_one_wire_world_and_a_firmware_each(
         assert app.px4 == f"udpin://127.0.0.1:{p[d].app_udp}"
 
 
+def test_a_mock_firmware_beside_px4s_own_runs_at_the_worlds_rate(tmp_path: Path) -> None:
+    """One wire world for drones 1 (PX4's own SITL) and 2 (the mock firmware): PX4's 250 Hz
+    for the world, and the mock firmware told the same rate, not its own 500 Hz."""
+    r = _load(tmp_path, time="realtime", autopilots={
+        1: {"kind": "px4-sitl", "firmware": "px4"}, 2: {"kind": "px4-sitl"},
+    })  # fmt: skip
+    procs = world_processes(r, ports(), "lab", tmp_path, None)
+    parsed = {name: mock_parser().parse_args(argv[1:]) for name, argv in procs.items()}
+    assert list(parsed) == ["world", "hil-world", "firmware2"]
+    assert parsed["hil-world"].hil_hz == parsed["firmware2"].hil_hz == 250
+
+
 def test_px4s_own_sitl_and_a_hitl_board_are_reached_where_px4_puts_them(tmp_path: Path) -> None:
     """PX4 SITL's own firmware: the world on PX4's 4560 + instance, no mock firmware, the app
     on PX4's 14540 + instance; a HITL board: its own world on the serial device, relaying

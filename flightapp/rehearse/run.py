@@ -53,11 +53,9 @@ JOIN_TIMEOUT_S = 120.0  # wall seconds for every process to start and join the c
 PX4_SITL_HIL_PORT = 4560  # PX4 SITL instance i connects to its simulator on 4560 + i
 PX4_SITL_HIL_HZ = 250  # the HIL_SENSOR rate PX4's simulators give it
 # The mock firmware's FNTSMC attitude loop runs once per HIL_SENSOR and was tuned at the
-# in-process mock's 500 Hz: at 250 Hz it chatters (p1's formation in lockstep, four
-# vehicles, the app's own controller: 2.9 cm RMS at 500 Hz, 76 cm at 250 Hz).
+# in-process mock's 500 Hz: at 250 Hz it chatters (p1's formation, the app's own controller,
+# bench/bench_inner_rate.py: 2.9 cm RMS at 500 Hz, 58 cm at 250 Hz).
 MOCK_FIRMWARE_HIL_HZ = 500
-
-
 HIL_WAIT_MAX_S = 60.0  # mock-px4's bound on --hil-wait
 
 
@@ -209,17 +207,18 @@ def firmware_argv(
     hil_port: int,
     swarm: str,
     clock_port: int | None,
+    rate_hz: int = MOCK_FIRMWARE_HIL_HZ,
 ) -> list[str]:
     """The mock firmware of one ``px4-sitl`` drone, as PX4 SITL instance ``drone − 1``: it
-    connects to the world's TCP port and serves the app on its own MAVLink UDP port; on the
-    swarm clock it is the drone's world member."""
+    connects to the world's TCP port (HIL_SENSOR at ``rate_hz``, the world's) and serves the
+    app on its own MAVLink UDP port; on the swarm clock it is the drone's world member."""
     mine = ports[drone]
     argv = [
         _bin("mock-px4"), "--id", str(drone), "--sim", f"tcp://127.0.0.1:{hil_port}",
         "--scenario", str(r.scenario_path), "--attitude-law", r.spec.attitude_law,
         "--seed", str(r.spec.seed + drone), "--local-port", str(mine.mock_udp),
         "--remote-port", str(mine.app_udp), "--sim-connect-timeout", f"{JOIN_TIMEOUT_S:g}",
-        "--hil-hz", str(MOCK_FIRMWARE_HIL_HZ),
+        "--hil-hz", str(rate_hz),
     ]  # fmt: skip
     if clock_port is not None:
         connect = [p.app_zenoh for p in ports.values()] + [clock_port]
@@ -260,7 +259,9 @@ def world_processes(
         procs["hil-world"] = hil_world_argv(r, sitl, ports, hil_port, swarm, logdir, clock_port)
         for d in sitl:
             if kinds[d].firmware == "mock":
-                procs[f"firmware{d}"] = firmware_argv(r, d, ports, hil_port, swarm, clock_port)
+                procs[f"firmware{d}"] = firmware_argv(
+                    r, d, ports, hil_port, swarm, clock_port, hil_hz(r, sitl)
+                )
     for d in ports:
         serial = kinds[d].serial
         if kinds[d].kind == "hitl" and serial is not None:
