@@ -5,6 +5,13 @@ there, appends it to a bounded queue under a lock and, if no drain is pending, s
 on the event loop with ``call_soon_threadsafe``. The drain runs the handler in the loop
 thread for every queued sample in order. Nothing waits: a full queue drops the oldest sample
 and counts it under ``overflow``; a closed loop drops it under ``loop_closed``.
+
+In real time the flight app does not wake its loop for each sample at all: every wake-up
+(the self-pipe, a pass of the event loop, the callback) costs about 80 µs of the loop
+thread's CPU on the reference machine, and its inputs (200 Hz IMU, 200 Hz mocap, the
+neighbours' states) would make 500 of them a second. Bridges given an :class:`Inbox` hand
+their samples to it instead, and the app takes them all, in arrival order across every
+stream, once per control period (:meth:`Inbox.drain`).
 """
 
 from __future__ import annotations
@@ -18,6 +25,40 @@ from typing import Any
 Handler = Callable[[bytes, str, float], None]
 
 
+class Inbox:
+    """Samples from other threads held for the loop thread in arrival order, each with the
+    handler that takes it, until the loop drains them: no wake-up per sample. A full inbox
+    (the loop stalled for longer than ``maxlen`` samples) drops the oldest and counts it
+    under ``overflow``."""
+
+    def __init__(self, maxlen: int = 2048) -> None:
+        self.counters: Counter[str] = Counter()
+        self._items: deque[tuple[Callable[..., None], tuple[Any, ...]]] = deque()
+        self._maxlen = maxlen
+        self._lock = threading.Lock()
+
+    def put(self, handler: Callable[..., None], *args: Any) -> None:
+        """Hold ``handler(*args)`` for the next drain (any thread)."""
+        with self._lock:
+            if len(self._items) >= self._maxlen:
+                self._items.popleft()
+                self.counters["overflow"] += 1
+            self._items.append((handler, args))
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def drain(self) -> int:
+        """Run every held sample's handler, oldest first (the loop thread); how many ran.
+        Samples that arrive meanwhile wait for the next drain."""
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+        for handler, args in items:
+            handler(*args)
+        return len(items)
+
+
 class ThreadBridge:
     def __init__(
         self,
@@ -25,8 +66,11 @@ class ThreadBridge:
         handler: Handler,
         clock: Callable[[], float],
         maxlen: int = 256,
+        inbox: Inbox | None = None,
     ) -> None:
+        """``inbox``: hand samples to it rather than wake the loop (see the module)."""
         self.loop = loop
+        self.inbox = inbox
         self.handler = handler
         self.clock = clock
         self.counters: Counter[str] = Counter()
@@ -41,6 +85,9 @@ class ThreadBridge:
         self.push(item)
 
     def push(self, item: tuple[bytes, str, float]) -> None:
+        if self.inbox is not None:
+            self.inbox.put(self.handler, *item)
+            return
         with self._lock:
             if len(self._queue) >= self._maxlen:
                 self._queue.popleft()

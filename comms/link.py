@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from comms import keys, payloads
-from comms.bridge import ThreadBridge
+from comms.bridge import Inbox, ThreadBridge
 from comms.payloads import NeighbourState
 from comms.table import Entry, NeighbourTable
 
@@ -41,8 +41,12 @@ class NeighbourLink:
         table: NeighbourTable,
         clock: Callable[[], float] = time.time,
         held: bool = False,
+        inbox: Inbox | None = None,
     ) -> None:
+        """``inbox``: hand received samples to it, for the app to take once a period, rather
+        than wake the event loop for each (:mod:`comms.bridge`)."""
         self.session = session
+        self.inbox = inbox
         self.swarm = keys.check_swarm(swarm)
         self.table = table
         self.own_id = table.own_id
@@ -63,8 +67,8 @@ class NeighbourLink:
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
-        self._states = ThreadBridge(loop, self._on_state, self.clock)
-        self._presence = ThreadBridge(loop, self._on_presence, self.clock)
+        self._states = ThreadBridge(loop, self._on_state, self.clock, inbox=self.inbox)
+        self._presence = ThreadBridge(loop, self._on_presence, self.clock, inbox=self.inbox)
         self._publisher = self.session.declare_publisher(
             keys.state_key(self.swarm, self.own_id),
             congestion_control=zenoh.CongestionControl.DROP,

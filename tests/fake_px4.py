@@ -325,6 +325,11 @@ class FakePx4:
         finally:
             self._imu_queues.remove(queue)
 
+    async def stream_imu(self, rate_hz: float, on_sample: Callable[[ImuReading], None]) -> None:
+        """:meth:`imu_samples` handed to ``on_sample`` (on the loop's thread here)."""
+        async for reading in self.imu_samples(rate_hz):
+            on_sample(reading)
+
     # --- the Autopilot protocol: setpoints and vision -----------------------------------------
 
     async def send_vision(self, pos_enu: Array, quat_wxyz: Array, time_usec: int) -> None:

@@ -180,3 +180,70 @@ def test_the_vision_message_is_the_matrix_paths() -> None:
         np.testing.assert_allclose([a.roll_rad, a.pitch_rad, a.yaw_rad],
                                    frames.matrix_to_euler(r_ned), rtol=0, atol=1e-12)  # fmt: skip
     assert px4.sent.visions == 1000
+
+
+class ScriptedTelemetry:
+    """What ``Px4.stream_imu`` uses of MAVSDK's telemetry: the async wrapper's rate request
+    and its synchronous plugin, whose subscriptions the test calls from a thread of its own,
+    as MAVSDK calls them from its."""
+
+    def __init__(self) -> None:
+        self._plugin = self
+        self.callbacks: dict[int, object] = {}
+        self.unsubscribed: list[int] = []
+
+    async def set_rate_imu(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+
+    def subscribe_imu(self, callback: object) -> int:
+        handle = len(self.callbacks) + 1
+        self.callbacks[handle] = callback
+        return handle
+
+    def unsubscribe_imu(self, handle: int) -> None:
+        self.unsubscribed.append(handle)
+
+
+def _imu(t_us: int, k: float) -> object:
+    from mavsdk.plugins.telemetry.telemetry import AccelerationFrd, AngularVelocityFrd, Imu
+
+    return Imu(
+        AccelerationFrd(0.1 * k, 0.2 * k, -9.8), AngularVelocityFrd(0.01 * k, -0.02, 0.03),
+        None, 20.0, t_us,
+    )  # fmt: skip
+
+
+def test_stream_imu_hands_each_sample_over_on_mavsdks_thread_until_cancelled() -> None:
+    """No asyncio hop per sample: ``on_sample`` runs on the thread MAVSDK calls from, with
+    the sample in FRD as ``imu_samples`` yields it; cancelling unsubscribes."""
+    import threading
+
+    telemetry = ScriptedTelemetry()
+    px4 = Px4.__new__(Px4)  # no MAVSDK system: only the IMU subscription is exercised
+    px4.telemetry = telemetry  # type: ignore[assignment]
+    seen: list[tuple[int, object]] = []
+
+    async def run() -> int:
+        task = asyncio.create_task(
+            px4.stream_imu(200.0, lambda s: seen.append((threading.get_ident(), s)))
+        )
+        while not telemetry.callbacks:
+            await asyncio.sleep(0)
+        ((handle, callback),) = telemetry.callbacks.items()
+        feeder = threading.Thread(
+            target=lambda: [callback(_imu(1000 * k, k), None) for k in range(5)]  # type: ignore[operator]
+        )
+        feeder.start()
+        feeder.join()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return handle
+
+    handle = asyncio.run(run())
+    assert telemetry.rate_hz == 200.0 and telemetry.unsubscribed == [handle]
+    assert len(seen) == 5 and all(tid != threading.get_ident() for tid, _ in seen)
+    readings = [s for _, s in seen]
+    assert [r.timestamp_us for r in readings] == [0, 1000, 2000, 3000, 4000]  # type: ignore[attr-defined]
+    assert readings[2].accel_frd_m_s2 == (0.2, 0.4, -9.8)  # type: ignore[attr-defined]
+    assert readings[2].gyro_frd_rad_s == (0.02, -0.02, 0.03)  # type: ignore[attr-defined]

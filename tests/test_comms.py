@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from comms import keys, payloads, ports
-from comms.bridge import ThreadBridge
+from comms.bridge import Inbox, ThreadBridge
 from comms.link import NeighbourLink
 from comms.payloads import (
     Command,
@@ -273,6 +273,54 @@ def test_bridge_counts_samples_after_the_loop_closed() -> None:
     assert bridge.counters["loop_closed"] == 1
 
 
+def test_bridges_with_an_inbox_never_wake_the_loop_and_drain_in_arrival_order() -> None:
+    """Two streams from two threads into one inbox: nothing runs until the loop drains it,
+    then every sample runs once, in the order it arrived across both streams."""
+
+    async def main() -> tuple[list[tuple[str, int]], int, Inbox]:
+        loop = asyncio.get_running_loop()
+        inbox = Inbox()
+        got: list[tuple[str, int]] = []
+        imu = ThreadBridge(loop, lambda d, k, t: got.append((k, d[0])), float, inbox=inbox)
+        mocap = ThreadBridge(loop, lambda d, k, t: got.append((k, d[0])), float, inbox=inbox)
+        order: list[tuple[str, int]] = []
+        lock = threading.Lock()
+
+        def producer(bridge: ThreadBridge, key: str) -> None:
+            for i in range(200):
+                with lock:  # the arrival order, as the inbox sees it
+                    bridge.push((bytes([i]), key, 0.0))
+                    order.append((key, i))
+
+        threads = [
+            threading.Thread(target=producer, args=(b, k))
+            for b, k in ((imu, "imu"), (mocap, "mocap"))
+        ]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        for _ in range(5):
+            await asyncio.sleep(0)  # the loop runs, and no sample with it
+        assert got == [] and len(inbox) == 400
+        drained = inbox.drain()
+        assert got == order and len(inbox) == 0 and inbox.drain() == 0
+        return got, drained, inbox
+
+    got, drained, inbox = asyncio.run(asyncio.wait_for(main(), 10))
+    assert len(got) == 400
+    assert drained == 400 and inbox.counters["overflow"] == 0
+
+
+def test_a_full_inbox_drops_the_oldest_and_counts_it() -> None:
+    inbox = Inbox(maxlen=10)
+    got: list[int] = []
+    for i in range(25):
+        inbox.put(got.append, i)
+    assert inbox.counters["overflow"] == 15
+    assert inbox.drain() == 10 and got == list(range(15, 25))
+
+
 def test_endpoints_from_the_command_line() -> None:
     from comms.session import endpoint
 
@@ -342,7 +390,7 @@ def test_state_and_pose_encode_to_the_bytes_of_the_concatenated_vectors() -> Non
         st = NeighbourState(v[0], v[1], v[2], v[3], Status.WAITING, 12.5, 3, 9)
         old = payloads._STATE.pack(*np.concatenate(v[:4]).tolist(), int(st.status), 12.5, 3, 9)
         data = payloads.encode(st, 4, 9, 1.5)
-        assert data[len(head):] == old and data[3] == payloads.Kind.STATE
+        assert data[len(head) :] == old and data[3] == payloads.Kind.STATE
         pose = MocapPose(2, 7.25, v[4], np.append(v[5], 1.0))
         old = payloads._MOCAP.pack(2, 7.25, *np.concatenate([v[4], np.append(v[5], 1.0)]).tolist())
-        assert payloads.encode(pose, 0, 9, 1.5)[len(head):] == old
+        assert payloads.encode(pose, 0, 9, 1.5)[len(head) :] == old

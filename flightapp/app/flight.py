@@ -35,7 +35,7 @@ import numpy as np
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from comms import keys, payloads
-from comms.bridge import ThreadBridge
+from comms.bridge import Inbox, ThreadBridge
 from comms.link import NeighbourLink
 from comms.payloads import Command, CommandCode, MocapPose, NeighbourState, Status
 from comms.session import Endpoints, open_session
@@ -183,6 +183,12 @@ class FlightApp:
         self._link: NeighbourLink | None = None
         self._lockstep: AppLockstep | None = None
         self._px4: Autopilot | None = None
+        # In real time the inputs (IMU, mocap, commands, neighbours' states) wait here, in
+        # arrival order, for the loop to take them once a period (comms/bridge.py); lockstep
+        # takes each step's inputs at its start instead.
+        self.inbox: Inbox | None = None if cfg.sim_time else Inbox()
+        self._pump_inbox = asyncio.Event()  # set while no formation loop drains the inbox
+        self._pump_inbox.set()
 
     # --- top level ------------------------------------------------------------------------
 
@@ -209,6 +215,8 @@ class FlightApp:
             "sensing": self.sensing.counters,
             "gains": self.controller.gains.counters,
         }
+        if self.inbox is not None:
+            parts |= {"inbox": self.inbox.counters}
         if self._link is not None:
             parts |= {"link": self._link.counters, "table": self._link.table.counters}
         if self._lockstep is not None:
@@ -225,7 +233,9 @@ class FlightApp:
             LinkLimits(stale_after_s=self.cfg.safety.neighbour_stale_after_s),
             neighbour_plausibility(self.cfg.safety),
         )
-        link = NeighbourLink(session, self.cfg.swarm, table, self.clock, held=self.cfg.sim_time)
+        link = NeighbourLink(
+            session, self.cfg.swarm, table, self.clock, held=self.cfg.sim_time, inbox=self.inbox
+        )
         self._link, self._px4 = link, px4
         subscribers: list[Any] = []
         try:
@@ -273,8 +283,8 @@ class FlightApp:
 
     def _subscribe(self, session: Any) -> list[Any]:
         loop = asyncio.get_running_loop()
-        mocap = ThreadBridge(loop, self._on_mocap, self.clock)
-        commands = ThreadBridge(loop, self._on_command, self.clock)
+        mocap = ThreadBridge(loop, self._on_mocap, self.clock, inbox=self.inbox)
+        commands = ThreadBridge(loop, self._on_command, self.clock, inbox=self.inbox)
         swarm, me = self.cfg.swarm, self.cfg.drone_id
         return [
             session.declare_subscriber(keys.mocap_key(swarm, me), mocap),
@@ -293,6 +303,8 @@ class FlightApp:
                     tg.create_task(self._run_idle_publisher(link), name="publisher"),
                     tg.create_task(self._run_watchdog(px4), name="watchdog"),
                 ]
+                if self.inbox is not None:
+                    background.append(tg.create_task(self._run_inbox(), name="inbox"))
                 try:
                     code = await self._mission(px4, link)
                 finally:
@@ -401,8 +413,11 @@ class FlightApp:
         next_tick = loop.time()
         last_start = next_tick
         self.mission.in_formation = True
+        self._pump_inbox.clear()  # this loop takes the inputs now, at the top of each period
         try:
             while not self.stop.is_set() and not self.mission.land_requested:
+                if self.inbox is not None:
+                    self.inbox.drain()
                 now = self.clock()
                 if now - t0 >= self.cfg.duration_s:
                     return
@@ -445,6 +460,7 @@ class FlightApp:
                 await asyncio.sleep(max(next_tick - loop.time(), 0.0))
         finally:
             self.mission.in_formation = False
+            self._pump_inbox.set()
         if self.stop.is_set():
             raise StopRequestedError
 
@@ -555,7 +571,11 @@ class FlightApp:
     # --- background tasks ----------------------------------------------------------------
 
     async def _run_imu(self, px4: Autopilot) -> None:
-        lockstep = self._lockstep
+        lockstep, inbox = self._lockstep, self.inbox
+        if inbox is not None:  # real time: each sample, stamped on arrival, into the inbox
+            put, take, clock = inbox.put, self._take_imu, self.clock
+            await px4.stream_imu(200.0, lambda sample: put(take, sample, clock()))
+            return
         try:
             if lockstep is not None:
                 lockstep.inputs.imu_reading = True
@@ -584,6 +604,16 @@ class FlightApp:
             self._take_mocap(pose, now)
         if self._link is not None:
             self._link.take_held(now, inputs.fresh_from)
+
+    async def _run_inbox(self) -> None:
+        """Real time outside the formation loop (which drains the inbox itself at the top of
+        each period): take the inputs at the loop's rate."""
+        assert self.inbox is not None
+        period = 1.0 / self.cfg.rate_hz
+        while True:
+            await self._pump_inbox.wait()
+            self.inbox.drain()
+            await asyncio.sleep(period)
 
     async def _run_vision(self, px4: Autopilot) -> None:
         """Forward fresh mocap to PX4's estimator, so PX4 has local position (and loses it

@@ -134,6 +134,9 @@ class Autopilot(Protocol):
 
     async def run_telemetry(self) -> None: ...
     def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]: ...
+    async def stream_imu(self, rate_hz: float, on_sample: Callable[[ImuReading], None]) -> None:
+        """Call ``on_sample`` (from any thread) with each IMU sample until cancelled; raises
+        what would end :meth:`imu_samples`."""
     async def send_vision(self, pos_enu: Array, quat_wxyz: Array, time_usec: int) -> None: ...
     async def attitude(self, rho_enu: Array, thrust_frac: float) -> None: ...
     async def position(self, pos_enu: Array, yaw_enu_rad: float = 0.0) -> None: ...
@@ -243,6 +246,31 @@ class Px4:
                     (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
                     (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
                 )
+
+    async def stream_imu(self, rate_hz: float, on_sample: Callable[[ImuReading], None]) -> None:
+        """The same samples handed to ``on_sample`` on MAVSDK's thread, with no hop into
+        asyncio each: MAVSDK's async subscription wakes the loop and a task for every sample
+        (about 160 µs of the loop thread's CPU at reference, 200 a second), where the app
+        takes them once a period from its :class:`comms.bridge.Inbox`."""
+        with contextlib.suppress(Exception):  # not every autopilot accepts a rate request
+            await self.telemetry.set_rate_imu(rate_hz)
+
+        def callback(s: Any, _user_data: Any) -> None:
+            a, g = s.acceleration_frd, s.angular_velocity_frd
+            on_sample(
+                ImuReading(
+                    int(s.timestamp_us),
+                    (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
+                    (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
+                )
+            )
+
+        plugin = self.telemetry._plugin
+        handle = plugin.subscribe_imu(callback)
+        try:
+            await asyncio.Future()  # until cancelled
+        finally:
+            plugin.unsubscribe_imu(handle)
 
     # --- commands -------------------------------------------------------------------------
 
