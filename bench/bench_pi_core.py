@@ -160,7 +160,11 @@ class Mover(threading.Thread):
             if self.pid is None:
                 self.pid = find_app(self.drone)
                 continue
-            for tid in tasks(self.pid):
+            threads = tasks(self.pid)
+            if not threads:  # gone (an app of an earlier run, exiting): look again
+                self.pid, self.samples = None, []
+                continue
+            for tid in threads:
                 if tid in self.moved:
                     continue
                 try:
