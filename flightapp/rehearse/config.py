@@ -15,6 +15,7 @@ from flightapp.config.build import FormationConfig, Scenario
 from flightapp.config.errors import FieldError
 from flightapp.config.loader import load
 from flightapp.config.paths import resolve
+from flightapp.config.policy_file import PolicyFormatError, load_policy
 from flightapp.config.schema import (
     FAULT_DURATION_MAX_S,
     LINK_OUTAGE_MAX_S,
@@ -101,6 +102,9 @@ class RehearsalFile:
     seed: Annotated[int, Ge(0), Lt(2**63)] = 0
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     policy: bool = True
+    # The folder of the gain policy the apps fly (its position.json/.npz), relative to this
+    # file; none: the app's own (deploy/policies). A candidate is rehearsed before it ships.
+    policies: FileRef | None = None
     mocap: MocapSpec = MocapSpec()
     faults: Annotated[list[FaultSpec], MaxLen(256)] = field(default_factory=list)
     start_timeout_s: Duration = 120.0
@@ -135,6 +139,7 @@ class Rehearsal:
     graph_path: Path
     scenario_path: Path
     geofence_path: Path
+    policies_path: Path | None
     formation: FormationConfig
     scenario: Scenario
     safety: SafetyConfig
@@ -170,6 +175,22 @@ def _ref(path: Path, key: str, name: str) -> Path:
     return ref
 
 
+def _policies(path: Path, spec: RehearsalFile) -> Path:
+    """The ``policies`` folder, checked as the apps will load it (a missing or broken policy
+    is one line now, not four apps failing at start)."""
+    assert spec.policies is not None
+    folder = (path.parent / spec.policies).resolve()
+    if not folder.is_dir():
+        raise ConfigError(path, "policies", f"no such folder: {folder}")
+    if not spec.policy:
+        raise ConfigError(path, "policies", "names a policy, but policy is false")
+    try:
+        load_policy(folder / "position", loop="position")
+    except PolicyFormatError as exc:
+        raise ConfigError(path, "policies", str(exc)) from None
+    return folder
+
+
 def load_rehearsal(path: Path | str) -> Rehearsal:
     """Load a rehearsal and every file it names (relative to it); a bare name (``p1``) is
     looked for as :func:`flightapp.config.paths.resolve` says."""
@@ -178,6 +199,7 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
     graph_path = _ref(path, "graph", spec.graph)
     scenario_path = _ref(path, "scenario", spec.scenario)
     geofence_path = _ref(path, "geofence", spec.geofence)
+    policies_path = None if spec.policies is None else _policies(path, spec)
     formation = load_formation(graph_path)
     for k, fault in enumerate(spec.faults):
         if fault.drone not in formation.drone_ids:
@@ -200,6 +222,7 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
         graph_path=graph_path,
         scenario_path=scenario_path,
         geofence_path=geofence_path,
+        policies_path=policies_path,
         formation=formation,
         scenario=load_scenario(scenario_path),
         safety=load_geofence(geofence_path),

@@ -302,6 +302,8 @@ def app_argv(
         argv.append("--sim-time")
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every app
         argv += ["--profile", str(logdir / f"app{drone}.prof")]
+    if r.policies_path is not None:
+        argv += ["--policies", str(r.policies_path)]
     return argv if r.spec.policy else [*argv, "--no-policy"]
 
 

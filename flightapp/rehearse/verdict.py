@@ -1,0 +1,200 @@
+"""Which gains pay end to end: lockstep rehearsals over seeds, paired by seed.
+
+    python -m flightapp.rehearse.verdict deploy/rehearsals/p1.yaml --seeds 10 \\
+        --cmaes deploy/policies/position_cmaes_formation.json --policies DIR \\
+        [--graph GRAPH.yaml] [--duration 20] [--jobs 2] [--out results/verdict-p1.json]
+
+For each seed ``0 … seeds − 1`` the rehearsal is flown once with each of up to three gain
+sources, on the swarm clock (``time: lockstep``: the same seed flies the same flight on any
+machine, so the three differ only in their gains):
+
+- ``constants``: the scenario's translational gains (``policy: false``);
+- ``cmaes``: the scenario with its translational ``k1, k2, k4`` replaced by a CMA-ES result
+  file's (``flightapp.train.cmaes``; ``k3`` and the sign boundary stay the scenario's), also
+  ``policy: false``;
+- ``policy``: the gain policy in the ``--policies`` folder (its ``position.json``/``.npz``).
+
+The figure of a run is the formation's RMS over its last 10 s, on the world's truth, from the
+rehearsal's report; a run in which any app did not complete its mission is counted as failed
+and left out of the pairs (the JSON lists it). For every source against ``constants`` it
+reports the mean of the per-seed differences and its standard error (the seeds' spread over
+√n), the ratio of the means, and whether the difference is beyond twice its standard error.
+The rehearsal file's own ``seed`` and ``policy``/``policies`` are overridden; ``--graph``
+flies another graph with the same scenario (an eight-drone mission, say).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from flightapp.config import ConfigError, load_tuned_gains
+from flightapp.config import args as args_
+from flightapp.rehearse.config import load_rehearsal
+
+PROG = "python -m flightapp.rehearse.verdict"
+SOURCES = ("constants", "cmaes", "policy")
+
+
+def scenario_with_gains(scenario: Path, tuned: Path, out: Path) -> Path:
+    """A copy of ``scenario`` (its references made absolute) flying ``tuned``'s k1, k2, k4."""
+    gains = load_tuned_gains(tuned)
+    data = yaml.safe_load(scenario.read_text(encoding="utf-8"))
+    for key in ("graph", "vehicle"):
+        if key in data:
+            data[key] = str((scenario.parent / data[key]).resolve())
+    trans = data["control"]["translational"]
+    for k in ("k1", "k2", "k4"):
+        trans[k] = np.asarray(getattr(gains, k), dtype=float).reshape(-1).tolist()
+    out.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return out
+
+
+def run_spec(
+    base: dict[str, Any], seed: int, source: str, paths: dict[str, Path | None], folder: Path
+) -> Path:
+    """The rehearsal file of one run."""
+    spec = dict(base)
+    spec["name"] = f"{base['name']}-{source}-s{seed}"
+    spec["seed"] = seed
+    spec["time"] = "lockstep"
+    spec.pop("policies", None)
+    spec["policy"] = source == "policy"
+    if source == "policy":
+        spec["policies"] = str(paths["policies"])
+    if source == "cmaes":
+        spec["scenario"] = str(paths["cmaes_scenario"])
+    path = folder / f"{spec['name']}.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def fly_one(spec: Path, out: Path, timeout_s: float) -> dict[str, Any]:
+    """One rehearsal, as its CLI reports it: the last-10 s RMS, or why there is none."""
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out),
+             "-q", "--no-figures"],
+            capture_output=True, text=True, timeout=timeout_s,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return {"ok": False, "why": f"no result after {timeout_s:.0f} s"}
+    try:
+        result = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"ok": False, "why": f"exit {proc.returncode}: {last}"}
+    codes = result.get("exit_codes", {})
+    try:
+        rms = float(result["report"]["total"]["tracking"]["rms_last10s_m"])
+    except (KeyError, TypeError, ValueError):
+        rms = math.nan
+    ok = proc.returncode == 0 and all(c == 0 for c in codes.values()) and math.isfinite(rms)
+    run: dict[str, Any] = {"ok": ok, "rms_last10s_m": rms, "exit_codes": codes}
+    if not ok:
+        run["why"] = "; ".join(result.get("diagnosis", [])) or f"exit {proc.returncode}"
+    return run
+
+
+def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | int]:
+    """``b − a`` over the pairs: mean, standard error, the ratio of the means."""
+    d = [y - x for x, y in zip(a, b, strict=True)]
+    n = len(d)
+    mean = statistics.fmean(d) if n else math.nan
+    se = statistics.stdev(d) / math.sqrt(n) if n > 1 else math.nan
+    ratio = statistics.fmean(b) / statistics.fmean(a) if n else math.nan
+    return {"pairs": n, "mean_diff_m": mean, "se_m": se, "ratio": ratio,
+            "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("rehearsal", type=args_.path)
+    p.add_argument("--seeds", type=args_.integer(1, 1000), default=10)
+    p.add_argument("--cmaes", type=args_.path, help="a CMA-ES result file (flightapp.train.cmaes)")
+    p.add_argument("--policies", type=args_.path, help="a folder with position.json/.npz")
+    p.add_argument("--graph", type=args_.path, help="fly this graph instead of the file's")
+    p.add_argument("--duration", type=args_.duration(3600.0), default=20.0,
+                   help="formation seconds per run (the RMS is over its last 10 s)")  # fmt: skip
+    p.add_argument("--jobs", type=args_.integer(1, 16), default=1, help="rehearsals at once")
+    p.add_argument("--out", type=args_.output_file, help="the JSON (default: stdout only)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        rehearsal = load_rehearsal(args.rehearsal)  # checked whole before any flight
+        for what in ("cmaes", "policies"):
+            path = getattr(args, what)
+            if path is not None and not path.exists():
+                raise args_.UsageError(f"argument --{what}: no such file or folder: {path}")
+        if args.cmaes is not None:
+            load_tuned_gains(args.cmaes)
+    except (args_.UsageError, ConfigError) as exc:
+        return args_.fail(PROG, exc)
+    sources = (
+        ["constants"] + (["cmaes"] if args.cmaes else []) + (["policy"] if args.policies else [])
+    )
+    base = yaml.safe_load(rehearsal.path.read_text(encoding="utf-8"))
+    base["graph"] = str((args.graph or rehearsal.graph_path).resolve())
+    base["scenario"] = str(rehearsal.scenario_path)
+    base["geofence"] = str(rehearsal.geofence_path)
+    base["duration_s"] = args.duration
+    with tempfile.TemporaryDirectory(prefix="verdict-") as tmp_name:
+        tmp = Path(tmp_name)
+        paths: dict[str, Path | None] = {"policies": args.policies and args.policies.resolve()}
+        if args.cmaes is not None:
+            paths["cmaes_scenario"] = scenario_with_gains(
+                rehearsal.scenario_path, args.cmaes, tmp / "scenario_cmaes.yaml"
+            )
+        jobs = [(seed, source) for seed in range(args.seeds) for source in sources]
+        specs = {job: run_spec(base, *job, paths, tmp) for job in jobs}
+        for spec in specs.values():  # every run's file loads before the first flies
+            load_rehearsal(spec)
+        timeout = 60.0 * (args.duration + 60.0)
+        with ThreadPoolExecutor(args.jobs) as pool:
+            futures = {job: pool.submit(fly_one, specs[job], tmp / specs[job].stem, timeout)
+                       for job in jobs}  # fmt: skip
+            runs = {job: f.result() for job, f in futures.items()}
+    report: dict[str, Any] = {
+        "command": f"{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
+        "rehearsal": str(rehearsal.path), "graph": base["graph"], "seeds": args.seeds,
+        "duration_s": args.duration,
+        "runs": [{"seed": s, "source": src, **runs[(s, src)]} for s, src in jobs],
+    }  # fmt: skip
+    good = {
+        src: {s: runs[(s, src)]["rms_last10s_m"] for s in range(args.seeds) if runs[(s, src)]["ok"]}
+        for src in sources
+    }
+    report["sources"] = {
+        src: {"flown": args.seeds, "completed": len(v),
+              "rms_mean_m": statistics.fmean(v.values()) if v else math.nan}
+        for src, v in good.items()
+    }  # fmt: skip
+    for src in sources[1:]:
+        both = sorted(set(good["constants"]) & set(good[src]))
+        a = [good["constants"][s] for s in both]
+        report[f"{src}_vs_constants"] = paired(a, [good[src][s] for s in both])
+    text = json.dumps(report, indent=2, allow_nan=True).replace("NaN", "null")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n", encoding="utf-8")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""A rehearsal that flies another gain policy (``policies:``): the apps get its folder, and a
+folder that the apps could not load is one line when the rehearsal loads, not four apps
+failing at their start."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from flightapp.app.cli import build_parser as app_parser
+from flightapp.rehearse.config import load_rehearsal
+from flightapp.rehearse.run import DronePorts, app_argv
+from tests.test_config_bad_input import expect, rehearsal_data, write
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "deploy" / "policies"
+
+
+def _ports() -> dict[int, DronePorts]:
+    return {d: DronePorts(21_000 + d, 21_100 + d, 21_200 + d, 21_300 + d) for d in (1, 2, 3, 4)}
+
+
+def _candidate(tmp_path: Path) -> Path:
+    folder = tmp_path / "candidate"
+    folder.mkdir()
+    for suffix in (".json", ".npz"):
+        shutil.copyfile(SHIPPED / f"position{suffix}", folder / f"position{suffix}")
+    return folder
+
+
+def test_the_apps_fly_the_named_policy_folder(tmp_path: Path) -> None:
+    folder = _candidate(tmp_path)
+    data = rehearsal_data()
+    data["policies"] = "candidate"  # relative to the rehearsal file
+    r = load_rehearsal(write(tmp_path, data, "candidate.yaml"))
+    assert r.policies_path == folder.resolve()
+    app = app_parser().parse_args(app_argv(r, 2, _ports(), "lab", tmp_path, None)[1:])
+    assert app.policies == folder.resolve() and not app.no_policy
+    plain = load_rehearsal(write(tmp_path, rehearsal_data(), "plain.yaml"))
+    assert plain.policies_path is None
+    app = app_parser().parse_args(app_argv(plain, 2, _ports(), "lab", tmp_path, None)[1:])
+    assert app.policies == SHIPPED  # the app's own default
+
+
+def test_a_policies_folder_the_apps_could_not_load_is_one_line(tmp_path: Path) -> None:
+    data = rehearsal_data()
+    data["policies"] = "nowhere"
+    expect(load_rehearsal, write(tmp_path, data, "missing.yaml"), "policies", "no such folder")
+    broken = _candidate(tmp_path)
+    (broken / "position.npz").write_bytes(b"not a policy")
+    data["policies"] = "candidate"
+    expect(load_rehearsal, write(tmp_path, data, "broken.yaml"), "policies", "position.npz")
+    data["policy"] = False
+    (broken / "position.npz").unlink()
+    _ = shutil.copyfile(SHIPPED / "position.npz", broken / "position.npz")
+    expect(load_rehearsal, write(tmp_path, data, "off.yaml"), "policies", "policy is false")

@@ -1,0 +1,98 @@
+"""The end-to-end verdict's pieces (``flightapp.rehearse.verdict``): the runs it builds, the
+CMA-ES scenario it flies, the paired statistics, and its one-line errors. (Its flights are
+rehearsals, which tests/test_rehearsal*.py fly; here none is flown.)"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from flightapp.config import load_scenario, load_tuned_gains
+from flightapp.rehearse import verdict
+from flightapp.rehearse.config import load_rehearsal
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+TUNED = DEPLOY / "policies" / "position_cmaes_formation.json"
+
+
+def test_the_cmaes_scenario_flies_the_files_k1_k2_k4_and_keeps_the_rest(tmp_path: Path) -> None:
+    scenario = DEPLOY / "scenarios" / "p1.yaml"
+    copy = verdict.scenario_with_gains(scenario, TUNED, tmp_path / "s.yaml")
+    flown, own = load_scenario(copy), load_scenario(scenario)
+    tuned = load_tuned_gains(TUNED)
+    t, o = flown.spec.control.translational, own.spec.control.translational
+    for k in ("k1", "k2", "k4"):
+        np.testing.assert_array_equal(np.asarray(getattr(t, k)), np.asarray(getattr(tuned, k)))
+    assert t.k3 == o.k3 and t.sign_boundary == o.sign_boundary == 0.3
+    assert flown.spec.control.attitude == own.spec.control.attitude
+    assert flown.vehicle == own.vehicle  # its vehicle reference made absolute, same file
+
+
+def test_every_source_is_a_lockstep_run_of_its_seed_with_its_gains(tmp_path: Path) -> None:
+    base = yaml.safe_load((DEPLOY / "rehearsals" / "p1.yaml").read_text())
+    for key, sub in (("graph", "graphs/p1.yaml"), ("scenario", "scenarios/p1.yaml"),
+                     ("geofence", "geofence.yaml")):  # fmt: skip
+        base[key] = str(DEPLOY / sub)
+    paths = {
+        "policies": DEPLOY / "policies",
+        "cmaes_scenario": verdict.scenario_with_gains(
+            DEPLOY / "scenarios" / "p1.yaml", TUNED, tmp_path / "s.yaml"
+        ),
+    }
+    loaded = {src: load_rehearsal(verdict.run_spec(base, 7, src, paths, tmp_path))
+              for src in verdict.SOURCES}  # fmt: skip
+    assert {r.spec.seed for r in loaded.values()} == {7}
+    assert {r.spec.time for r in loaded.values()} == {"lockstep"}
+    assert not loaded["constants"].spec.policy and not loaded["cmaes"].spec.policy
+    assert loaded["policy"].spec.policy and loaded["policy"].policies_path == DEPLOY / "policies"
+    assert loaded["cmaes"].scenario_path == paths["cmaes_scenario"]
+    assert loaded["constants"].scenario_path == DEPLOY / "scenarios" / "p1.yaml"
+
+
+def test_paired_differences_their_standard_error_and_the_2se_rule() -> None:
+    a = [0.050, 0.052, 0.048, 0.051]
+    b = [0.040, 0.043, 0.037, 0.040]  # 10, 9, 11, 11 mm better
+    p = verdict.paired(a, b)
+    d = np.subtract(b, a)
+    assert p["pairs"] == 4 and p["mean_diff_m"] == pytest.approx(d.mean())
+    assert p["se_m"] == pytest.approx(d.std(ddof=1) / 2.0)
+    assert p["ratio"] == pytest.approx(np.mean(b) / np.mean(a)) and p["beyond_2se"]
+    noisy = verdict.paired(a, [0.060, 0.042, 0.058, 0.041])
+    assert not noisy["beyond_2se"]
+    one = verdict.paired([0.05], [0.04])
+    assert one["pairs"] == 1 and math.isnan(one["se_m"]) and not one["beyond_2se"]
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["nowhere.yaml"], "nowhere"),
+        (["p1", "--cmaes", "missing.json"], "--cmaes"),
+        (["p1", "--policies", "missing-folder"], "--policies"),
+        (["p1", "--seeds", "0"], "--seeds"),
+    ],
+)
+def test_bad_input_is_one_line_and_nothing_flies(
+    args: list[str], words: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "v.json"
+    assert verdict.main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_cmaes_file_that_is_not_one_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"k1": [1, 2], "k2": 1.0}))
+    assert verdict.main(["p1", "--cmaes", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "bad.json" in err
