@@ -40,17 +40,20 @@ def test_every_source_is_a_lockstep_run_of_its_seed_with_its_gains(tmp_path: Pat
                      ("geofence", "geofence.yaml")):  # fmt: skip
         base[key] = str(DEPLOY / sub)
     paths = {
-        "policies": DEPLOY / "policies",
+        "policy:policies": DEPLOY / "policies",
         "cmaes_scenario": verdict.scenario_with_gains(
             DEPLOY / "scenarios" / "p1.yaml", TUNED, tmp_path / "s.yaml"
         ),
     }
     loaded = {src: load_rehearsal(verdict.run_spec(base, 7, src, paths, tmp_path))
-              for src in verdict.SOURCES}  # fmt: skip
+              for src in ("constants", "cmaes", "policy:policies")}  # fmt: skip
     assert {r.spec.seed for r in loaded.values()} == {7}
     assert {r.spec.time for r in loaded.values()} == {"lockstep"}
     assert not loaded["constants"].spec.policy and not loaded["cmaes"].spec.policy
-    assert loaded["policy"].spec.policy and loaded["policy"].policies_path == DEPLOY / "policies"
+    assert (
+        loaded["policy:policies"].spec.policy
+        and loaded["policy:policies"].policies_path == DEPLOY / "policies"
+    )
     assert loaded["cmaes"].scenario_path == paths["cmaes_scenario"]
     assert loaded["constants"].scenario_path == DEPLOY / "scenarios" / "p1.yaml"
 

@@ -12,7 +12,8 @@ machine, so the three differ only in their gains):
 - ``cmaes``: the scenario with its translational ``k1, k2, k4`` replaced by a CMA-ES result
   file's (``flightapp.train.cmaes``; ``k3`` and the sign boundary stay the scenario's), also
   ``policy: false``;
-- ``policy``: the gain policy in the ``--policies`` folder (its ``position.json``/``.npz``).
+- ``policy:<folder>``: the gain policy in a ``--policies`` folder (its ``position.json`` and
+  ``.npz``); ``--policies`` may be given more than once.
 
 The figure of a run is the formation's RMS over its last 10 s, on the world's truth, from the
 rehearsal's report; a run in which any app did not complete its mission is counted as failed
@@ -45,7 +46,7 @@ from flightapp.config import args as args_
 from flightapp.rehearse.config import load_rehearsal
 
 PROG = "python -m flightapp.rehearse.verdict"
-SOURCES = ("constants", "cmaes", "policy")
+SOURCES = ("constants", "cmaes", "policy")  # the kinds; a policy source is "policy:<folder>"
 
 
 def scenario_with_gains(scenario: Path, tuned: Path, out: Path) -> Path:
@@ -67,13 +68,13 @@ def run_spec(
 ) -> Path:
     """The rehearsal file of one run."""
     spec = dict(base)
-    spec["name"] = f"{base['name']}-{source}-s{seed}"
+    spec["name"] = f"{base['name']}-{source.replace(':', '-')}-s{seed}"
     spec["seed"] = seed
     spec["time"] = "lockstep"
     spec.pop("policies", None)
-    spec["policy"] = source == "policy"
-    if source == "policy":
-        spec["policies"] = str(paths["policies"])
+    spec["policy"] = source.startswith("policy")
+    if spec["policy"]:
+        spec["policies"] = str(paths[source])
     if source == "cmaes":
         spec["scenario"] = str(paths["cmaes_scenario"])
     path = folder / f"{spec['name']}.yaml"
@@ -124,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("rehearsal", type=args_.path)
     p.add_argument("--seeds", type=args_.integer(1, 1000), default=10)
     p.add_argument("--cmaes", type=args_.path, help="a CMA-ES result file (flightapp.train.cmaes)")
-    p.add_argument("--policies", type=args_.path, help="a folder with position.json/.npz")
+    p.add_argument("--policies", type=args_.path, action="append", default=[],
+                   help="a folder with position.json/.npz (repeatable)")  # fmt: skip
     p.add_argument("--graph", type=args_.path, help="fly this graph instead of the file's")
     p.add_argument("--duration", type=args_.duration(3600.0), default=20.0,
                    help="formation seconds per run (the RMS is over its last 10 s)")  # fmt: skip
@@ -137,17 +139,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         rehearsal = load_rehearsal(args.rehearsal)  # checked whole before any flight
-        for what in ("cmaes", "policies"):
-            path = getattr(args, what)
+        for what, path in [("cmaes", args.cmaes), *(("policies", f) for f in args.policies)]:
             if path is not None and not path.exists():
                 raise args_.UsageError(f"argument --{what}: no such file or folder: {path}")
         if args.cmaes is not None:
             load_tuned_gains(args.cmaes)
     except (args_.UsageError, ConfigError) as exc:
         return args_.fail(PROG, exc)
-    sources = (
-        ["constants"] + (["cmaes"] if args.cmaes else []) + (["policy"] if args.policies else [])
-    )
+    policies = {f"policy:{f.resolve().name}": f.resolve() for f in args.policies}
+    sources = ["constants", *(["cmaes"] if args.cmaes else []), *policies]
     base = yaml.safe_load(rehearsal.path.read_text(encoding="utf-8"))
     base["graph"] = str((args.graph or rehearsal.graph_path).resolve())
     base["scenario"] = str(rehearsal.scenario_path)
@@ -155,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     base["duration_s"] = args.duration
     with tempfile.TemporaryDirectory(prefix="verdict-") as tmp_name:
         tmp = Path(tmp_name)
-        paths: dict[str, Path | None] = {"policies": args.policies and args.policies.resolve()}
+        paths: dict[str, Path | None] = dict(policies)
         if args.cmaes is not None:
             paths["cmaes_scenario"] = scenario_with_gains(
                 rehearsal.scenario_path, args.cmaes, tmp / "scenario_cmaes.yaml"
