@@ -99,3 +99,26 @@ def test_a_cmaes_file_that_is_not_one_is_one_line(
     assert verdict.main(["p1", "--cmaes", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "bad.json" in err
+
+
+def test_results_render_a_saved_verdict_with_its_pairs_and_failures(tmp_path: Path) -> None:
+    from flightapp.report.results import end_to_end
+
+    const, tuned = [0.050, 0.052, 0.048], [0.040, 0.043, math.nan]
+    runs = [{"seed": s, "source": "constants", "ok": True, "rms_last10s_m": r}
+            for s, r in enumerate(const)]  # fmt: skip
+    runs += [{"seed": s, "source": "cmaes", "ok": math.isfinite(r), "rms_last10s_m": r}
+             for s, r in enumerate(tuned)]  # fmt: skip
+    saved = {
+        "command": "python -m flightapp.rehearse.verdict p1 --seeds 3",
+        "graph": "/x/p1.yaml", "seeds": 3, "duration_s": 20.0, "runs": runs,
+        "sources": {"constants": {"flown": 3, "completed": 3},
+                    "cmaes": {"flown": 3, "completed": 2}},
+        "cmaes_vs_constants": verdict.paired(const[:2], tuned[:2]),
+    }  # fmt: skip
+    (tmp_path / "p1.json").write_text(json.dumps(saved).replace("NaN", "null"))
+    assert end_to_end(tmp_path / "none") == []
+    text = "\n".join(end_to_end(tmp_path))
+    assert "### p1: 3 seeds, 20 s of formation" in text and saved["command"] in text
+    assert "| `constants` | 3/3 | 5.00 ± 0.20 | — | — | (the reference) |" in text
+    assert "| `cmaes` | 2/3 | 4.15 ± 0.21 | -0.95 ± 0.05 | 0.81 | **lower** |" in text

@@ -1,6 +1,8 @@
 """Regenerate ``docs/results.md``: every available controller on s1 and s2 over seeds
 0–9 (Tables 3/4), the paired DRL verdict, cost surfaces (Fig. 3b/4b) and gains over time
-(Fig. 18), with figures under ``docs/figures/``.
+(Fig. 18), with figures under ``docs/figures/``, and the end-to-end verdicts saved in
+``docs/verdicts/`` (``flightapp.rehearse.verdict --out``: lockstep rehearsals are too long to
+fly on every regeneration, so their JSON is kept and rendered).
 
     .venv/bin/python -m flightapp.report.results [--seeds 0-9] [--jobs 2] [--out docs/results.md]
 """
@@ -8,7 +10,10 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import platform
+import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +30,64 @@ from flightapp.sim.compare import compare_table, run_many
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ("s1", "s2")
 FIGURES = ROOT / "docs" / "figures"
+VERDICTS = ROOT / "docs" / "verdicts"
+
+
+def end_to_end(folder: Path) -> list[str]:
+    """A table per saved verdict of ``flightapp.rehearse.verdict``: each gain source's
+    last-10 s formation RMS over the seeds, and its paired difference from the constants."""
+    files = sorted(folder.glob("*.json"))
+    if not files:
+        return []
+    lines = [
+        "## End to end: lockstep rehearsals",
+        "",
+        "Each gain source flies the same seeds of a rehearsal on the swarm clock (the mock",
+        "world, the mock firmware, every flight app), so a seed's runs differ only in their",
+        "gains. Figure: the formation's RMS over the last 10 s of the formation on the",
+        "world's truth. A run in which an app did not complete its mission is not paired.",
+        "",
+    ]
+    for path in files:
+        v = json.loads(path.read_text(encoding="utf-8"))
+        by: dict[str, list[float]] = {}
+        for run in v["runs"]:
+            if run["ok"]:
+                by.setdefault(run["source"], []).append(100.0 * run["rms_last10s_m"])
+        lines += [
+            f"### {Path(v['graph']).stem}: {v['seeds']} seeds, {v['duration_s']:g} s of formation",
+            "",
+            f"`{v['command']}`",
+            "",
+            "| gains | completed | RMS last 10 s (cm), mean ± std "
+            "| vs constants (cm), paired ± s.e. | ratio | verdict |",
+            "|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for source, info in v["sources"].items():
+            cm = by.get(source, [])
+            spread = (
+                f"{statistics.fmean(cm):.2f} ± {statistics.stdev(cm):.2f}" if len(cm) > 1 else "—"
+            )
+            pair = v.get(f"{source}_vs_constants")
+            if pair is None or not pair["pairs"]:
+                diff, ratio, word = "—", "—", "(the reference)" if source == "constants" else "—"
+            else:
+                se = pair["se_m"]
+                diff = (
+                    f"{100 * pair['mean_diff_m']:+.2f} ± {100 * se:.2f}"
+                    if se is not None and math.isfinite(se)
+                    else "—"
+                )
+                ratio = f"{pair['ratio']:.2f}"
+                word = (
+                    ("**lower**" if pair["mean_diff_m"] < 0 else "**higher**")
+                    if pair["beyond_2se"]
+                    else "no difference beyond noise"
+                )
+            done = f"{info['completed']}/{info['flown']}"
+            lines.append(f"| `{source}` | {done} | {spread} | {diff} | {ratio} | {word} |")
+        lines.append("")
+    return lines
 
 
 def _ratios(rows: list[dict[str, Any]], reference: str) -> str:
@@ -130,6 +193,7 @@ def build(seeds: list[int], jobs: int) -> str:
         sections += [_ratios(rows, "fntsmc-ftdo"), ""]
         sections += [*verdict(rows), ""]
     sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
+    sections += end_to_end(VERDICTS)
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "
