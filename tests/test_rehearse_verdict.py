@@ -112,13 +112,29 @@ def test_results_render_a_saved_verdict_with_its_pairs_and_failures(tmp_path: Pa
     saved = {
         "command": "python -m flightapp.rehearse.verdict p1 --seeds 3",
         "graph": "/x/p1.yaml", "seeds": 3, "duration_s": 20.0, "runs": runs,
-        "sources": {"constants": {"flown": 3, "completed": 3},
-                    "cmaes": {"flown": 3, "completed": 2}},
+        "sources": {"constants": {"flown": 3, "completed": 3, "runs_with_a_drone_lost": 0},
+                    "cmaes": {"flown": 3, "completed": 2, "runs_with_a_drone_lost": 1}},
         "cmaes_vs_constants": verdict.paired(const[:2], tuned[:2]),
     }  # fmt: skip
     (tmp_path / "p1.json").write_text(json.dumps(saved).replace("NaN", "null"))
     assert end_to_end(tmp_path / "none") == []
     text = "\n".join(end_to_end(tmp_path))
     assert "### p1: 3 seeds, 20 s of formation" in text and saved["command"] in text
-    assert "| `constants` | 3/3 | 5.00 ± 0.20 | — | — | (the reference) |" in text
-    assert "| `cmaes` | 2/3 | 4.15 ± 0.21 | -0.95 ± 0.05 | 0.81 | **lower** |" in text
+    assert "| `constants` | 3/3 | 0 | 5.00 ± 0.20 | 5.00 | — | — | (the reference) |" in text
+    assert "| `cmaes` | 2/3 | 1 | 4.15 ± 0.21 | 4.15 | -0.95 ± 0.05 | 0.81 | **lower** |" in text
+
+
+def test_a_drone_the_monitor_landed_is_found_in_the_report() -> None:
+    """As the rehearsal reported p1 seed 8 with constant gains: drones 2 and 4 braked at the
+    floor and landed on lost mocap, 2.25 s into a 20 s formation."""
+    report = {
+        "formation": {"duration_s": 2.25},
+        "per_drone": {
+            "1": {"health": {"safety_events": {}}},
+            "2": {"health": {"safety_events": {"fence": 1, "mocap_lost": 1}}},
+            "4": {"health": {"safety_events": {"fence": 2, "mocap_lost": 1}}},
+        },
+    }
+    assert verdict.safety_of(report) == ({"fence": 3, "mocap_lost": 2}, 2.25)
+    events, span = verdict.safety_of({})
+    assert events == {} and math.isnan(span)

@@ -17,7 +17,10 @@ machine, so the three differ only in their gains):
 
 The figure of a run is the formation's RMS over its last 10 s, on the world's truth, from the
 rehearsal's report; a run in which any app did not complete its mission is counted as failed
-and left out of the pairs (the JSON lists it). For every source against ``constants`` it
+and left out of the pairs (the JSON lists it). A run in which the safety monitor landed a
+drone early (the fence, lost mocap) completes, and its RMS, over the span every drone flew the
+formation, carries the failure; each run records its safety events and that span, and each
+source counts its runs with a drone lost so. For every source against ``constants`` it
 reports the mean of the per-seed differences and its standard error (the seeds' spread over
 √n), the ratio of the means, and whether the difference is beyond twice its standard error.
 The rehearsal file's own ``seed`` and ``policy``/``policies`` are overridden; ``--graph``
@@ -82,7 +85,16 @@ def run_spec(
     return path
 
 
-def fly_one(spec: Path, out: Path, timeout_s: float) -> dict[str, Any]:
+def safety_of(report: dict[str, Any]) -> tuple[dict[str, int], float]:
+    """Every drone's safety events added up, and the span all of them flew the formation."""
+    events: dict[str, int] = {}
+    for drone in report.get("per_drone", {}).values():
+        for kind, n in drone.get("health", {}).get("safety_events", {}).items():
+            events[kind] = events.get(kind, 0) + int(n)
+    return events, float(report.get("formation", {}).get("duration_s", math.nan))
+
+
+def fly_one(spec: Path, out: Path, timeout_s: float, duration_s: float) -> dict[str, Any]:
     """One rehearsal, as its CLI reports it: the last-10 s RMS, or why there is none."""
     try:
         proc = subprocess.run(
@@ -104,6 +116,9 @@ def fly_one(spec: Path, out: Path, timeout_s: float) -> dict[str, Any]:
         rms = math.nan
     ok = proc.returncode == 0 and all(c == 0 for c in codes.values()) and math.isfinite(rms)
     run: dict[str, Any] = {"ok": ok, "rms_last10s_m": rms, "exit_codes": codes}
+    events, span = safety_of(result.get("report") or {})
+    run |= {"safety_events": events, "formation_s": span,
+            "drone_lost": not span >= duration_s - 1.0}  # fmt: skip
     if not ok:
         run["why"] = "; ".join(result.get("diagnosis", [])) or f"exit {proc.returncode}"
     return run
@@ -132,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="formation seconds per run (the RMS is over its last 10 s)")  # fmt: skip
     p.add_argument("--jobs", type=args_.integer(1, 16), default=1, help="rehearsals at once")
     p.add_argument("--out", type=args_.output_file, help="the JSON (default: stdout only)")
+    p.add_argument("--logs", type=args_.output_dir, help="keep every run's logs here")
     return p
 
 
@@ -166,7 +182,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             load_rehearsal(spec)
         timeout = 60.0 * (args.duration + 60.0)
         with ThreadPoolExecutor(args.jobs) as pool:
-            futures = {job: pool.submit(fly_one, specs[job], tmp / specs[job].stem, timeout)
+            logs = args.logs or tmp
+            logs.mkdir(parents=True, exist_ok=True)
+            futures = {job: pool.submit(fly_one, specs[job], logs / specs[job].stem, timeout,
+                                        args.duration)
                        for job in jobs}  # fmt: skip
             runs = {job: f.result() for job, f in futures.items()}
     report: dict[str, Any] = {
@@ -181,7 +200,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     report["sources"] = {
         src: {"flown": args.seeds, "completed": len(v),
-              "rms_mean_m": statistics.fmean(v.values()) if v else math.nan}
+              "rms_mean_m": statistics.fmean(v.values()) if v else math.nan,
+              "rms_median_m": statistics.median(v.values()) if v else math.nan,
+              "runs_with_a_drone_lost": sum(bool(runs[(s, src)].get("drone_lost"))
+                                            for s in range(args.seeds))}
         for src, v in good.items()
     }  # fmt: skip
     for src in sources[1:]:

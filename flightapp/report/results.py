@@ -45,7 +45,9 @@ def end_to_end(folder: Path) -> list[str]:
         "Each gain source flies the same seeds of a rehearsal on the swarm clock (the mock",
         "world, the mock firmware, every flight app), so a seed's runs differ only in their",
         "gains. Figure: the formation's RMS over the last 10 s of the formation on the",
-        "world's truth. A run in which an app did not complete its mission is not paired.",
+        "world's truth, over the span every drone flew it: a drone the safety monitor landed",
+        'early (the fence, lost mocap) is counted in "drone lost" and its run\'s RMS carries',
+        "the failure. A run in which an app did not complete its mission is not paired.",
         "",
     ]
     for path in files:
@@ -59,9 +61,9 @@ def end_to_end(folder: Path) -> list[str]:
             "",
             f"`{v['command']}`",
             "",
-            "| gains | completed | RMS last 10 s (cm), mean ± std "
+            "| gains | completed | drone lost | RMS last 10 s (cm), mean ± std | median "
             "| vs constants (cm), paired ± s.e. | ratio | verdict |",
-            "|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for source, info in v["sources"].items():
             cm = by.get(source, [])
@@ -85,7 +87,10 @@ def end_to_end(folder: Path) -> list[str]:
                     else "no difference beyond noise"
                 )
             done = f"{info['completed']}/{info['flown']}"
-            lines.append(f"| `{source}` | {done} | {spread} | {diff} | {ratio} | {word} |")
+            lost = info.get("runs_with_a_drone_lost", "—")
+            median = f"{statistics.median(cm):.2f}" if cm else "—"
+            cells = (f"`{source}`", done, lost, spread, median, diff, ratio, word)
+            lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
     return lines
 
