@@ -910,7 +910,7 @@ def _dump(data: Data) -> str:
 
 
 def _check_formation(f: Any) -> None:
-    assert 1 <= len(f.drone_ids) <= 64 and len(set(f.drone_ids)) == len(f.drone_ids)
+    assert 1 <= len(f.drone_ids) <= schema.MAX_DRONES and len(set(f.drone_ids)) == len(f.drone_ids)
     for signals in (f.leader, f.offsets):
         for arr in (signals.offset, signals.amp, signals.omega_rad_s, signals.phase_rad):
             assert np.all(np.isfinite(arr))
@@ -1011,3 +1011,15 @@ def test_fuzzed_configs_load_or_give_one_line(tmp_path: Path, seed: int) -> None
             outcomes["loaded"] += 1
     assert outcomes["refused"] > 50 and outcomes["loaded"] > 5, outcomes  # both sides exercised
     assert _tree_digest(DEPLOY) == before  # the shipped files were only read
+
+
+def test_a_fence_with_both_shapes_or_none_names_the_key(tmp_path: Path) -> None:
+    """Found by the fuzz above: the rule had no key, so the line named no key at all."""
+    from flightapp.config import load_geofence
+
+    data = _read(GEOFENCE)
+    assert "box" in data and "polygon_m" not in data
+    both = {**data, "polygon_m": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}
+    expect(load_geofence, write(tmp_path, both, "both.yaml"), "polygon_m", "exactly one")
+    neither = {k: v for k, v in data.items() if k != "box"}
+    expect(load_geofence, write(tmp_path, neither, "neither.yaml"), "box", "exactly one")

@@ -65,6 +65,11 @@ MAX_ACCEL_M_S2: Final = 1_000.0
 # array is allocated (duration_s 3600 at dt_s 0.01 for 23 drones still fits).
 MAX_SAMPLES: Final = 1 << 23
 MAX_POLYGON_VERTICES: Final = 256
+# Drones in one graph: the simulator and the trainer fly swarms this large; a flight (one
+# app and one autopilot per drone) also needs MAVLink system ids, 1-250 (the rehearsal and
+# the app check that). Ids are the wire's 16-bit sender ids (comms.payloads).
+MAX_DRONES: Final = 256
+MAX_DRONE_ID: Final = 65_535
 
 Metres = Annotated[float, Ge(-MAX_EXTENT_M), Le(MAX_EXTENT_M)]
 Length = Annotated[float, Gt(0.0), Le(MAX_EXTENT_M)]
@@ -120,15 +125,15 @@ class Path3:
 @record
 class Formation:
     leader: Path3
-    offsets: Annotated[list[Path3], MaxLen(64)]
+    offsets: Annotated[list[Path3], MaxLen(MAX_DRONES)]
 
 
 @record
 class GraphFile:
     name: Name
-    drone_ids: Annotated[list[Annotated[int, Ge(1), Le(255)]], Len(1, 64)]
-    adjacency: Annotated[list[Annotated[list[int], MaxLen(64)]], MaxLen(64)]
-    leader_links: Annotated[list[int], MaxLen(64)]
+    drone_ids: Annotated[list[Annotated[int, Ge(1), Le(MAX_DRONE_ID)]], Len(1, MAX_DRONES)]
+    adjacency: Annotated[list[Annotated[list[int], MaxLen(MAX_DRONES)]], MaxLen(MAX_DRONES)]
+    leader_links: Annotated[list[int], MaxLen(MAX_DRONES)]
     formation: Formation
 
 
@@ -253,7 +258,7 @@ class Disturbances:
 
 @record
 class MassChange:
-    drones: Annotated[list[Annotated[int, Ge(1)]], Len(1, 64)]
+    drones: Annotated[list[Annotated[int, Ge(1)]], Len(1, MAX_DRONES)]
     start_s: Seconds
     end_s: Duration
     delta_kg: Annotated[float, Ge(-MAX_MASS_KG), Le(MAX_MASS_KG)]
@@ -498,8 +503,9 @@ class GeofenceFile:
     neighbours: NeighbourPolicy = NeighbourPolicy()
 
     def __post_init__(self) -> None:
-        if (self.box is None) == (self.polygon_m is None):
-            raise ValueError("give exactly one of box or polygon_m")
+        if (self.box is None) == (self.polygon_m is None):  # blame the one to drop, or add
+            key = "box" if self.box is None else "polygon_m"
+            raise FieldError(key, "give exactly one of box or polygon_m")
         if self.polygon_m is not None:
             problem = polygon_problem(self.polygon_m)
             if problem:

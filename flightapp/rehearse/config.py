@@ -11,6 +11,7 @@ from annotated_types import Ge, Gt, Le, Lt, MaxLen
 
 from comms.keys import KeyExprError, check_swarm
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
+from flightapp.config.args import MAX_DRONE_ID
 from flightapp.config.build import FormationConfig, Scenario
 from flightapp.config.errors import FieldError
 from flightapp.config.loader import load
@@ -201,6 +202,9 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
     geofence_path = _ref(path, "geofence", spec.geofence)
     policies_path = None if spec.policies is None else _policies(path, spec)
     formation = load_formation(graph_path)
+    if too_big := [d for d in formation.drone_ids if d > MAX_DRONE_ID]:
+        rule = f"drone {too_big[0]} has no MAVLink system id (1-{MAX_DRONE_ID}) to fly with"
+        raise ConfigError(path, "graph", rule)
     for k, fault in enumerate(spec.faults):
         if fault.drone not in formation.drone_ids:
             where, rule = f"faults[{k}].drone", f"drone {fault.drone} is not in the graph"
