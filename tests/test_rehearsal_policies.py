@@ -39,7 +39,7 @@ def test_the_apps_fly_the_named_policy_folder(tmp_path: Path) -> None:
     plain = load_rehearsal(write(tmp_path, rehearsal_data(), "plain.yaml"))
     assert plain.policies_path is None
     app = app_parser().parse_args(app_argv(plain, 2, _ports(), "lab", tmp_path, None)[1:])
-    assert app.policies == SHIPPED  # the app's own default
+    assert app.policies == SHIPPED / "formation"  # the app's own default
 
 
 def test_a_policies_folder_the_apps_could_not_load_is_one_line(tmp_path: Path) -> None:

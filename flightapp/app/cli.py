@@ -1,9 +1,10 @@
 """``flightapp --id N --graph deploy/graphs/p1.yaml``: fly drone N of a formation.
 
 Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
-mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the policies
-in ``deploy/policies/``, the control gains and airframe of ``deploy/scenarios/<graph>.yaml``
-and a flight log under ``logs/``. Every config is validated before anything connects; a
+mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the position
+gain policy of ``deploy/policies/formation/`` (trained on the formation as flown; it won the
+end-to-end verdict of ``docs/results.md``), the control gains and airframe of
+``deploy/scenarios/<graph>.yaml`` and a flight log under ``logs/``. Every config is validated before anything connects; a
 bad one (or an ``--id`` the graph does not have) is one line on stderr and exit status 2.
 """
 
@@ -45,7 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario", type=args_.path, help="gains and airframe (default: by graph name)"
     )
     p.add_argument("--geofence", type=args_.path, default=ROOT / "deploy" / "geofence.yaml")
-    p.add_argument("--policies", type=args_.path, default=ROOT / "deploy" / "policies")
+    p.add_argument(
+        "--policies", type=args_.path, default=ROOT / "deploy" / "policies" / "formation",
+        help="folder of the position policy (position.json/.npz)",
+    )  # fmt: skip
     p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
     p.add_argument(
         "--px4",

@@ -48,22 +48,30 @@ def end_to_end(folder: Path) -> list[str]:
         "world's truth, over the span every drone flew it: a drone the safety monitor landed",
         'early (the fence, lost mocap) is counted in "drone lost" and its run\'s RMS carries',
         "the failure. A run in which an app did not complete its mission is not paired.",
+        "The last column pairs only the seeds on which both sources flew the whole formation",
+        "(one lost drone moves a mean by more than the gains do).",
         "",
     ]
     for path in files:
         v = json.loads(path.read_text(encoding="utf-8"))
         by: dict[str, list[float]] = {}
+        whole: list[dict[str, Any]] = []  # the runs in which no drone was landed early
         for run in v["runs"]:
             if run["ok"]:
                 by.setdefault(run["source"], []).append(100.0 * run["rms_last10s_m"])
+                if not run.get("drone_lost", False):
+                    whole.append({"controller": run["source"], "seed": run["seed"],
+                                  "rms_cm": 100.0 * run["rms_last10s_m"]})  # fmt: skip
         lines += [
             f"### {Path(v['graph']).stem}: {v['seeds']} seeds, {v['duration_s']:g} s of formation",
             "",
             f"`{v['command']}`",
             "",
+            *_legend(v),
             "| gains | completed | drone lost | RMS last 10 s (cm), mean ± std | median "
-            "| vs constants (cm), paired ± s.e. | ratio | verdict |",
-            "|---|---|---|---|---|---|---|---|",
+            "| vs constants (cm), paired ± s.e. | ratio | verdict "
+            "| vs constants, whole formations (cm) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for source, info in v["sources"].items():
             cm = by.get(source, [])
@@ -89,10 +97,34 @@ def end_to_end(folder: Path) -> list[str]:
             done = f"{info['completed']}/{info['flown']}"
             lost = info.get("runs_with_a_drone_lost", "—")
             median = f"{statistics.median(cm):.2f}" if cm else "—"
-            cells = (f"`{source}`", done, lost, spread, median, diff, ratio, word)
+            kept = "—"
+            if source != "constants":
+                d, se_cm, n = paired(whole, source, "constants", key="rms_cm")
+                if n > 1:
+                    beyond = abs(d) > 2 * se_cm
+                    kept = f"{d:+.2f} ± {se_cm:.2f} ({n} seeds)" + (
+                        (" **lower**" if d < 0 else " **higher**") if beyond else ""
+                    )
+            cells = (f"`{source}`", done, lost, spread, median, diff, ratio, word, kept)
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
     return lines
+
+
+def _legend(v: dict[str, Any]) -> list[str]:
+    """What each source flew, from the command that made the file: the CMA-ES file and the
+    policy folders (a ``policy:<name>`` source per ``--policies``, in order)."""
+    words = v["command"].split()
+    given = [words[i + 1] for i, w in enumerate(words[:-1]) if w in ("--cmaes", "--policies")]
+    kinds = [w for w in words if w in ("--cmaes", "--policies")]
+    names = [s for s in v["sources"] if s != "constants"]
+    if len(given) != len(names):
+        return []
+    lines = ["- `constants`: the scenario's translational gains;"]
+    for name, kind, path in zip(names, kinds, given, strict=True):
+        what = "the CMA-ES constants of" if kind == "--cmaes" else "the position policy in"
+        lines.append(f"- `{name}`: {what} `{path}`;")
+    return [*lines, ""]
 
 
 def _ratios(rows: list[dict[str, Any]], reference: str) -> str:
