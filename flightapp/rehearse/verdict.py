@@ -47,6 +47,7 @@ import yaml
 from flightapp.config import ConfigError, load_tuned_gains
 from flightapp.config import args as args_
 from flightapp.rehearse.config import load_rehearsal
+from flightapp.report.results import paired as paired_rows
 
 PROG = "python -m flightapp.rehearse.verdict"
 SOURCES = ("constants", "cmaes", "policy")  # the kinds; a policy source is "policy:<folder>"
@@ -125,11 +126,14 @@ def fly_one(spec: Path, out: Path, timeout_s: float, duration_s: float) -> dict[
 
 
 def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | int]:
-    """``b − a`` over the pairs: mean, standard error, the ratio of the means."""
-    d = [y - x for x, y in zip(a, b, strict=True)]
-    n = len(d)
-    mean = statistics.fmean(d) if n else math.nan
-    se = statistics.stdev(d) / math.sqrt(n) if n > 1 else math.nan
+    """``b − a`` over the pairs (the results tables' :func:`~flightapp.report.results.paired`):
+    mean, standard error (NaN for one pair), the ratio of the means."""
+    rows = [{"controller": name, "seed": k, "v": v}
+            for name, values in (("a", a), ("b", b)) for k, v in enumerate(values)]  # fmt: skip
+    if len(a) != len(b):
+        raise ValueError(f"paired: {len(a)} against {len(b)} values")
+    mean, se, n = paired_rows(rows, "b", "a", key="v")
+    se = se if n > 1 else math.nan
     ratio = statistics.fmean(b) / statistics.fmean(a) if n else math.nan
     return {"pairs": n, "mean_diff_m": mean, "se_m": se, "ratio": ratio,
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
