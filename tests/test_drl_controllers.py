@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from flightapp.config import Scenario, load_scenario
 from flightapp.sim import controllers
@@ -74,3 +75,42 @@ def test_cli_names_a_missing_policy(tmp_path: Path) -> None:
         cwd=ROOT,
     )
     assert_usage_error(proc, "flightapp-sim", "needs a trained position policy")
+
+
+def test_the_formation_controllers_fly_the_apps_policy_and_their_scenarios_cmaes_file() -> None:
+    """``formation-policy`` flies the app's default policy in the position loop only;
+    ``cmaes-formation`` the CMA-ES constants tuned with the scenario it flies."""
+    from flightapp.config import load_tuned_gains
+    from flightapp.config.policy_file import load_policy
+    from flightapp.control.loops import AttitudeSmcLoop, ConstantGains
+
+    for name in ("s1", "s2"):
+        scenario = load_scenario(ROOT / "deploy" / "scenarios" / f"{name}.yaml")
+        tuned = controllers.get("cmaes-formation").build(scenario).translational
+        file = load_tuned_gains(ROOT / f"deploy/policies/position_cmaes_formation_{name}.json")
+        got = tuned.gain_source.gains(np.zeros((6, 3)), np.zeros((6, 3)))  # type: ignore[attr-defined]
+        for k in ("k1", "k2", "k4"):
+            flown = np.broadcast_to(getattr(got, k), (6, 3))
+            np.testing.assert_array_equal(flown, np.broadcast_to(getattr(file, k), (6, 3)))
+    ctrl = controllers.get("formation-policy").build(scenario)
+    policy = load_policy(ROOT / "deploy/policies/formation/position", loop="position")
+    source = ctrl.translational.gain_source  # type: ignore[attr-defined]
+    e, de = np.full((6, 3), 0.2), np.full((6, 3), -0.1)
+    np.testing.assert_array_equal(
+        source.gains(e, de).k1, source.__class__(policy, source.base).gains(e, de).k1
+    )
+    assert isinstance(ctrl.attitude, AttitudeSmcLoop)
+    assert isinstance(ctrl.attitude.gain_source, ConstantGains)
+
+
+def test_the_formation_controllers_say_what_is_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scenario = load_scenario(ROOT / "deploy" / "scenarios" / "s1.yaml")
+    monkeypatch.setattr(controllers, "DEFAULT_POLICY_DIR", tmp_path)
+    monkeypatch.setattr(controllers, "FORMATION_POLICY", tmp_path / "formation" / "position")
+    tuned = controllers.get("cmaes-formation").unavailable(scenario)
+    policy = controllers.get("formation-policy").unavailable(scenario)
+    assert tuned is not None and "position_cmaes_formation_s1.json" in tuned
+    assert policy is not None and "formation/position.json" in policy
+    assert not {"cmaes-formation", "formation-policy"} & set(controllers.available(scenario))

@@ -18,7 +18,7 @@ from flightapp.rehearse.config import load_rehearsal
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
-TUNED = DEPLOY / "policies" / "position_cmaes_formation.json"
+TUNED = DEPLOY / "policies" / "position_cmaes_formation_s1.json"
 
 
 def test_the_cmaes_scenario_flies_the_files_k1_k2_k4_and_keeps_the_rest(tmp_path: Path) -> None:
@@ -138,3 +138,93 @@ def test_a_drone_the_monitor_landed_is_found_in_the_report() -> None:
     assert verdict.safety_of(report) == ({"fence": 3, "mocap_lost": 2}, 2.25)
     events, span = verdict.safety_of({})
     assert events == {} and math.isnan(span)
+
+
+def _saved(tmp_path: Path, seeds: int, **over: object) -> Path:
+    """A verdict as ``--out`` writes it, with made-up figures, for p1 with three sources."""
+    rehearsal = load_rehearsal(DEPLOY / "rehearsals" / "p1.yaml")
+    flying = {"constants": "", "cmaes": str(TUNED.resolve()),
+              "policy:formation": str((DEPLOY / "policies" / "formation").resolve())}  # fmt: skip
+    runs = [{"seed": s, "source": src, "ok": True, "rms_last10s_m": 0.04 + 0.001 * s + 0.002 * k,
+             "drone_lost": False}
+            for s in range(seeds) for k, src in enumerate(flying)]  # fmt: skip
+    saved = {"command": "earlier", "rehearsal": str(rehearsal.path),
+             "graph": str(rehearsal.graph_path), "seeds": seeds, "duration_s": 20.0,
+             "source_paths": flying, "runs": runs} | over  # fmt: skip
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(saved))
+    return path
+
+
+def test_a_verdict_whose_runs_are_all_saved_flies_nothing_and_pairs_policy_with_cmaes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    old = _saved(tmp_path, seeds=3)
+    monkeypatch.setattr(verdict, "fly_one", lambda *a: pytest.fail("a saved run was flown"))
+    out = tmp_path / "new.json"
+    folder = str(DEPLOY / "policies" / "formation")
+    args = ["p1", "--seeds", "3", "--cmaes", str(TUNED), "--policies", folder,
+            "--reuse", str(old), "--out", str(out)]  # fmt: skip
+    assert verdict.main(args) == 0
+    capsys.readouterr()
+    new = json.loads(out.read_text())
+    assert len(new["runs"]) == 9 and all(r["reused_from"] == str(old) for r in new["runs"])
+    pair = new["policy:formation_vs_cmaes"]  # 2 mm above the CMA-ES constants on every seed
+    assert pair["pairs"] == 3 and pair["mean_diff_m"] == pytest.approx(0.002)
+    assert new["cmaes_vs_constants"]["mean_diff_m"] == pytest.approx(0.002)
+    assert "cmaes_vs_cmaes" not in new and "constants_vs_cmaes" not in new
+    from flightapp.report.results import end_to_end
+
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "p1.json").write_text(out.read_text())
+    text = "\n".join(end_to_end(tmp_path / "v"))
+    assert "- `policy:formation` against `cmaes`: +0.20 ± 0.00 cm over 3 seeds" in text
+
+
+def test_only_runs_of_the_same_gains_are_reused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Another CMA-ES file, or more seeds than were saved, are flown; the rest is taken."""
+    old = _saved(tmp_path, seeds=2)
+    other = tmp_path / "other_cmaes.json"
+    other.write_text(TUNED.read_text())
+    flown: list[str] = []
+
+    def fly(spec: Path, *rest: object) -> dict[str, object]:
+        flown.append(spec.stem)
+        return {"ok": True, "rms_last10s_m": 0.05, "exit_codes": {}, "drone_lost": False}
+
+    monkeypatch.setattr(verdict, "fly_one", fly)
+    args = ["p1", "--seeds", "3", "--cmaes", str(other), "--reuse", str(old)]
+    assert verdict.main(args) == 0
+    new = json.loads(capsys.readouterr().out)
+    assert sorted(flown) == ["p1-cmaes-s0", "p1-cmaes-s1", "p1-cmaes-s2", "p1-constants-s2"]
+    reused = {(r["seed"], r["source"]) for r in new["runs"] if "reused_from" in r}
+    assert reused == {(0, "constants"), (1, "constants")}
+
+
+def test_the_sources_of_a_verdict_saved_before_it_recorded_them_come_from_its_command() -> None:
+    old = {"command": "python -m flightapp.rehearse.verdict p1 --cmaes deploy/x.json "
+                      "--policies deploy/policies/formation --jobs 2"}  # fmt: skip
+    assert verdict.source_paths(old) == {
+        "constants": "",
+        "cmaes": str(Path("deploy/x.json").resolve()),
+        "policy:formation": str(Path("deploy/policies/formation").resolve()),
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [({"duration_s": 30.0}, "flew another duration"),
+     ({"graph": str(DEPLOY / "graphs" / "eight.yaml")}, "flew another graph"),
+     ({"runs": "none"}, "is not a saved verdict")],
+)  # fmt: skip
+def test_a_saved_verdict_of_another_flight_is_refused_in_one_line(
+    change: dict[str, object], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:  # fmt: skip
+    monkeypatch.setattr(verdict, "fly_one", lambda *a: pytest.fail("flew after a refusal"))
+    old = _saved(tmp_path, seeds=2, **change)
+    assert verdict.main(["p1", "--seeds", "2", "--reuse", str(old)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and "Traceback" not in err

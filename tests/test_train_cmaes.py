@@ -197,14 +197,16 @@ def test_the_formation_result_goes_beside_the_single_drone_one(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Without ``--out`` the formation run writes its own file, never position_cmaes.json."""
-    assert cmaes.DEFAULT_OUT["formation"] == ROOT / "deploy/policies/position_cmaes_formation.json"
-    assert cmaes.DEFAULT_OUT["single"] == ROOT / "deploy/policies/position_cmaes.json"
-    outs = {"single": tmp_path / "single.json", "formation": tmp_path / "formation.json"}
+    s2 = Path("deploy/scenarios/s2.yaml")
+    formation = cmaes.default_out("formation", s2)
+    assert formation == ROOT / "deploy/policies/position_cmaes_formation_s2.json"
+    assert cmaes.default_out("single", s2) == ROOT / "deploy/policies/position_cmaes.json"
+    outs = {"single": tmp_path / "single.json", "formation": tmp_path / "formation_{scenario}.json"}
     monkeypatch.setattr(cmaes, "DEFAULT_OUT", outs)
     monkeypatch.setattr(cmaes, "search", lambda *a, **k: {"k1": [1.0, 1.0, 1.0]})
     proc = run_main(cmaes.main, "--env", "formation")
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["formation.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["formation_s1.json"]
 
 
 # --------------------------------------------------------------------- bad input
@@ -235,12 +237,13 @@ def test_bad_input_is_one_line_and_nothing_runs_or_is_written(
     words: list[str],
 ) -> None:  # fmt: skip
     monkeypatch.setattr(cmaes, "search", _tripwire)
-    shipped = {p: p.stat().st_mtime_ns for p in cmaes.DEFAULT_OUT.values() if p.exists()}
+    results = [*(ROOT / "deploy" / "policies").glob("position_cmaes*.json")]
+    shipped = {p: p.stat().st_mtime_ns for p in results}
     proc = run_main(cmaes.main, *argv, "--out", tmp_path / "out" / "x.json")
     line = assert_usage_error(proc, PROG, f"argument {option}: ", *words)
     assert line.startswith(f"{PROG}: error: argument {option}: ")
     assert list(tmp_path.iterdir()) == []  # nothing written, no folder made
-    assert {p: p.stat().st_mtime_ns for p in cmaes.DEFAULT_OUT.values() if p.exists()} == shipped
+    assert {p: p.stat().st_mtime_ns for p in results} == shipped
 
 
 def test_a_budget_of_exactly_one_generation_runs(

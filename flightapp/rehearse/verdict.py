@@ -1,8 +1,9 @@
 """Which gains pay end to end: lockstep rehearsals over seeds, paired by seed.
 
     python -m flightapp.rehearse.verdict deploy/rehearsals/p1.yaml --seeds 10 \\
-        --cmaes deploy/policies/position_cmaes_formation.json --policies DIR \\
-        [--graph GRAPH.yaml] [--duration 20] [--jobs 2] [--out results/verdict-p1.json]
+        --cmaes deploy/policies/position_cmaes_formation_p1.json --policies DIR \\
+        [--graph GRAPH.yaml] [--duration 20] [--jobs 2] [--out results/verdict-p1.json] \\
+        [--reuse docs/verdicts/p1.json]
 
 For each seed ``0 … seeds − 1`` the rehearsal is flown once with each of up to three gain
 sources, on the swarm clock (``time: lockstep``: the same seed flies the same flight on any
@@ -22,9 +23,18 @@ drone early (the fence, lost mocap) completes, and its RMS, over the span every 
 formation, carries the failure; each run records its safety events and that span, and each
 source counts its runs with a drone lost so. For every source against ``constants`` it
 reports the mean of the per-seed differences and its standard error (the seeds' spread over
-√n), the ratio of the means, and whether the difference is beyond twice its standard error.
+√n), the ratio of the means, and whether the difference is beyond twice its standard error;
+with ``--cmaes``, every policy is also paired with the CMA-ES constants (the fair baseline).
 The rehearsal file's own ``seed`` and ``policy``/``policies`` are overridden; ``--graph``
 flies another graph with the same scenario (an eight-drone mission, say).
+
+``--reuse FILE`` takes the runs of an earlier verdict instead of flying them again, for every
+(seed, source) whose source flew the same gains (the same CMA-ES file, the same policy
+folder), on the same rehearsal, graph and formation duration: a lockstep run is a function of
+its inputs, so a source can be added to a verdict without flying the others again. Reused runs
+say so (``reused_from``); a file that flew something else is refused in one line. Runs are
+only as current as the code that flew them: after a change to the app, the mock or the
+world, fly the verdict whole.
 """
 
 from __future__ import annotations
@@ -139,6 +149,48 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
 
 
+def source_paths(report: dict[str, Any]) -> dict[str, str]:
+    """What each source of a saved verdict flew: the CMA-ES file or the policy folder,
+    resolved (``""`` for the constants); from its ``source_paths``, or, in a file written
+    before it had them, from its command (a ``policy:<name>`` source per ``--policies``)."""
+    if "source_paths" in report:
+        return dict(report["source_paths"])
+    words = str(report.get("command", "")).split()
+    given = [(w, words[i + 1]) for i, w in enumerate(words[:-1]) if w in ("--cmaes", "--policies")]
+    out = {"constants": ""}
+    for flag, path in given:
+        resolved = Path(path).resolve()
+        out["cmaes" if flag == "--cmaes" else f"policy:{resolved.name}"] = str(resolved)
+    return out
+
+
+def reusable(
+    path: Path, rehearsal: Path, graph: str, duration_s: float, flying: dict[str, str]
+) -> dict[tuple[int, str], dict[str, Any]]:
+    """The runs of the saved verdict ``path`` that this verdict would fly the same way."""
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+        same = {
+            "rehearsal": Path(old["rehearsal"]).resolve() == rehearsal.resolve(),
+            "graph": Path(old["graph"]).resolve() == Path(graph).resolve(),
+            "duration": float(old["duration_s"]) == duration_s,
+        }
+        runs = [(int(r["seed"]), str(r["source"]), r) for r in old["runs"]]
+        paths = source_paths(old)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise args_.UsageError(f"argument --reuse: {path} is not a saved verdict ({exc})") from None
+    differ = [what for what, ok in same.items() if not ok]
+    if differ:
+        raise args_.UsageError(
+            f"argument --reuse: {path} flew another {' and '.join(differ)}; fly it whole"
+        )
+    return {
+        (seed, src): {**run, "reused_from": str(path)}
+        for seed, src, run in runs
+        if src in flying and paths.get(src) == flying[src]
+    }
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = args_.Parser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("rehearsal", type=args_.path)
@@ -152,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=args_.integer(1, 16), default=1, help="rehearsals at once")
     p.add_argument("--out", type=args_.output_file, help="the JSON (default: stdout only)")
     p.add_argument("--logs", type=args_.output_dir, help="keep every run's logs here")
+    p.add_argument(
+        "--reuse", type=args_.path, help="a saved verdict whose runs of the same gains are taken"
+    )
     return p
 
 
@@ -168,11 +223,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args_.fail(PROG, exc)
     policies = {f"policy:{f.resolve().name}": f.resolve() for f in args.policies}
     sources = ["constants", *(["cmaes"] if args.cmaes else []), *policies]
+    flying = {"constants": "", **{src: str(f) for src, f in policies.items()}}
+    if args.cmaes is not None:
+        flying["cmaes"] = str(args.cmaes.resolve())
     base = yaml.safe_load(rehearsal.path.read_text(encoding="utf-8"))
     base["graph"] = str((args.graph or rehearsal.graph_path).resolve())
     base["scenario"] = str(rehearsal.scenario_path)
     base["geofence"] = str(rehearsal.geofence_path)
     base["duration_s"] = args.duration
+    try:
+        kept = {} if args.reuse is None else reusable(
+            args.reuse, rehearsal.path, base["graph"], args.duration, flying
+        )  # fmt: skip
+    except args_.UsageError as exc:
+        return args_.fail(PROG, exc)
     with tempfile.TemporaryDirectory(prefix="verdict-") as tmp_name:
         tmp = Path(tmp_name)
         paths: dict[str, Path | None] = dict(policies)
@@ -181,7 +245,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 rehearsal.scenario_path, args.cmaes, tmp / "scenario_cmaes.yaml"
             )
         jobs = [(seed, source) for seed in range(args.seeds) for source in sources]
-        specs = {job: run_spec(base, *job, paths, tmp) for job in jobs}
+        to_fly = [job for job in jobs if job not in kept]
+        specs = {job: run_spec(base, *job, paths, tmp) for job in to_fly}
         for spec in specs.values():  # every run's file loads before the first flies
             load_rehearsal(spec)
         timeout = 60.0 * (args.duration + 60.0)
@@ -190,13 +255,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             logs.mkdir(parents=True, exist_ok=True)
             futures = {job: pool.submit(fly_one, specs[job], logs / specs[job].stem, timeout,
                                         args.duration)
-                       for job in jobs}  # fmt: skip
-            runs = {job: f.result() for job, f in futures.items()}
+                       for job in to_fly}  # fmt: skip
+            runs = {**kept, **{job: f.result() for job, f in futures.items()}}
     report: dict[str, Any] = {
         "command": f"{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
         "rehearsal": str(rehearsal.path), "graph": base["graph"], "seeds": args.seeds,
-        "duration_s": args.duration,
-        "runs": [{"seed": s, "source": src, **runs[(s, src)]} for s, src in jobs],
+        "duration_s": args.duration, "source_paths": flying,
+        "runs": [{**runs[(s, src)], "seed": s, "source": src} for s, src in jobs],
     }  # fmt: skip
     good = {
         src: {s: runs[(s, src)]["rms_last10s_m"] for s in range(args.seeds) if runs[(s, src)]["ok"]}
@@ -210,10 +275,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             for s in range(args.seeds))}
         for src, v in good.items()
     }  # fmt: skip
-    for src in sources[1:]:
-        both = sorted(set(good["constants"]) & set(good[src]))
-        a = [good["constants"][s] for s in both]
-        report[f"{src}_vs_constants"] = paired(a, [good[src][s] for s in both])
+    references = ["constants", *(["cmaes"] if args.cmaes else [])]
+    for ref in references:
+        for src in sources[sources.index(ref) + 1 :]:
+            both = sorted(set(good[ref]) & set(good[src]))
+            a = [good[ref][s] for s in both]
+            report[f"{src}_vs_{ref}"] = paired(a, [good[src][s] for s in both])
     text = json.dumps(report, indent=2, allow_nan=True).replace("NaN", "null")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -107,8 +107,27 @@ def end_to_end(folder: Path) -> list[str]:
                     )
             cells = (f"`{source}`", done, lost, spread, median, diff, ratio, word, kept)
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
-        lines.append("")
+        lines += ["", *_against_cmaes(v, whole)]
     return lines
+
+
+def _against_cmaes(v: dict[str, Any], whole: list[dict[str, Any]]) -> list[str]:
+    """Each policy against the CMA-ES constants (the fair baseline), on every seed both
+    completed and on the whole formations, from a verdict's ``<policy>_vs_cmaes`` pairs."""
+    lines = []
+    for source in v["sources"]:
+        pair = v.get(f"{source}_vs_cmaes")
+        if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
+            continue
+        d, se_cm, n = paired(whole, source, "cmaes", key="rms_cm")
+        kept = f"; on the {n} whole formations {d:+.2f} ± {se_cm:.2f} cm" if n > 1 else ""
+        beyond = "beyond" if pair["beyond_2se"] else "within"
+        lines.append(
+            f"- `{source}` against `cmaes`: {100 * pair['mean_diff_m']:+.2f} ± "
+            f"{100 * pair['se_m']:.2f} cm over {pair['pairs']} seeds ({beyond} twice its "
+            f"standard error), ratio {pair['ratio']:.2f}{kept}."
+        )
+    return [*lines, ""] if lines else []
 
 
 def _legend(v: dict[str, Any]) -> list[str]:
@@ -154,6 +173,9 @@ def verdict(rows: list[dict[str, Any]]) -> list[str]:
         ("proposed", "fntsmc-ftdo"),
         ("proposed", "fntsmc-ftdo-tuned"),
         ("fntsmc-drl", "fntsmc"),
+        ("formation-policy", "cmaes-formation"),
+        ("formation-policy", "fntsmc-ftdo"),
+        ("cmaes-formation", "fntsmc-ftdo"),
     ):
         if a not in names or b not in names:
             continue

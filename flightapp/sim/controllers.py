@@ -95,20 +95,48 @@ def tuned_gains_path(scenario: Scenario) -> Path:
     return position_policy_path(scenario).with_name("position_cmaes.json")
 
 
-def _tuned_missing(scenario: Scenario) -> str | None:
-    path = tuned_gains_path(scenario)
+def tuned_controller(scenario: Scenario) -> Controller:
+    """FNTSMC + FTDO with the CMA-ES constant translational gains (single-drone tuning)."""
+    return _constant_translational(scenario, tuned_gains_path(scenario))
+
+
+def formation_tuned_path(scenario: Scenario) -> Path:
+    """CMA-ES constant gains tuned on the formation environment with this scenario
+    (``python -m flightapp.train.cmaes --env formation --scenario …``): the fair baseline of
+    the formation-trained policy."""
+    return DEFAULT_POLICY_DIR / f"position_cmaes_formation_{scenario.path.stem}.json"
+
+
+FORMATION_POLICY = DEFAULT_POLICY_DIR / "formation" / "position"
+"""The position policy trained on the formation environment: the flight app's default."""
+
+
+def _tuned_file_missing(path: Path) -> str | None:
     return None if path.is_file() else f"needs CMA-ES gains; missing {path}"
 
 
-def tuned_controller(scenario: Scenario) -> Controller:
-    """FNTSMC + FTDO with the CMA-ES constant translational gains."""
-    path = tuned_gains_path(scenario)
+def _constant_translational(scenario: Scenario, path: Path) -> Controller:
+    """FNTSMC + FTDO with the constant translational gains of a CMA-ES result file."""
     try:
         gains = load_tuned_gains(path)  # bounded read, finite gains > 0, sign_boundary >= 0
     except ConfigError as exc:
         where = f"{exc.key}: " if exc.key else ""
         raise PolicyFormatError(path, f"not a CMA-ES gain file ({where}{exc.rule})") from None
     return smc_controller(scenario, True, translational_gains=ConstantGains(gains))
+
+
+def formation_policy_controller(scenario: Scenario) -> Controller:
+    """FNTSMC + FTDO with translational gains from the formation-trained position policy and
+    constant attitude gains: the controller the flight app flies (PX4's attitude loop is the
+    autopilot's there, so no attitude policy acts)."""
+    policy = load_policy(FORMATION_POLICY, loop="position")
+    source = PolicyGainSource(policy, smc_gains(scenario.spec.control.translational))
+    return smc_controller(scenario, True, translational_gains=source)
+
+
+def _formation_policy_missing(scenario: Scenario) -> str | None:
+    missing = [str(p) for p in policy_paths(FORMATION_POLICY) if not p.is_file()]
+    return f"needs the formation policy; missing {', '.join(missing)}" if missing else None
 
 
 def attitude_policy_path(scenario: Scenario) -> Path:
@@ -203,7 +231,25 @@ register(
         "fntsmc-ftdo-tuned",
         "② with constant translational gains tuned by CMA-ES on the training distribution",
         tuned_controller,
-        _tuned_missing,
+        lambda s: _tuned_file_missing(tuned_gains_path(s)),
+    )
+)
+register(
+    ControllerSpec(
+        "cmaes-formation",
+        "② with constant translational gains tuned by CMA-ES on the formation environment "
+        "with this scenario",
+        lambda s: _constant_translational(s, formation_tuned_path(s)),
+        lambda s: _tuned_file_missing(formation_tuned_path(s)),
+    )
+)
+register(
+    ControllerSpec(
+        "formation-policy",
+        "② with translational gains from the formation-trained position policy (the flight "
+        "app's default), constant attitude gains",
+        formation_policy_controller,
+        _formation_policy_missing,
     )
 )
 register(

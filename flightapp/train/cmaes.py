@@ -15,8 +15,8 @@ One candidate is one constant raw action row, tiled over every row of the enviro
   flies as ``fntsmc-ftdo-tuned``.
 * ``formation``: :class:`FormationEnv` (:class:`FormationEnvConfig` defaults, ``--batch``
   formations K of 3–8 drones, one row per drone), the environment of ``flightapp-train
-  --env formation``. Written to ``deploy/policies/position_cmaes_formation.json`` by default,
-  so the single-drone baseline is never overwritten.
+  --env formation``. Written to ``deploy/policies/position_cmaes_formation_<scenario>.json``
+  by default (``_s1`` for s1), so the single-drone baseline is never overwritten.
 
 The default is ``single`` because it is ``flightapp-train``'s default: the two programs'
 defaults tune on the same environment, so the pair stays a fair comparison, and the commands
@@ -87,8 +87,16 @@ ENVS = ("single", "formation")
 DEFAULT_ENV = "single"
 DEFAULT_OUT = {
     "single": ROOT / "deploy" / "policies" / "position_cmaes.json",
-    "formation": ROOT / "deploy" / "policies" / "position_cmaes_formation.json",
+    "formation": ROOT / "deploy" / "policies" / "position_cmaes_formation_{scenario}.json",
 }
+"""Where a result goes without ``--out``; ``{scenario}`` is the scenario file's stem, so each
+scenario's formation constants have their own file (the simulator's ``cmaes-formation``
+flies the one of its scenario)."""
+
+
+def default_out(env: str, scenario: Path) -> Path:
+    """The result file of ``env`` on ``scenario`` when ``--out`` is not given."""
+    return Path(str(DEFAULT_OUT[env]).replace("{scenario}", scenario.stem))
 POPSIZE = 4 + int(3 * math.log(ACT_DIM))
 """Candidates per generation: CMA-ES's default for the 9 gains (10), set explicitly so the
 budget check and the search agree."""
@@ -258,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         type=args_.output_file,
         help="result file (default deploy/policies/position_cmaes.json for single, "
-        "position_cmaes_formation.json for formation)",
+        "position_cmaes_formation_<scenario>.json for formation)",
     )
     return p
 
@@ -290,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     except (args_.UsageError, ConfigError) as exc:
         return args_.fail(PROG, exc)
-    out = args.out or DEFAULT_OUT[args.env]
+    out = args.out or default_out(args.env, args.scenario)
     result = search(scenario, args.episodes, args.batch, args.seed, args.episode_s, args.env)
     result["command"] = " ".join(
         [
