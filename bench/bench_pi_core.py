@@ -17,7 +17,7 @@ of this machine that slow for one flight app and flies it in real time:
   to the other cores.
 - The flight: the two-drone star (drone 1 on the leader, drone 2 on drone 1: one neighbour
   each; ``--drones 1`` flies drone 1 alone), ``time: realtime``, ``--seconds`` of formation;
-  drone ``--drone`` is the one on the slow core.
+  drone ``--drone`` is the one on the slow core; ``--imu-hz`` the IMU rate the apps fuse.
 
 Reports the app's deadline misses, period jitter, its cycle's wall and CPU time, the neighbour
 age, and the app's whole-process CPU over the middle of the formation (``/proc``, every thread)
@@ -194,11 +194,12 @@ def main() -> None:
     p.add_argument("--core", type=int, default=1, help="the core made slow")
     p.add_argument("--drones", type=int, default=2, choices=(1, 2), help="the star's size")
     p.add_argument("--drone", type=int, default=1, choices=(1, 2), help="the app on it")
+    p.add_argument("--imu-hz", type=float, default=200.0, help="the apps' IMU rate (imu_hz)")
     args = p.parse_args()
     others = set(os.sched_getaffinity(0)) - {args.core}
     if args.core not in os.sched_getaffinity(0) or not others:
         sys.exit(f"bench_pi_core: needs core {args.core} and another core")
-    out: dict[str, Any] = {"speed_probe_before": probe()}
+    out: dict[str, Any] = {"speed_probe_before": probe(), "imu_hz": args.imu_hz}
     slower, seen, share = emulate(args.core, args.target_ns)
     out["slow_core"] = {"core": args.core, "busy_share": round(share, 3),
                         "probe_on_it_before": seen}  # fmt: skip
@@ -208,7 +209,9 @@ def main() -> None:
         mover.start()
         with tempfile.TemporaryDirectory() as tmp_name:
             tmp = Path(tmp_name)
-            result, logs = rehearse(tmp, args.seconds, star_graph(args.drones, tmp / "star.yaml"))
+            graph = star_graph(args.drones, tmp / "star.yaml")
+            extra = f"time: realtime\nimu_hz: {args.imu_hz}\n"
+            result, logs = rehearse(tmp, args.seconds, graph, extra)
             mover.done.set()
             mover.join()
             out["exit_codes"] = result["exit_codes"]

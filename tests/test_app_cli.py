@@ -96,6 +96,8 @@ def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
         ["--id", "2", "--graph", GRAPH, "--zenoh-listen", "80"],
         ["--id", "2", "--graph", GRAPH, "--connect-timeout", "0"],
         ["--id", "2", "--graph", GRAPH, "--connect-attempts", "0"],
+        ["--id", "2", "--graph", GRAPH, "--imu-hz", "20"],
+        ["--id", "2", "--graph", GRAPH, "--imu-hz", "nan"],
         ["--id", "2"],
     ):
         one_line_error(run_main(app_main, *args), "flightapp")
@@ -111,6 +113,8 @@ def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
          "faults: [{kind: kill_app, drone: 9, at_s: 1}]\n", ["faults[0].drone"]),
         ("name: r\ngraph: ../graphs/p1.yaml\nscenario: ../scenarios/p1.yaml\n"
          "mocap: {dropout: 1.5}\n", ["mocap.dropout"]),
+        ("name: r\ngraph: ../graphs/p1.yaml\nscenario: ../scenarios/p1.yaml\n"
+         "imu_hz: 10\n", ["imu_hz"]),
     ],
 )  # fmt: skip
 def test_bad_rehearsal_files(content: str, words: list[str]) -> None:

@@ -422,7 +422,7 @@ OPTIONS: dict[str, dict[str, str]] = {
         "--swarm": "swarm", "--zenoh-listen": "port", "--zenoh-config": "path",
         "--px4": "px4-url", "--zenoh-connect": "endpoints", "--log-dir": "out-dir",
         "--duration": "positive", "--barrier-timeout": "positive",
-        "--start-timeout": "positive", "--profile": "out-file",
+        "--start-timeout": "positive", "--profile": "out-file", "--imu-hz": "positive",
     },
     "command": {
         "--swarm": "swarm", "--drone": "int>=0", "--in": "non-negative", "--repeat": "int>=1",

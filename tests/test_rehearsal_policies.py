@@ -40,6 +40,11 @@ def test_the_apps_fly_the_named_policy_folder(tmp_path: Path) -> None:
     assert plain.policies_path is None
     app = app_parser().parse_args(app_argv(plain, 2, _ports(), "lab", tmp_path, None)[1:])
     assert app.policies == SHIPPED / "formation"  # the app's own default
+    assert app.imu_hz == 200.0
+    data = rehearsal_data() | {"imu_hz": 100}
+    slow = load_rehearsal(write(tmp_path, data, "slow.yaml"))
+    app = app_parser().parse_args(app_argv(slow, 2, _ports(), "lab", tmp_path, None)[1:])
+    assert app.imu_hz == 100.0  # every app asks PX4 for the rehearsal's IMU rate
 
 
 def test_a_policies_folder_the_apps_could_not_load_is_one_line(tmp_path: Path) -> None:

@@ -228,3 +228,36 @@ def test_a_saved_verdict_of_another_flight_is_refused_in_one_line(
     assert verdict.main(["p1", "--seeds", "2", "--reuse", str(old)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and words in err and "Traceback" not in err
+
+
+def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdict(
+    tmp_path: Path,
+) -> None:
+    """A source is the gains it flew, whatever each verdict called it; one flown in only one
+    verdict is not ranked; fewer runs with a lost drone beats a lower RMS."""
+    from flightapp.report.results import shipped_default
+
+    policy, other, tuned = tmp_path / "formation", tmp_path / "old", tmp_path / "c.json"
+
+    def saved(name: str, sources: dict[str, tuple[str, int, float]]) -> None:
+        v = {"graph": f"/x/{name}.yaml", "command": "",
+             "source_paths": {s: str(p) for s, (p, _, _) in sources.items()},
+             "sources": {s: {"runs_with_a_drone_lost": n, "rms_mean_m": m}
+                         for s, (_, n, m) in sources.items()}}  # fmt: skip
+        (tmp_path / "v").mkdir(exist_ok=True)
+        (tmp_path / "v" / f"{name}.json").write_text(json.dumps(v))
+
+    saved("p1", {"constants": ("", 1, 0.10), "cmaes": (str(tuned), 0, 0.035),
+                 "policy:policy": (str(policy), 0, 0.036),
+                 "policy:old": (str(other), 0, 0.01)})  # fmt: skip
+    saved("eight", {"constants": ("", 2, 0.37), "cmaes": (str(tuned), 5, 1.1),
+                    "policy:formation": (str(policy), 2, 0.42)})  # fmt: skip
+    text = "\n".join(shipped_default(tmp_path / "v", policy))
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "rank" not in line]
+    assert [r.split(" | ")[1] for r in rows] == [
+        f"`{policy}`", "the scenario's constant gains", f"`{tuned}`"
+    ]  # 2 lost, 3 lost, 5 lost; the old policy flew p1 only
+    assert rows[0].endswith("| 2 | 42.00, 3.60 |") and "The default is first" in text
+    assert "**The default is not first**" in "\n".join(shipped_default(tmp_path / "v", tuned))
+    assert "is not in every verdict" in "\n".join(shipped_default(tmp_path / "v", other))
+    assert shipped_default(tmp_path / "none", policy) == []

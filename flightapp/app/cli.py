@@ -31,6 +31,7 @@ from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
+from flightapp.config.paths import DEFAULT_POLICIES
 from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
 from flightapp.control.policy import PolicyGainSource
 
@@ -48,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--geofence", type=args_.path, default=ROOT / "deploy" / "geofence.yaml")
     p.add_argument(
-        "--policies", type=args_.path, default=ROOT / "deploy" / "policies" / "formation",
+        "--policies", type=args_.path, default=DEFAULT_POLICIES,
         help="folder of the position policy (position.json/.npz)",
     )  # fmt: skip
     p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
@@ -78,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--duration", type=args_.duration(), help="formation seconds (default: scenario's)"
     )
+    p.add_argument(
+        "--imu-hz", type=args_.number(50.0, 1000.0, unit="Hz"), default=200.0,
+        help="PX4 IMU rate to ask for and fuse (a slow companion computer: 100)",
+    )  # fmt: skip
     p.add_argument("--barrier-timeout", type=args_.duration(), default=60.0)
     p.add_argument("--start-timeout", type=args_.duration(), default=120.0)
     p.add_argument(
@@ -161,6 +166,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         connect_timeout_s=args.connect_timeout,
         connect_attempts=args.connect_attempts,
         sim_time=args.sim_time,
+        imu_hz=args.imu_hz,
     )
 
 

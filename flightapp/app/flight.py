@@ -119,6 +119,10 @@ class AppConfig:
     duration_s: float = 40.0
     rate_hz: float = 100.0
     vision_hz: float = 50.0
+    # PX4's HIGHRES_IMU rate the app asks for and fuses: every sample costs the filter's
+    # predict, its log record and MAVSDK's parsing (docs/performance.md: a slow companion
+    # computer fits at 100 Hz, where the control loop runs).
+    imu_hz: float = 200.0
     connect_timeout_s: float = 5.0
     connect_attempts: int = 3
     health_timeout_s: float = 30.0
@@ -574,12 +578,12 @@ class FlightApp:
         lockstep, inbox = self._lockstep, self.inbox
         if inbox is not None:  # real time: each sample, stamped on arrival, into the inbox
             put, take, clock = inbox.put, self._take_imu, self.clock
-            await px4.stream_imu(200.0, lambda sample: put(take, sample, clock()))
+            await px4.stream_imu(self.cfg.imu_hz, lambda sample: put(take, sample, clock()))
             return
         try:
             if lockstep is not None:
                 lockstep.inputs.imu_reading = True
-            async for sample in px4.imu_samples(200.0):
+            async for sample in px4.imu_samples(self.cfg.imu_hz):
                 if lockstep is not None:  # taken at the start of the step it belongs to
                     lockstep.inputs.add_imu(sample)
                 else:

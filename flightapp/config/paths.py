@@ -31,6 +31,9 @@ ENV_VAR: Final = "FLIGHTAPP_PATH"
 SUFFIX: Final = ".yaml"
 # flightapp/config/paths.py -> the repository root (or site-packages once installed)
 DEPLOY: Final = Path(__file__).resolve().parents[2] / "deploy"
+DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
+"""The gain policy the flight app flies unless told otherwise (``flightapp --policies``): the
+one that won the end-to-end verdict (``docs/results.md``, "The shipped default")."""
 
 
 def search_dirs(kind: Kind) -> list[Path]:

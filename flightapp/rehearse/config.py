@@ -107,6 +107,8 @@ class RehearsalFile:
     # file; none: the app's own (deploy/policies). A candidate is rehearsed before it ships.
     policies: FileRef | None = None
     mocap: MocapSpec = MocapSpec()
+    # The IMU rate every app asks PX4 for and fuses (flightapp --imu-hz).
+    imu_hz: Annotated[float, Ge(50.0), Le(1000.0)] = 200.0
     faults: Annotated[list[FaultSpec], MaxLen(256)] = field(default_factory=list)
     start_timeout_s: Duration = 120.0
     total_timeout_s: Duration = 300.0

@@ -296,7 +296,7 @@ def app_argv(
         "--px4", px4_url(r, drone, ports), "--swarm", swarm,
         "--zenoh-listen", str(mine.app_zenoh), "--zenoh-connect", ",".join(others),
         "--log-dir", str(logdir), "--duration", str(r.spec.duration_s),
-        "--start-timeout", str(r.spec.start_timeout_s),
+        "--start-timeout", str(r.spec.start_timeout_s), "--imu-hz", str(r.spec.imu_hz),
     ]  # fmt: skip
     if clock_port is not None:
         argv.append("--sim-time")

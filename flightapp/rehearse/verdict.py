@@ -58,6 +58,7 @@ from flightapp.config import ConfigError, load_tuned_gains
 from flightapp.config import args as args_
 from flightapp.rehearse.config import load_rehearsal
 from flightapp.report.results import paired as paired_rows
+from flightapp.report.results import source_paths
 
 PROG = "python -m flightapp.rehearse.verdict"
 SOURCES = ("constants", "cmaes", "policy")  # the kinds; a policy source is "policy:<folder>"
@@ -147,21 +148,6 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
     ratio = statistics.fmean(b) / statistics.fmean(a) if n else math.nan
     return {"pairs": n, "mean_diff_m": mean, "se_m": se, "ratio": ratio,
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
-
-
-def source_paths(report: dict[str, Any]) -> dict[str, str]:
-    """What each source of a saved verdict flew: the CMA-ES file or the policy folder,
-    resolved (``""`` for the constants); from its ``source_paths``, or, in a file written
-    before it had them, from its command (a ``policy:<name>`` source per ``--policies``)."""
-    if "source_paths" in report:
-        return dict(report["source_paths"])
-    words = str(report.get("command", "")).split()
-    given = [(w, words[i + 1]) for i, w in enumerate(words[:-1]) if w in ("--cmaes", "--policies")]
-    out = {"constants": ""}
-    for flag, path in given:
-        resolved = Path(path).resolve()
-        out["cmaes" if flag == "--cmaes" else f"policy:{resolved.name}"] = str(resolved)
-    return out
 
 
 def reusable(

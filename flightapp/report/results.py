@@ -24,6 +24,7 @@ import numpy as np
 
 from flightapp.config import args as args_
 from flightapp.config import load_scenario
+from flightapp.config.paths import DEFAULT_POLICIES
 from flightapp.sim import controllers
 from flightapp.sim.compare import compare_table, run_many
 
@@ -128,6 +129,89 @@ def _against_cmaes(v: dict[str, Any], whole: list[dict[str, Any]]) -> list[str]:
             f"standard error), ratio {pair['ratio']:.2f}{kept}."
         )
     return [*lines, ""] if lines else []
+
+
+def source_paths(report: dict[str, Any]) -> dict[str, str]:
+    """What each source of a saved verdict flew: the CMA-ES file or the policy folder,
+    resolved (``""`` for the constants); from its ``source_paths``, or, in a file written
+    before it had them, from its command (a ``policy:<name>`` source per ``--policies``)."""
+    if "source_paths" in report:
+        return dict(report["source_paths"])
+    words = str(report.get("command", "")).split()
+    given = [(w, words[i + 1]) for i, w in enumerate(words[:-1]) if w in ("--cmaes", "--policies")]
+    out = {"constants": ""}
+    for flag, path in given:
+        resolved = Path(path).resolve()
+        out["cmaes" if flag == "--cmaes" else f"policy:{resolved.name}"] = str(resolved)
+    return out
+
+
+def _shown(path: str) -> str:
+    """A source's path relative to the repository where it lies inside it."""
+    try:
+        return str(Path(path).relative_to(ROOT))
+    except ValueError:
+        return path
+
+
+def shipped_default(folder: Path, default: Path) -> list[str]:
+    """Which gains won end to end over every saved verdict, and whether the flight app flies
+    them by default. A source is the gains it flew (its CMA-ES file or policy folder), so it
+    pairs across verdicts whatever it was called; only sources in every verdict are ranked,
+    first by runs in which the safety monitor landed a drone early (a lost drone is the
+    failure a user sees), then by the mean of the verdicts' mean RMS."""
+    verdicts = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(folder.glob("*.json"))]
+    if not verdicts:
+        return []
+    default_key = str(default.resolve())
+    per: dict[str, list[tuple[int, float]]] = {}
+    for v in verdicts:
+        for name, path in source_paths(v).items():
+            info = v["sources"].get(name)
+            if info is not None:
+                per.setdefault(path, []).append(
+                    (int(info.get("runs_with_a_drone_lost", 0)), float(info["rms_mean_m"]))
+                )
+    ranked = sorted(
+        (k for k, rows in per.items() if len(rows) == len(verdicts)),
+        key=lambda k: (sum(n for n, _ in per[k]), statistics.fmean(m for _, m in per[k])),
+    )
+    if not ranked:
+        return []
+    names = {"": "the scenario's constant gains"}
+    lines = [
+        "## The shipped default",
+        "",
+        f"The flight app flies `{_shown(default_key)}` unless told otherwise (`flightapp "
+        "--policies`; a rehearsal with `policy: true`). Over the saved verdicts "
+        f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
+        "one, ranked by runs in which a drone was landed early, then by mean RMS:",
+        "",
+        "| rank | gains | runs with a drone lost | mean RMS per verdict (cm) |",
+        "|---|---|---|---|",
+    ]
+    for i, k in enumerate(ranked, 1):
+        label = names.get(k, f"`{_shown(k)}`")
+        lost = sum(n for n, _ in per[k])
+        rms = ", ".join(f"{100 * m:.2f}" for _, m in per[k])
+        lines.append(f"| {i} | {label} | {lost} | {rms} |")
+    lines.append("")
+    if ranked[0] == default_key:
+        lines.append(f"The default is first: `{_shown(default_key)}`.")
+    elif default_key in ranked:
+        lines.append(
+            f"**The default is not first**: {names.get(ranked[0], _shown(ranked[0]))} is. "
+            "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
+        )
+    else:
+        shown = _shown(default_key)
+        lines.append(f"**The default `{shown}` is not in every verdict**: fly it in each.")
+    lines += [
+        "By how much is in each verdict's table above: its paired differences from the "
+        "constants, and its lines against the CMA-ES constants.",
+        "",
+    ]
+    return lines
 
 
 def _legend(v: dict[str, Any]) -> list[str]:
@@ -253,6 +337,7 @@ def build(seeds: list[int], jobs: int) -> str:
         sections += [*verdict(rows), ""]
     sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
     sections += end_to_end(VERDICTS)
+    sections += shipped_default(VERDICTS, DEFAULT_POLICIES)
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flightapp.config import ConfigError, Scenario, ftdo_params, load_tuned_gains, smc_gains
+from flightapp.config.paths import DEFAULT_POLICIES
 from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
 from flightapp.control.consensus import ConsensusRows
 from flightapp.control.fntsmc import SmcExponents
@@ -107,7 +108,7 @@ def formation_tuned_path(scenario: Scenario) -> Path:
     return DEFAULT_POLICY_DIR / f"position_cmaes_formation_{scenario.path.stem}.json"
 
 
-FORMATION_POLICY = DEFAULT_POLICY_DIR / "formation" / "position"
+FORMATION_POLICY = DEFAULT_POLICIES / "position"
 """The position policy trained on the formation environment: the flight app's default."""
 
 
