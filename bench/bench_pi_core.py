@@ -161,8 +161,10 @@ class Mover(threading.Thread):
                 self.pid = find_app(self.drone)
                 continue
             threads = tasks(self.pid)
-            if not threads:  # gone (an app of an earlier run, exiting): look again
-                self.pid, self.samples = None, []
+            if not threads:
+                if len(self.samples) > 1:  # this run's app has exited: its samples stay
+                    return
+                self.pid, self.samples = None, []  # an earlier run's app, exiting: look again
                 continue
             for tid in threads:
                 if tid in self.moved:
