@@ -120,8 +120,8 @@ class AppConfig:
     rate_hz: float = 100.0
     vision_hz: float = 50.0
     # PX4's HIGHRES_IMU rate the app asks for and fuses: every sample costs the filter's
-    # predict, its log record and MAVSDK's parsing (docs/performance.md: a slow companion
-    # computer fits at 100 Hz, where the control loop runs).
+    # predict, its log record and MAVSDK's parsing (docs/performance.md: 100 Hz takes about
+    # 12 % off the app's CPU for a few percent of tracking).
     imu_hz: float = 200.0
     connect_timeout_s: float = 5.0
     connect_attempts: int = 3

@@ -234,18 +234,23 @@ class Px4:
                 self.state.armable = bool(h.is_armable)
                 self.state.heard.add("health")
 
+    @staticmethod
+    def _reading(s: Any) -> ImuReading:
+        """MAVSDK's ``Imu`` as the app's reading (FRD, plain floats)."""
+        a, g = s.acceleration_frd, s.angular_velocity_frd
+        return ImuReading(
+            int(s.timestamp_us),
+            (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
+            (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
+        )
+
     async def imu_samples(self, rate_hz: float) -> AsyncIterator[ImuReading]:
         """HIGHRES_IMU samples (FRD) as MAVSDK delivers them."""
         with contextlib.suppress(Exception):  # not every autopilot accepts a rate request
             await self.telemetry.set_rate_imu(rate_hz)
         async with contextlib.aclosing(self.telemetry.subscribe_imu()) as samples:
             async for s in samples:
-                a, g = s.acceleration_frd, s.angular_velocity_frd
-                yield ImuReading(
-                    int(s.timestamp_us),
-                    (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
-                    (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
-                )
+                yield self._reading(s)
 
     async def stream_imu(self, rate_hz: float, on_sample: Callable[[ImuReading], None]) -> None:
         """The same samples handed to ``on_sample`` on MAVSDK's thread, with no hop into
@@ -255,15 +260,10 @@ class Px4:
         with contextlib.suppress(Exception):  # not every autopilot accepts a rate request
             await self.telemetry.set_rate_imu(rate_hz)
 
+        reading = self._reading
+
         def callback(s: Any, _user_data: Any) -> None:
-            a, g = s.acceleration_frd, s.angular_velocity_frd
-            on_sample(
-                ImuReading(
-                    int(s.timestamp_us),
-                    (a.forward_m_s2, a.right_m_s2, a.down_m_s2),
-                    (g.forward_rad_s, g.right_rad_s, g.down_rad_s),
-                )
-            )
+            on_sample(reading(s))
 
         plugin = self.telemetry._plugin
         handle = plugin.subscribe_imu(callback)
