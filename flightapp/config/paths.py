@@ -36,6 +36,15 @@ DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
 one that won the end-to-end verdict (``docs/results.md``, "The shipped default")."""
 
 
+def shown(path: Path | str) -> str:
+    """``path`` relative to the repository when it lies inside it (as a command or a report
+    names it), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(DEPLOY.parent))
+    except ValueError:
+        return str(path)
+
+
 def search_dirs(kind: Kind) -> list[Path]:
     """The folders a bare name of ``kind`` is looked for in, after the current directory."""
     sub = "" if kind == "geofence" else kind

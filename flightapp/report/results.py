@@ -24,7 +24,7 @@ import numpy as np
 
 from flightapp.config import args as args_
 from flightapp.config import load_scenario
-from flightapp.config.paths import DEFAULT_POLICIES
+from flightapp.config.paths import DEFAULT_POLICIES, shown
 from flightapp.sim import controllers
 from flightapp.sim.compare import compare_table, run_many
 
@@ -146,14 +146,6 @@ def source_paths(report: dict[str, Any]) -> dict[str, str]:
     return out
 
 
-def _shown(path: str) -> str:
-    """A source's path relative to the repository where it lies inside it."""
-    try:
-        return str(Path(path).relative_to(ROOT))
-    except ValueError:
-        return path
-
-
 def shipped_default(folder: Path, default: Path) -> list[str]:
     """Which gains won end to end over every saved verdict, and whether the flight app flies
     them by default. A source is the gains it flew (its CMA-ES file or policy folder), so it
@@ -182,7 +174,7 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
     lines = [
         "## The shipped default",
         "",
-        f"The flight app flies `{_shown(default_key)}` unless told otherwise (`flightapp "
+        f"The flight app flies `{shown(default_key)}` unless told otherwise (`flightapp "
         "--policies`; a rehearsal with `policy: true`). Over the saved verdicts "
         f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
         "one, ranked by runs in which a drone was landed early, then by mean RMS:",
@@ -191,21 +183,21 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
         "|---|---|---|---|",
     ]
     for i, k in enumerate(ranked, 1):
-        label = names.get(k, f"`{_shown(k)}`")
+        label = names.get(k, f"`{shown(k)}`")
         lost = sum(n for n, _ in per[k])
         rms = ", ".join(f"{100 * m:.2f}" for _, m in per[k])
         lines.append(f"| {i} | {label} | {lost} | {rms} |")
     lines.append("")
     if ranked[0] == default_key:
-        lines.append(f"The default is first: `{_shown(default_key)}`.")
+        lines.append(f"The default is first: `{shown(default_key)}`.")
     elif default_key in ranked:
         lines.append(
-            f"**The default is not first**: {names.get(ranked[0], _shown(ranked[0]))} is. "
+            f"**The default is not first**: {names.get(ranked[0], shown(ranked[0]))} is. "
             "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
         )
     else:
-        shown = _shown(default_key)
-        lines.append(f"**The default `{shown}` is not in every verdict**: fly it in each.")
+        name = shown(default_key)
+        lines.append(f"**The default `{name}` is not in every verdict**: fly it in each.")
     lines += [
         "By how much is in each verdict's table above: its paired differences from the "
         "constants, and its lines against the CMA-ES constants.",

@@ -72,6 +72,7 @@ import numpy as np
 
 from flightapp.config import ConfigError, Scenario, load_scenario, smc_gains
 from flightapp.config import args as args_
+from flightapp.config.paths import shown
 from flightapp.control.gain_contract import (
     ACT_DIM,
     GAIN_SLICES,
@@ -93,10 +94,6 @@ DEFAULT_OUT = {
 scenario's formation constants have their own file (the simulator's ``cmaes-formation``
 flies the one of its scenario)."""
 
-
-def default_out(env: str, scenario: Path) -> Path:
-    """The result file of ``env`` on ``scenario`` when ``--out`` is not given."""
-    return Path(str(DEFAULT_OUT[env]).replace("{scenario}", scenario.stem))
 POPSIZE = 4 + int(3 * math.log(ACT_DIM))
 """Candidates per generation: CMA-ES's default for the 9 gains (10), set explicitly so the
 budget check and the search agree."""
@@ -114,6 +111,11 @@ which takes at most 2³² − 1."""
 
 Config = EnvConfig | FormationEnvConfig
 Env = PositionLoopEnv | FormationEnv
+
+
+def default_out(env: str, scenario: Path) -> Path:
+    """The result file of ``env`` on ``scenario`` when ``--out`` is not given."""
+    return Path(str(DEFAULT_OUT[env]).replace("{scenario}", scenario.stem))
 
 
 def env_config(env: str, batch: int, episode_s: float) -> Config:
@@ -271,14 +273,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _shown(path: Path) -> str:
-    """``path`` relative to the repository where it lies inside it."""
-    try:
-        return str(path.resolve().relative_to(ROOT))
-    except ValueError:
-        return str(path)
-
-
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -304,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         [
             PROG,
             f"--env {args.env}",
-            f"--scenario {shlex.quote(_shown(args.scenario))}",
+            f"--scenario {shlex.quote(shown(args.scenario))}",
             f"--episodes {args.episodes} --batch {args.batch} --seed {args.seed}",
             f"--episode-s {args.episode_s:g}",
         ]
