@@ -56,13 +56,10 @@ def end_to_end(folder: Path) -> list[str]:
     for path in files:
         v = json.loads(path.read_text(encoding="utf-8"))
         by: dict[str, list[float]] = {}
-        whole: list[dict[str, Any]] = []  # the runs in which no drone was landed early
         for run in v["runs"]:
             if run["ok"]:
                 by.setdefault(run["source"], []).append(100.0 * run["rms_last10s_m"])
-                if not run.get("drone_lost", False):
-                    whole.append({"controller": run["source"], "seed": run["seed"],
-                                  "rms_cm": 100.0 * run["rms_last10s_m"]})  # fmt: skip
+        whole = _whole_runs(v)
         lines += [
             f"### {Path(v['graph']).stem}: {v['seeds']} seeds, {v['duration_s']:g} s of formation",
             "",
@@ -110,6 +107,16 @@ def end_to_end(folder: Path) -> list[str]:
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines += ["", *_against_cmaes(v, whole)]
     return lines
+
+
+def _whole_runs(v: dict[str, Any]) -> list[dict[str, Any]]:
+    """A verdict's completed runs in which no drone was landed early, as :func:`paired` rows
+    (``rms_cm``)."""
+    return [
+        {"controller": r["source"], "seed": r["seed"], "rms_cm": 100.0 * r["rms_last10s_m"]}
+        for r in v["runs"]
+        if r["ok"] and not r.get("drone_lost", False)
+    ]
 
 
 def _against_cmaes(v: dict[str, Any], whole: list[dict[str, Any]]) -> list[str]:
@@ -207,18 +214,15 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
 
 
 def _legend(v: dict[str, Any]) -> list[str]:
-    """What each source flew, from the command that made the file: the CMA-ES file and the
-    policy folders (a ``policy:<name>`` source per ``--policies``, in order)."""
-    words = v["command"].split()
-    given = [words[i + 1] for i, w in enumerate(words[:-1]) if w in ("--cmaes", "--policies")]
-    kinds = [w for w in words if w in ("--cmaes", "--policies")]
-    names = [s for s in v["sources"] if s != "constants"]
-    if len(given) != len(names):
+    """What each source flew (:func:`source_paths`): the CMA-ES file or the policy folder."""
+    paths = source_paths(v)
+    if any(src not in paths for src in v["sources"]):
         return []
     lines = ["- `constants`: the scenario's translational gains;"]
-    for name, kind, path in zip(names, kinds, given, strict=True):
-        what = "the CMA-ES constants of" if kind == "--cmaes" else "the position policy in"
-        lines.append(f"- `{name}`: {what} `{path}`;")
+    for name in v["sources"]:
+        if name != "constants":
+            what = "the CMA-ES constants of" if name == "cmaes" else "the position policy in"
+            lines.append(f"- `{name}`: {what} `{shown(paths[name])}`;")
     return [*lines, ""]
 
 
