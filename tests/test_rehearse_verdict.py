@@ -179,6 +179,12 @@ def test_a_verdict_whose_runs_are_all_saved_flies_nothing_and_pairs_policy_with_
     (tmp_path / "v" / "p1.json").write_text(out.read_text())
     text = "\n".join(end_to_end(tmp_path / "v"))
     assert "- `policy:formation` against `cmaes`: +0.20 ± 0.00 cm over 3 seeds" in text
+    from flightapp.report.results import shipped_default
+
+    ranked = "\n".join(shipped_default(tmp_path / "v", DEPLOY / "policies" / "formation"))
+    line = "- p1: the constants +0.40 ± 0.00 cm over 3 seeds, +0.40 ± 0.00 cm on the 3 whole"
+    assert line in ranked
+    assert "the CMA-ES constants +0.20 ± 0.00 cm over 3 seeds" in ranked
 
 
 def test_only_runs_of_the_same_gains_are_reused(

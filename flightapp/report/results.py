@@ -205,11 +205,31 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
     else:
         name = shown(default_key)
         lines.append(f"**The default `{name}` is not in every verdict**: fly it in each.")
-    lines += [
-        "By how much is in each verdict's table above: its paired differences from the "
-        "constants, and its lines against the CMA-ES constants.",
-        "",
-    ]
+    lines += ["", *_by_how_much(verdicts, default_key), ""]
+    return lines
+
+
+def _by_how_much(verdicts: list[dict[str, Any]], default_key: str) -> list[str]:
+    """The default's paired differences in each verdict: from the constants and from the
+    CMA-ES constants, over every seed and over the whole formations."""
+    lines = [f"By how much, `{shown(default_key)}` against (paired by seed, ± s.e.):", ""]
+    for v in verdicts:
+        name = next((n for n, p in source_paths(v).items() if p == default_key), None)
+        if name is None:
+            continue
+        parts = []
+        for ref, label in (("constants", "the constants"), ("cmaes", "the CMA-ES constants")):
+            pair = v.get(f"{name}_vs_{ref}")
+            if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
+                continue
+            d, se, n = paired(_whole_runs(v), name, ref, key="rms_cm")
+            kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
+            parts.append(
+                f"{label} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
+                f"over {pair['pairs']} seeds{kept}"
+            )
+        if parts:
+            lines.append(f"- {Path(v['graph']).stem}: " + "; ".join(parts) + ".")
     return lines
 
 
