@@ -16,6 +16,7 @@ from typing import Annotated, Any, Final, Literal, TypeVar, dataclass_transform
 
 from annotated_types import Ge, Gt, Le, Len, Lt, MaxLen, Predicate
 
+from comms.keys import MAX_DRONE_ID
 from flightapp.config.errors import FieldError
 
 T = TypeVar("T")
@@ -67,9 +68,8 @@ MAX_SAMPLES: Final = 1 << 23
 MAX_POLYGON_VERTICES: Final = 256
 # Drones in one graph: the simulator and the trainer fly swarms this large; a flight (one
 # app and one autopilot per drone) also needs MAVLink system ids, 1-250 (the rehearsal and
-# the app check that). Ids are the wire's 16-bit sender ids (comms.payloads).
+# the app check that). Ids are the wire's 16-bit sender ids (comms.keys.MAX_DRONE_ID).
 MAX_DRONES: Final = 256
-MAX_DRONE_ID: Final = 65_535
 
 Metres = Annotated[float, Ge(-MAX_EXTENT_M), Le(MAX_EXTENT_M)]
 Length = Annotated[float, Gt(0.0), Le(MAX_EXTENT_M)]

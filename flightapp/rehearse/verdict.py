@@ -61,7 +61,6 @@ from flightapp.report.results import paired as paired_rows
 from flightapp.report.results import source_paths
 
 PROG = "python -m flightapp.rehearse.verdict"
-SOURCES = ("constants", "cmaes", "policy")  # the kinds; a policy source is "policy:<folder>"
 
 
 def scenario_with_gains(scenario: Path, tuned: Path, out: Path) -> Path:
