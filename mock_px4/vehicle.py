@@ -92,43 +92,85 @@ class InnerLoops:
         self.ticks_per_attitude = config.physics_hz // config.attitude_hz
         self.dt_s = 1.0 / config.attitude_hz
         self.rho_d = np.zeros((n, 3))
-        self.rho_d_dot = np.zeros((n, 3))
+        self.rate = SetpointRate(n)
         self.thrust_n = np.zeros(n)
         self.flying = np.zeros(n, dtype=bool)
         self.restart = np.zeros(n, dtype=bool)  # rows whose law starts afresh this period
-        self._tick = 0
+        self.tick = 0  # physics ticks run
 
     @property
     def due(self) -> bool:
         """Whether the coming physics tick starts an attitude period."""
-        return self._tick % self.ticks_per_attitude == 0
+        return self.tick % self.ticks_per_attitude == 0
 
-    def fly(self, row: int, rho_d: Array, rho_d_dot: Array, thrust_n: Array, restart: bool) -> None:
-        self.rho_d[row], self.rho_d_dot[row], self.thrust_n[row] = (
-            rho_d[0],
-            rho_d_dot[0],
-            thrust_n[0],
-        )
+    def fly(self, row: int, rho_d: Array, thrust_n: Array) -> None:
+        """Row ``row``'s setpoint for the coming attitude period: attitude ``rho_d`` (1, 3),
+        thrust ``thrust_n`` (1,). A row that was off starts its law afresh."""
+        self.rho_d[row], self.thrust_n[row] = rho_d[0], thrust_n[0]
+        self.restart[row] = not self.flying[row]
         self.flying[row] = True
-        self.restart[row] = restart
+
+    def fly_all(self, rho_d: Array, thrust_n: Array) -> None:
+        """:meth:`fly` for every row at once: ``rho_d`` (N, 3), ``thrust_n`` (N,)."""
+        self.rho_d[:], self.thrust_n[:] = rho_d, thrust_n
+        self.restart |= ~self.flying
+        self.flying[:] = True
 
     def off(self, row: int) -> None:
         self.flying[row] = False
 
     def run(self) -> None:
-        """The coming physics tick: on an attitude period, every row's torques and motor
-        commands into the world (held in between)."""
+        """The coming physics tick: on an attitude period, every row's setpoint rate,
+        torques and motor commands into the world (held in between)."""
         if self.due:
             x = self.world.x
             rho, omega = x[:, RHO], x[:, OMEGA]
+            rows = self.flying & ~self.restart
+            rho_d_dot = self.rate.update(rows, self.rho_d, self.dt_s)
             if self.restart.any():
                 self.law.reset_rows(self.restart, rho, omega, self.rho_d)
+                self.rate.restart(self.restart, self.rho_d, self.dt_s)
+                rho_d_dot[self.restart] = 0.0
                 self.restart[:] = False
-            torque = self.law.step(rho, omega, self.rho_d, self.rho_d_dot, self.dt_s)
+            torque = self.law.step(rho, omega, self.rho_d, rho_d_dot, self.dt_s)
             commands = self.airframe.commands(self.thrust_n, torque)
             commands[~self.flying] = 0.0
             self.world.commands[:] = commands
-        self._tick += 1
+        self.tick += 1
+
+
+class SetpointRate:
+    """ρ̇_d for the attitude law of N rows, from setpoints that change at their sender's
+    rate. An offboard setpoint arrives at 100 Hz while the loop runs at 250 Hz: differencing
+    per attitude period would give one spike and two zeros per update, so a row's rate is
+    the change between its updates over the time between them, held until the next one,
+    and zero once the setpoint has stayed for longer than its last update interval."""
+
+    def __init__(self, n: int) -> None:
+        self.prev = np.zeros((n, 3))  # the setpoint at its last change
+        self.dot = np.zeros((n, 3))  # the rate held
+        self.since_s = np.zeros(n)  # time since the last change
+        self.interval_s = np.zeros(n)  # the time between the last two changes
+
+    def restart(self, rows: NDArray[np.bool_], rho_d: Array, dt_s: float) -> None:
+        """Rows that start flying: their setpoint now, no rate."""
+        self.prev[rows], self.dot[rows] = rho_d[rows], 0.0
+        self.since_s[rows], self.interval_s[rows] = 0.0, dt_s
+
+    def update(self, rows: NDArray[np.bool_], rho_d: Array, dt_s: float) -> Array:
+        """One attitude period ``dt_s`` on for ``rows`` with setpoints ``rho_d`` (N, 3);
+        returns every row's rate (a copy)."""
+        if rows.any():
+            self.since_s[rows] += dt_s
+            changed = rows & (rho_d != self.prev).any(axis=1)
+            steady = rows & ~changed & (self.since_s > self.interval_s + 0.5 * dt_s)
+            self.dot[steady] = 0.0
+            if changed.any():
+                since = self.since_s[changed]
+                self.dot[changed] = (rho_d[changed] - self.prev[changed]) / since[:, None]
+                self.interval_s[changed] = since
+                self.prev[changed], self.since_s[changed] = rho_d[changed], 0.0
+        return self.dot.copy()
 
 
 class _Row:
@@ -179,10 +221,6 @@ class MockVehicle:
         self.h = self.world.h
         self.position_pid = PositionPid(PositionPidGains(speed_max_m_s=3.0), 1)
         self.limits = MappingLimits(tilt_max_rad=tilt_max_rad, thrust_max_n=params.thrust_max_n)
-        self._rho_d_prev: Array | None = None
-        self._rho_d_dot = np.zeros((1, 3))
-        self._since_change_s = 0.0
-        self._update_interval_s = 0.0
 
     # --- this vehicle's row of the world (views: writes go through) ------------------
 
@@ -235,20 +273,10 @@ class MockVehicle:
         if not self.inner.due:
             return
         if g.kind is GuidanceKind.MOTORS_OFF:
-            self._rho_d_prev = None
             self.inner.off(self.index)
             return
-        dt_att = 1.0 / self.config.attitude_hz
         rho_d, thrust = self._outer(g, est_pos, est_vel)
-        restart = self._rho_d_prev is None
-        if restart:
-            self._rho_d_prev = rho_d
-            self._rho_d_dot = np.zeros_like(rho_d)
-            self._since_change_s, self._update_interval_s = 0.0, dt_att
-            rho_d_dot = self._rho_d_dot
-        else:
-            rho_d_dot = self._setpoint_rate(rho_d, dt_att)
-        self.inner.fly(self.index, rho_d, rho_d_dot, thrust, restart)
+        self.inner.fly(self.index, rho_d, thrust)
 
     def step(self, g: Guidance, est_pos: Array, est_vel: Array) -> None:
         """:meth:`command`, the inner loops, then one tick of a world that holds only this
@@ -258,23 +286,6 @@ class MockVehicle:
         self.command(g, est_pos, est_vel)
         self.inner.run()
         self.world.step()
-
-    def _setpoint_rate(self, rho_d: Array, dt_att: float) -> Array:
-        """ρ̇_d for the attitude law. An offboard setpoint arrives at 100 Hz while the loop
-        runs at 250 Hz: differencing per tick would give one spike and two zeros per
-        update, so the rate is the change between updates over the time between them,
-        held until the next one."""
-        assert self._rho_d_prev is not None
-        self._since_change_s += dt_att
-        if rho_d.tolist() == self._rho_d_prev.tolist():  # (np.array_equal: 5x the cost)
-            # Unchanged for longer than the last update interval: the setpoint is steady.
-            if self._since_change_s > self._update_interval_s + 0.5 * dt_att:
-                self._rho_d_dot = np.zeros_like(rho_d)
-            return self._rho_d_dot
-        self._rho_d_dot = (rho_d - self._rho_d_prev) / self._since_change_s
-        self._update_interval_s = self._since_change_s
-        self._rho_d_prev, self._since_change_s = rho_d, 0.0
-        return self._rho_d_dot
 
     @property
     def pos(self) -> Array:
