@@ -56,7 +56,8 @@ class World:
         )
         if tau < 0:
             raise ValueError("motor_time_constant_s must be >= 0")
-        self.motor_alpha = 1.0 if tau == 0.0 else min(1.0, self.h / tau)
+        # the lag's step per tick: one for all rows, or (N, 1) with each row's own
+        self.motor_alpha: float | Array = 1.0 if tau == 0.0 else min(1.0, self.h / tau)
         self.ground_friction = ground_friction  # fraction of horizontal speed lost per tick
         self.airframe = QuadX.of(params)
         self.x = np.zeros((n, STATE_SIZE))  # the truth; updated in place

@@ -20,11 +20,18 @@ ROOT = Path(__file__).resolve().parents[1]
 # constant action and the constant-gain controller fly bit-identical gains.
 EXACT_EPS = 0.25
 PLAIN = {
+    "inner_loop": "simulator",
     "motor_lag": False,
     "mocap_noise": False,
     "mocap_latency": False,
     "mass_error_frac": 0.0,
     "mass_change_probability": 0.0,
+    "fan_probability": 0.0,
+    "rope_probability": 0.0,
+    "gust_probability": 0.0,
+    "motor_spread_frac": 0.0,
+    "motor_lag_spread_frac": 0.0,
+    "cog_offset_max_m": 0.0,
 }
 """The flight-like options off: what ``flightapp-sim`` flies."""
 
@@ -161,25 +168,41 @@ def test_a_nan_action_row_flies_the_constant_gains(scenario: Scenario) -> None:
 @pytest.mark.parametrize("graph", ["s1", "ring5"])
 def test_every_drone_observes_its_own_error(scenario: Scenario, graph: str) -> None:
     """Renumbering the drones of a formation renumbers their observations and rewards (each
-    row is its own drone's χ), from the first period on, with motor lag and latency on."""
-    cfg = FormationEnvConfig(slot_sizes=(6 if graph == "s1" else 5,), graphs=(graph,))
-    cfg = dataclasses.replace(cfg, mocap_noise=False)  # noise rows would not follow the drones
+    row is its own drone's χ), from the first period on, with every flight-like option on
+    and every lab disturbance present (the ropes released within the 0.6 s episode), each
+    drone its own rotors, lag and centre of gravity.
+
+    Not to the bit: the drones start on their references, where the consensus error is a
+    few 1e-16 whose reordered sums differ in the last bit, and the sliding surface's
+    fractional powers (|e|^½ of 1e-16 is 1e-8) grow that to a few 1e-6 in 60 periods. A
+    drone's rope, rotors, lag or torque given to another shows 1e-3 to 1e-1 by then."""
+    cfg = FormationEnvConfig(
+        slot_sizes=(6 if graph == "s1" else 5,),
+        graphs=(graph,),
+        mocap_noise=False,  # noise rows would not follow the drones
+        episode_s=0.6,
+        fan_probability=1.0,
+        rope_probability=1.0,
+        gust_probability=1.0,
+    )
     envs = [FormationEnv(scenario, cfg) for _ in range(2)]
     for env in envs:
         env.reset(seed=1)
     ep = envs[0].draw_episode(cfg.slot_sizes[0])
+    assert ep.fans.force_n.any() and ep.gusts.peak_n.all() and ep.ropes.mass_kg.all()
+    assert np.ptp(ep.ropes.start_s) > 0.1 and np.ptp(ep.motor_tau_s) > 0.0
     order = np.random.default_rng(4).permutation(ep.size)
     assert not np.array_equal(order, np.arange(ep.size))
     obs_a = envs[0].set_episode(0, ep)
     obs_b = envs[1].set_episode(0, ep.permuted(order))
-    np.testing.assert_array_equal(obs_b, obs_a[order])
+    np.testing.assert_allclose(obs_b, obs_a[order], rtol=0, atol=1e-12)
     rng = np.random.default_rng(9)
     base = _constant(scenario, envs[0], cfg.gain_floor_eps)
-    for _ in range(100):
+    for _ in range(envs[0].max_steps - 1):
         action = base + rng.normal(0.0, 0.3, base.shape)  # each drone its own gains
         a, b = envs[0].step(action), envs[1].step(action[order])
-        np.testing.assert_allclose(b.obs, a.obs[order], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(b.reward, a.reward[order], rtol=1e-9)
+        np.testing.assert_allclose(b.obs, a.obs[order], rtol=0, atol=1e-4)
+        np.testing.assert_allclose(b.reward, a.reward[order], rtol=1e-3, atol=1e-6)
     # The rows are not all alike: the drones of a formation see different errors.
     assert np.ptp(a.obs, axis=0).max() > 1e-3
 
@@ -302,10 +325,18 @@ RESUME_ENV = FormationEnvConfig(
     episode_s=0.15,
     initial_spread_m=0.05,
     mass_change_probability=1.0,
+    fan_probability=1.0,
+    rope_probability=0.5,
+    gust_probability=1.0,
 )
-"""Two slots that draw among two graphs each, every flight-like option on (motor lag, mocap
-noise and latency), a mass change in every episode and a random start: all of the state.
+"""Two slots that draw among two graphs each, every flight-like option on (the firmware's
+inner loop with each drone's rotors, mocap noise and latency), a mass change, fans and a
+gust in every episode, ropes on half the drones and a random start: all of the state.
 15-period episodes, so a 10-step rollout checkpoints mid-episode after a redraw."""
+SIMULATOR_RESUME = dataclasses.replace(
+    RESUME_ENV, inner_loop="simulator", motor_spread_frac=0.0, motor_lag_spread_frac=0.0
+)
+"""The same on the simulator's inner loop (and its motor lag)."""
 
 
 def _stepped(scenario: Scenario, cfg: FormationEnvConfig, seed: int, steps: int) -> FormationEnv:
@@ -318,21 +349,28 @@ def _stepped(scenario: Scenario, cfg: FormationEnvConfig, seed: int, steps: int)
     return env
 
 
-def test_a_restored_env_continues_bit_for_bit(scenario: Scenario, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "cfg",
+    [RESUME_ENV, dataclasses.replace(RESUME_ENV, inner_law="pid"), SIMULATOR_RESUME],
+    ids=["firmware", "firmware-pid", "simulator"],
+)
+def test_a_restored_env_continues_bit_for_bit(
+    scenario: Scenario, cfg: FormationEnvConfig, tmp_path: Path
+) -> None:
     """The state survives torch.save / torch.load(weights_only=True) (a checkpoint's path), and
     an env of the same configuration that ran other episodes continues exactly: every step's
     result, redraws included, and the drones' states. One slot flies a renumbered formation
     (its leader link on drone 3), which no draw gives: the saved graph rows are what it flies."""
     import torch
 
-    env = _stepped(scenario, RESUME_ENV, seed=5, steps=23)
-    base = _constant(scenario, env, RESUME_ENV.gain_floor_eps)
+    env = _stepped(scenario, cfg, seed=5, steps=23)
+    base = _constant(scenario, env, cfg.gain_floor_eps)
     env.set_episode(1, env.draw_episode(4).permuted([2, 0, 3, 1]))
     for _ in range(5):
         env.step(base)
     assert env.rows.leader[3 + 1] == 1.0 and env.rows.leader[3] == 0.0
     torch.save(env.state_dict(), tmp_path / "env.pt")
-    other = _stepped(scenario, RESUME_ENV, seed=9, steps=4)
+    other = _stepped(scenario, cfg, seed=9, steps=4)
     assert not np.array_equal(other.x, env.x)
     other.load_state_dict(torch.load(tmp_path / "env.pt", weights_only=True))
     rng = np.random.default_rng(1)
@@ -362,8 +400,9 @@ def test_a_state_of_another_layout_is_refused(
     np.testing.assert_array_equal(noisier.x, np.array(saved["arrays"]["x"]))
     for cfg, message in (
         (dataclasses.replace(RESUME_ENV, slot_sizes=(3, 3)), r"slots of \[3, 4\] drones, not"),
-        (dataclasses.replace(RESUME_ENV, motor_lag=False), "differ in lag.thrust_n"),
-        (dataclasses.replace(RESUME_ENV, with_observer=False), "differ in att.z1"),
+        (dataclasses.replace(RESUME_ENV, with_observer=False), "differ in trans.z1"),
+        (dataclasses.replace(RESUME_ENV, inner_law="pid"), "differ in att.integral"),
+        (SIMULATOR_RESUME, "differ in inner.flying"),  # the firmware's arrays
     ):
         env = _stepped(scenario, cfg, seed=7, steps=2)
         before = env.state_dict()
@@ -425,3 +464,99 @@ def test_training_on_formations_resumes_bit_for_bit(scenario: Scenario, tmp_path
     for key in ("env_state", "obs", "episode_returns", "discounted_returns", "np_rng"):
         assert a[key] == b[key], key
     assert torch.equal(a["torch_rng"], b["torch_rng"])
+
+
+# ---------------------------------------------------------------------------------------------
+# The firmware inner loop is the mock firmware's, drone by drone
+# ---------------------------------------------------------------------------------------------
+
+
+def test_the_firmware_inner_loop_flies_what_the_mock_firmware_flies(scenario: Scenario) -> None:
+    """p1's four drones in the env, each with its own rotors, lag and centre of gravity, two
+    fans, a released rope each and a mass change: every period, the attitude and thrust
+    setpoints the env commanded are flown again by four ``mock-px4`` vehicles, each a world
+    of one with the mock's own disturbance environment, as the rehearsals fly it. Their
+    states match the env's to 1e-9 over 2 s."""
+    from flightapp.model.disturbances import Fan, FanField, SuspendedMass, stack_rows
+    from mock_px4.autopilot import Guidance, GuidanceKind
+    from mock_px4.environment import Environment, Surroundings
+    from mock_px4.vehicle import MockVehicle, MockVehicleConfig, attitude_law
+
+    cfg = FormationEnvConfig(
+        slot_sizes=(4,),
+        graphs=("p1",),
+        episode_s=2.0,
+        mass_change_probability=1.0,
+        rope_probability=1.0,
+        gust_probability=0.0,  # the mock's environment has no gusts (their shape: model tests)
+        motor_spread_frac=0.1,
+        cog_offset_max_m=0.02,
+    )
+    env = FormationEnv(scenario, cfg)
+    env.reset(seed=4)
+    fans = FanField(
+        (Fan((4.0, 0.5, 1.5), (-1.0, 0.0), 0.8, 1.0, 4.0), Fan((0.5, -4.0, 1.4), (0.1, 1.0), 0.6)),
+        turbulence=0.2,
+        seed=7,
+    )
+    drawn = env.draw_episode(4)
+    ep = dataclasses.replace(drawn, fans=stack_rows([fans.rows] * 4))
+    env.set_episode(0, ep)
+    assert ep.mass_change_kg.any() and ep.ropes.mass_kg.all()
+    assert ep.ropes.start_s.min() < 1.5 and np.ptp(ep.motor_efficiency) > 0.05
+
+    v = scenario.vehicle
+    vehicles, surroundings = [], []
+    for i in range(4):
+        mock = MockVehicleConfig(motor_time_constant_s=float(ep.motor_tau_s[i]))
+        vehicle = MockVehicle(v, attitude_law(scenario, "fntsmc"), mock)
+        vehicle.world.x[0] = env.x[i]
+        vehicle.motor_efficiency = ep.motor_efficiency[i]
+        rows = slice(i, i + 1)
+        torque = ep.torque_n_m
+        sines = Disturbance(
+            force_n=type(ep.force_n)(*(a[rows] for a in dataclasses.astuple(ep.force_n))),
+            torque_n_m=type(torque)(
+                torque.offset[rows] + ep.torque_bias_n_m[rows],  # the CoG's constant torque
+                torque.amp[rows],
+                torque.omega_rad_s[rows],
+                torque.phase_rad[rows],
+            ),
+        )
+        r = ep.ropes
+        rope = SuspendedMass(
+            float(r.mass_kg[i, 0]),
+            float(r.start_s[i, 0]),
+            float(r.stiffness_hz[i, 0]),
+            float(r.damping[i, 0]),
+            float(r.gravity_m_s2[i, 0]),
+        )
+
+        def mass(t: float, i: int = i) -> float:
+            on = ep.mass_change_start_s < t <= ep.mass_change_end_s
+            return float(ep.mass_error_kg[i] + (ep.mass_change_kg[i] if on else 0.0))
+
+        vehicles.append(vehicle)
+        surroundings.append(Environment([Surroundings(sines, fans, [rope], mass)]))
+
+    action = _constant(scenario, env, cfg.gain_floor_eps)
+    for k in range(env.max_steps - 1):
+        env.step(action)
+        for i, (vehicle, world_env) in enumerate(zip(vehicles, surroundings, strict=True)):
+            if k == 0:  # the env starts its motors settled at the first command
+                airframe = vehicle.inner.airframe
+                settled = airframe.commands(env.thrust_cmd[i : i + 1], np.zeros((1, 3)))
+                vehicle.world.commands[:] = settled
+                vehicle.world.rotor_thrust_n[:] = (
+                    airframe.thrust_of(settled) * ep.motor_efficiency[i]
+                )
+            g = Guidance(
+                GuidanceKind.ATTITUDE,
+                attitude_rho=env.rho_d_cmd[i].copy(),
+                thrust_frac=float(env.thrust_cmd[i] / v.thrust_max_n),
+            )
+            for j in range(5):
+                world_env.apply(vehicle.world, (5 * k + j) * vehicle.h)
+                vehicle.step(g, vehicle.pos, vehicle.vel)
+            np.testing.assert_allclose(vehicle.world.x[0], env.x[i], rtol=0, atol=1e-9)
+    assert np.ptp(env.x[:, 0]) > 0.5  # the formation did fly

@@ -1,35 +1,47 @@
-"""A batched formation environment: K whole formations per array call, on the simulator's loops
-(docs/equations.md §4–§7, §10).
+"""A batched formation environment: K whole formations per array call, on the simulator's
+translational loop and the mock firmware's inner loop (docs/equations.md §4–§7, §10).
 
 Each of the K episodes is a formation of ``N_k`` drones on its own graph, its own leader path
 ``η_d``, offsets ``v_i``, disturbances and masses. All the episodes' drones are one swarm whose
 graph is block-diagonal (no episode hears another, as :func:`flightapp.sim.runner.replicate`
 builds it, but with a different graph per block), so one call of
-:class:`~flightapp.control.loops.ConsensusSmcLoop`, the eq. (6) mapping and
-:func:`~flightapp.sim.runner.fly_period` steps every drone of every episode. As in the
+:class:`~flightapp.control.loops.ConsensusSmcLoop`, the eq. (6) mapping and the inner loop
+steps every drone of every episode. As in the
 simulator, each neighbour's virtual acceleration ``u_j`` is the one it commanded a period
 earlier, its disturbance estimate ``z3_j`` the one it published then, and the consensus error
 carries each drone's ``(d_i + b_i)`` factor (eq. 7).
 
-The trainer sees one row per drone (parameter sharing: one policy, each drone acting on its own
-observation): observation ``χ = [e, ė]`` of the drone's own consensus error as the drone
+The trainer sees one row per drone (parameter sharing: one policy, each drone acting on its
+own observation): observation ``χ = [e, ė]`` of the drone's own consensus error as the drone
 measures it (eqs. 7–8), action the 9 raw outputs that :func:`gain_contract.gains_from_action`
-maps to the drone's translational ``k1, k2, k4`` (its NaN rule included); the attitude loop flies
-the scenario's constant gains. Reward per drone ``−(χᵀ Q χ + uᵀ R u)`` on its true consensus
-error (eqs. 43, 45, the weights of :mod:`flightapp.train.envs`). An episode ends for all of its
-drones together: by time limit (truncation) or when any drone's ``‖e‖`` leaves the bound or its
-state stops being finite (termination, every drone of the formation paid the constant penalty of
+maps to the drone's translational ``k1, k2, k4`` (its NaN rule included); the attitude loop
+flies the scenario's constant gains, as the flight app leaves it to PX4. Reward per drone
+``−(χᵀ Q χ + uᵀ R u)`` on its true consensus error (eqs. 43, 45, the weights of
+:mod:`flightapp.train.envs`). An episode ends for all of its drones together: by time limit
+(truncation) or when any drone's ``‖e‖`` leaves the bound or its state stops being finite
+(termination, every drone of the formation paid the constant penalty of
 :mod:`flightapp.train.envs`: the team failed, and no drone gains from an early end).
 
 Episodes are drawn from one seeded generator (:meth:`FormationEnv.reset`): a graph among
 :attr:`FormationEnvConfig.graphs` of the slot's size (the deploy graphs s1, s2, p1, p2 with their
 offsets; stars and rings of 3–8 drones on a circle of random radius, turning at a random rate),
-the leader's sines per axis, the scenario's disturbance sines (as ``flightapp-sim`` draws them),
-each drone's mass (±10 %) and a mass change on some drones. Flight-like options, each a flag of
-:class:`FormationEnvConfig`, on by default: a first-order motor lag on thrust and torque (the
-vehicle's ``motor_time_constant_s``), and mocap noise and latency on the position and velocity
-that the controllers and the observation see. With them off and one graph fixed, every drone
-flies exactly what ``flightapp-sim`` flies (tests/test_formation_env.py).
+the leader's sines per axis around ``altitude_m``, and what a lab flight meets, each with its
+odds or range in :class:`FormationEnvConfig`: the scenario's disturbance sines (as
+``flightapp-sim`` draws them), each drone's mass (±10 %) and a mass change on some drones,
+fans, weights released on elastic ropes and a 1 − cos gust
+(:mod:`flightapp.model.disturbances`, batched over the drones), and the vehicles' spread: each
+rotor's efficiency, each drone's motor time constant and centre-of-gravity offset.
+
+The inner loop is the mock firmware's by default (``inner_loop="firmware"``): each drone's
+attitude and thrust setpoint, what the flight app sends PX4, is flown by
+:class:`mock_px4.vehicle.InnerLoops` (the attitude law at 250 Hz and the quad-X mixer, which
+knows nothing of the rotors' spread) on a :class:`mock_px4.world.World` (each rotor's lag and
+efficiency, the plant and the floor at 500 Hz), with the disturbances of every tick, as
+``mock-px4`` flies a rehearsal: the same code, shown to give the same states as ``mock-px4``'s
+vehicles flown on the same setpoints (tests/test_formation_env.py). Mocap noise and latency
+sit on the position and velocity that the controllers and the observation see. With
+``inner_loop="simulator"``, the flight-like options off and one graph fixed, every drone flies
+exactly what ``flightapp-sim`` flies (tests/test_formation_env.py).
 
 Slots keep their size: the trainer's row count ``num_envs`` (drones) is fixed, so a slot's new
 episode draws among the graphs of its size. ``episodes_started`` counts drone episodes (rows),
@@ -45,7 +57,7 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,14 +82,19 @@ from flightapp.control.loops import (
     ConsensusSmcLoop,
     ConstantGains,
     NeighbourStates,
+    PidAttitudeLoop,
+    RowAttitudeLaw,
 )
 from flightapp.control.mapping import attitude_thrust_from_accel
 from flightapp.control.trajectory import SineSignals
+from flightapp.model.airframe import MOTORS
+from flightapp.model.disturbances import FanRows, GustRows, RopeRows, take_rows, write_rows
 from flightapp.model.dynamics import OMEGA, POS, RHO, STATE_SIZE, VEL, PlantInputs
 from flightapp.sim.disturbance import draw_sines
 from flightapp.sim.runner import MotorLag, fly_period, mapping_limits
 from flightapp.train.env_api import StepResult
 from flightapp.train.envs import Q_DIAG, R_DIAG, SettableGains
+from mock_px4.vehicle import InnerLoops, MockVehicleConfig, attitude_law
 
 logger = logging.getLogger(__name__)
 
@@ -133,14 +150,80 @@ class FormationEnvConfig:
     """termination bound on ‖e‖ of the consensus error (m)"""
     gain_floor_eps: float = GAIN_FLOOR_EPS
     with_observer: bool = True
-    """both FTDOs (``fntsmc-ftdo``); off: no observer (``fntsmc``)"""
+    """the translational FTDO (``fntsmc-ftdo``); off: none (``fntsmc``). The simulator's
+    attitude loop has its FTDO with it; the firmware's always has it, as the mock's has"""
+
+    inner_loop: Literal["firmware", "simulator"] = "firmware"
+    """``firmware``: each drone's attitude and thrust setpoint flown by the mock PX4's own
+    code, as a rehearsal flies it (:class:`mock_px4.vehicle.InnerLoops`: the attitude loop at
+    ``attitude_hz``, the quad-X mixer; :class:`mock_px4.world.World`: each rotor's lag and
+    efficiency, the plant and the floor at ``physics_hz``, the disturbances every tick).
+    ``simulator``: ``flightapp-sim``'s attitude loop and plant at the scenario's substeps, a
+    lag on thrust and torque (``motor_lag``), the disturbances held over a period"""
+    inner_law: Literal["fntsmc", "pid"] = "fntsmc"
+    """the firmware's attitude law (a rehearsal's ``attitude_law``)"""
+    physics_hz: int = 500
+    attitude_hz: int = 250
+    altitude_m: float = 1.5
+    """the leader's mean height: the firmware's world has a floor at z = 0"""
+
+    fan_probability: float = 0.3
+    """chance that an episode's lab has fans (1 to ``fans_max``), the same for all its drones"""
+    fans_max: int = 2
+    fan_force_max_n: float = 1.0
+    """a fan pushes a drone on its axis at the fan with U(0.2, max) N"""
+    fan_distance_m: tuple[float, float] = (3.0, 5.0)
+    """a fan stands this far from the lab's centre, blowing at it within ±0.3 rad"""
+    rope_probability: float = 0.2
+    """chance per drone of a weight released on an elastic rope during the episode"""
+    rope_mass_max_kg: float = 0.1
+    gust_probability: float = 0.3
+    """chance that an episode has a 1 − cos gust, the same on all its drones"""
+    gust_peak_max_n: float = 1.5
+    gust_duration_s: tuple[float, float] = (0.5, 2.0)
+    motor_spread_frac: float = 0.05
+    """each rotor's thrust is its command's × U(1 − f, 1 + f) (firmware only: the mixer does
+    not know)"""
+    motor_lag_spread_frac: float = 0.25
+    """each drone's motor time constant is the vehicle's × U(1 − f, 1 + f) (firmware only)"""
+    cog_offset_max_m: float = 0.01
+    """the centre of gravity sits up to this far off the rotors' centre: a constant body
+    torque ``(−r_y m g, r_x m g, 0)``"""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (name, 0.0 <= getattr(self, name) <= 1.0, "must be in [0, 1]")
+            for name in ("fan_probability", "rope_probability", "gust_probability")
+        ]
+        checks += [
+            ("motor_spread_frac", 0.0 <= self.motor_spread_frac < 1.0, "must be in [0, 1)"),
+            ("motor_lag_spread_frac", 0.0 <= self.motor_lag_spread_frac < 1.0, "must be in [0, 1)"),
+            ("fans_max", self.fans_max >= 1, "must be >= 1"),
+            ("cog_offset_max_m", self.cog_offset_max_m >= 0.0, "must be >= 0"),
+            (
+                "gust_duration_s",
+                0.0 < self.gust_duration_s[0] <= self.gust_duration_s[1],
+                "must be 0 < min <= max",
+            ),
+            (
+                "motor_spread_frac",
+                self.inner_loop == "firmware"
+                or self.motor_spread_frac == self.motor_lag_spread_frac == 0.0,
+                "and motor_lag_spread_frac need inner_loop firmware (the simulator has no rotors)",
+            ),
+        ]
+        for name, ok, why in checks:
+            if not ok:
+                raise ValueError(f"FormationEnvConfig.{name} {why}")
 
 
 @dataclass(frozen=True)
 class Episode:
-    """One formation's draw: its graph, leader path (M = 1), offsets and disturbances (M = N),
-    mass error (N,) and mass change (``mass_change_kg`` (N,), active for
-    ``start_s < t ≤ end_s`` as :class:`~flightapp.sim.disturbance.MassSchedule`)."""
+    """One formation's draw: its graph, leader path (M = 1), offsets and sine disturbances
+    (M = N), mass error (N,) and mass change (``mass_change_kg`` (N,), active for
+    ``start_s < t ≤ end_s`` as :class:`~flightapp.sim.disturbance.MassSchedule`), the lab's
+    fans, ropes and gusts (rows of N), and the vehicles: each rotor's efficiency (N, 4), each
+    drone's motor time constant (N,) and the torque of its centre-of-gravity offset (N, 3)."""
 
     name: str
     graph: Graph
@@ -150,6 +233,12 @@ class Episode:
     torque_n_m: SineSignals
     mass_error_kg: Array
     mass_change_kg: Array
+    fans: FanRows
+    ropes: RopeRows
+    gusts: GustRows
+    motor_efficiency: Array
+    motor_tau_s: Array
+    torque_bias_n_m: Array
     mass_change_start_s: float = 0.0
     mass_change_end_s: float = 0.0
 
@@ -173,6 +262,12 @@ class Episode:
             torque_n_m=rows(self.torque_n_m),
             mass_error_kg=self.mass_error_kg[p],
             mass_change_kg=self.mass_change_kg[p],
+            fans=take_rows(self.fans, p),
+            ropes=take_rows(self.ropes, p),
+            gusts=take_rows(self.gusts, p),
+            motor_efficiency=self.motor_efficiency[p],
+            motor_tau_s=self.motor_tau_s[p],
+            torque_bias_n_m=self.torque_bias_n_m[p],
             mass_change_start_s=self.mass_change_start_s,
             mass_change_end_s=self.mass_change_end_s,
         )
@@ -373,15 +468,24 @@ class FormationEnv:
             drag_over_mass=v.drag_trans_n_s_m / v.mass_kg,
             accel_limit_m_s2=c.accel_limit_m_s2,
         )
-        self.att = AttitudeSmcLoop(
-            gains=ConstantGains(smc_gains(c.attitude)),
-            exponents=SmcExponents(),
-            observer=FixedTimeObserver(ftdo_params(c.attitude_ftdo), d) if observed else None,
-            inertia=v.inertia,
-            drag_rot=v.drag_rot_n_m_s,
-            torque_max=v.torque_max,
-        )
-        self.lag = MotorLag(v.motor_time_constant_s, d) if config.motor_lag else None
+        self.x = np.zeros((d, STATE_SIZE))
+        self.firmware: InnerLoops | None = None
+        self.lag: MotorLag | None = None
+        self.att: RowAttitudeLaw
+        if config.inner_loop == "firmware":
+            self.firmware = self._firmware(d)
+            self.att = self.firmware.law
+            self.x = self.firmware.world.x  # the world's truth, updated in place
+        else:
+            self.att = AttitudeSmcLoop(
+                gains=ConstantGains(smc_gains(c.attitude)),
+                exponents=SmcExponents(),
+                observer=FixedTimeObserver(ftdo_params(c.attitude_ftdo), d) if observed else None,
+                inertia=v.inertia,
+                drag_rot=v.drag_rot_n_m_s,
+                torque_max=v.torque_max,
+            )
+            self.lag = MotorLag(v.motor_time_constant_s, d) if config.motor_lag else None
 
         terms = max([1, *(f.offsets.amp.shape[2] for f in self.formations.values())])
         self.leader = _Signals.empty(d, terms)
@@ -393,9 +497,15 @@ class FormationEnv:
         self.mass_change = np.zeros(d)
         self.mass_change_start = np.zeros(d)
         self.mass_change_end = np.zeros(d)
+        self.fans = FanRows.empty(d, config.fans_max)
+        self.ropes = RopeRows.empty(d, 1)
+        self.gusts = GustRows.empty(d, 1)
+        self.torque_bias = np.zeros((d, 3))
+        self.motor_tau = np.full(d, v.motor_time_constant_s)
         self.episodes: list[Episode | None] = [None] * len(self.blocks)
+        self.rho_d_cmd = np.zeros((d, 3))  # the last period's setpoints, as the app sends them
+        self.thrust_cmd = np.zeros(d)
 
-        self.x = np.zeros((d, STATE_SIZE))
         self.steps = np.zeros(d, dtype=np.int64)
         self.u_prev = np.zeros((d, 3))
         self.z3_pub = np.zeros((d, 3))
@@ -409,6 +519,30 @@ class FormationEnv:
         self.ref = Reference(*(np.zeros((d, 3)) for _ in range(6)))
         self._rng = np.random.default_rng(0)
         self._episodes = 0
+
+    def _firmware(self, d: int) -> InnerLoops:
+        """The mock firmware's inner loops of ``d`` drones on a world of their own, its motor
+        time constants per drone (:attr:`motor_tau`, each episode's)."""
+        cfg, v = self.config, self.scenario.vehicle
+        ticks = cfg.physics_hz * self.dt
+        if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
+            raise ValueError(
+                f"FormationEnvConfig.physics_hz {cfg.physics_hz} is not a whole number of "
+                f"ticks per {self.dt} s period"
+            )
+        self.ticks_per_period = round(ticks)
+        mock = MockVehicleConfig(
+            physics_hz=cfg.physics_hz,
+            attitude_hz=cfg.attitude_hz,
+            attitude_law=cfg.inner_law,
+            motor_time_constant_s=v.motor_time_constant_s if cfg.motor_lag else 0.0,
+        )
+        inner = InnerLoops(attitude_law(self.scenario, cfg.inner_law, d), mock.world(v, d), mock)
+        self.motor_alpha = np.full((d, 1), inner.world.motor_alpha)  # one per drone
+        inner.world.motor_alpha = self.motor_alpha
+        if isinstance(inner.law, PidAttitudeLoop):  # a rate derivative from the first step on
+            inner.law.pid.prev_omega = np.zeros((d, 3))
+        return inner
 
     # ------------------------------------------------------------------ what to draw from
 
@@ -456,7 +590,7 @@ class FormationEnv:
             offsets = circle_offsets(size, radius, rate, rng.uniform(0.0, 2.0 * math.pi))
         shape = (1, 3, 1)
         leader = SineSignals(
-            np.zeros((1, 3)),
+            np.array([[0.0, 0.0, cfg.altitude_m]]),
             rng.uniform(0.0, 1.0, shape) * np.asarray(cfg.leader_amp_max_m)[None, :, None],
             2.0 * math.pi / rng.uniform(cfg.leader_period_min_s, cfg.leader_period_max_s, shape),
             rng.uniform(0.0, 2.0 * math.pi, shape),
@@ -470,6 +604,18 @@ class FormationEnv:
         start, end = np.sort(rng.uniform(0.0, cfg.episode_s, 2))
         if rng.uniform() >= cfg.mass_change_probability:
             changed[:] = False
+        fans, ropes, gusts = self._draw_fans(size), self._draw_ropes(size), self._draw_gusts(size)
+        # The vehicles: every value drawn whatever the options, so that switching one off
+        # leaves the rest of the draw as it was.
+        efficiency = 1.0 + cfg.motor_spread_frac * rng.uniform(-1.0, 1.0, (size, MOTORS))
+        tau = self.scenario.vehicle.motor_time_constant_s * (
+            1.0 + cfg.motor_lag_spread_frac * rng.uniform(-1.0, 1.0, size)
+        )
+        r = cfg.cog_offset_max_m * np.sqrt(rng.uniform(size=size))  # uniform on the disc
+        bearing = rng.uniform(0.0, 2.0 * math.pi, size)
+        weight = mass * self.scenario.vehicle.gravity_m_s2
+        bias = np.zeros((size, 3))
+        bias[:, 0], bias[:, 1] = -r * np.sin(bearing) * weight, r * np.cos(bearing) * weight
         return Episode(
             name=name,
             graph=graph,
@@ -479,8 +625,73 @@ class FormationEnv:
             torque_n_m=torque,
             mass_error_kg=mass_error,
             mass_change_kg=np.where(changed, delta, 0.0),
+            fans=fans,
+            ropes=ropes,
+            gusts=gusts,
+            motor_efficiency=efficiency,
+            motor_tau_s=tau,
+            torque_bias_n_m=bias,
             mass_change_start_s=float(start),
             mass_change_end_s=float(end),
+        )
+
+    def _draw_fans(self, size: int) -> FanRows:
+        """The lab's fans (:attr:`FormationEnvConfig.fan_probability`), the same for every drone
+        of the formation: each on a circle around the lab's centre at the leader's height,
+        blowing at the centre within ±0.3 rad."""
+        rng, cfg = self._rng, self.config
+        k = cfg.fans_max
+        present = rng.uniform() < cfg.fan_probability
+        count = int(rng.integers(1, k + 1))
+        azimuth = rng.uniform(0.0, 2.0 * math.pi, k)
+        distance = rng.uniform(*cfg.fan_distance_m, k)
+        aim = azimuth + math.pi + rng.uniform(-0.3, 0.3, k)
+        one = FanRows.empty(1, k)
+        one.position_m[0, :, 0] = distance * np.cos(azimuth)
+        one.position_m[0, :, 1] = distance * np.sin(azimuth)
+        one.position_m[0, :, 2] = cfg.altitude_m + rng.uniform(-0.3, 0.3, k)
+        one.direction[0, :, 0], one.direction[0, :, 1] = np.cos(aim), np.sin(aim)
+        on = present & (np.arange(k) < count)
+        one.force_n[0] = np.where(on, rng.uniform(0.2, max(0.2, cfg.fan_force_max_n), k), 0.0)
+        one.width_m[0] = rng.uniform(0.5, 1.5, k)
+        one.reach_m[0] = rng.uniform(2.0, 5.0, k)
+        one.gust_hz[0] = rng.uniform(0.3, 1.5, k)
+        one.gust_phase_rad[0] = rng.uniform(0.0, 2.0 * math.pi, k)
+        one.turbulence[0] = rng.uniform(0.0, 0.3)
+        one.direction[0, ~on] = 0.0
+        return take_rows(one, np.zeros(size, dtype=np.intp))
+
+    def _draw_ropes(self, size: int) -> RopeRows:
+        """A weight on an elastic rope per drone (:attr:`FormationEnvConfig.rope_probability`),
+        released at a random time of the episode."""
+        rng, cfg = self._rng, self.config
+        hung = rng.uniform(size=size) < cfg.rope_probability
+        mass = rng.uniform(min(0.02, cfg.rope_mass_max_kg), cfg.rope_mass_max_kg, size)
+        return RopeRows(
+            mass_kg=np.where(hung, mass, 0.0)[:, None],
+            start_s=rng.uniform(0.0, cfg.episode_s, (size, 1)),
+            stiffness_hz=rng.uniform(1.0, 3.0, (size, 1)),
+            damping=rng.uniform(0.1, 0.4, (size, 1)),
+            gravity_m_s2=np.full((size, 1), self.scenario.vehicle.gravity_m_s2),
+        )
+
+    def _draw_gusts(self, size: int) -> GustRows:
+        """One horizontal 1 − cos gust (:attr:`FormationEnvConfig.gust_probability`) that hits
+        every drone of the formation at once."""
+        rng, cfg = self._rng, self.config
+        present = rng.uniform() < cfg.gust_probability
+        bearing = rng.uniform(0.0, 2.0 * math.pi)
+        duration = rng.uniform(*cfg.gust_duration_s)
+        start = rng.uniform(0.0, max(0.0, cfg.episode_s - duration))
+        peak = rng.uniform(0.2 * cfg.gust_peak_max_n, cfg.gust_peak_max_n)
+        peak = peak if present else 0.0
+        direction = np.zeros((size, 1, 3))
+        direction[:, 0, 0], direction[:, 0, 1] = math.cos(bearing), math.sin(bearing)
+        return GustRows(
+            direction=direction,
+            peak_n=np.full((size, 1), peak),
+            start_s=np.full((size, 1), start),
+            duration_s=np.full((size, 1), duration),
         )
 
     def reset(self, seed: int) -> Array:
@@ -523,6 +734,17 @@ class FormationEnv:
         self.mass_change[b] = ep.mass_change_kg
         self.mass_change_start[b] = ep.mass_change_start_s
         self.mass_change_end[b] = ep.mass_change_end_s
+        write_rows(self.fans, b, ep.fans)
+        write_rows(self.ropes, b, ep.ropes)
+        write_rows(self.gusts, b, ep.gusts)
+        self.torque_bias[b] = ep.torque_bias_n_m
+        self.motor_tau[b] = ep.motor_tau_s
+        if self.firmware is not None:
+            world = self.firmware.world
+            world.motor_efficiency[b] = ep.motor_efficiency
+            tau = ep.motor_tau_s if self.config.motor_lag else np.zeros(ep.size)
+            safe = np.where(tau > 0.0, tau, 1.0)
+            self.motor_alpha[b, 0] = np.where(tau > 0.0, np.minimum(1.0, world.h / safe), 1.0)
         self.steps[b] = 0
         self._episodes += ep.size
 
@@ -573,6 +795,7 @@ class FormationEnv:
             "blocks": [np.asarray(self.adjacency[b, b]).tolist() for b in self.blocks],
             "arrays": {name: a.tolist() for name, a in self._state_arrays().items()},
             "history": [[p.tolist(), v.tolist()] for p, v in self.measured.history],
+            "inner_tick": None if self.firmware is None else self.firmware.tick,
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -629,6 +852,8 @@ class FormationEnv:
         self.measured.history = deque(history)
         self._rng, self.measured.rng = rng, noise_rng
         self._episodes = int(state["episodes_started"])
+        if self.firmware is not None:
+            self.firmware.tick = int(state["inner_tick"])
         now = dataclasses.asdict(self.config)
         changed = sorted(k for k in now if state.get("config", {}).get(k) != now[k])
         if changed:
@@ -660,11 +885,39 @@ class FormationEnv:
         ):
             for f, a in zip(_SINE_FIELDS, _fields(signals.rows), strict=True):
                 out[f"{kind}.{f}"] = a
-        for loop, obs in (("trans", self.trans.observer), ("att", self.att.observer)):
+        for kind, rows in (("fans", self.fans), ("ropes", self.ropes), ("gusts", self.gusts)):
+            for column in dataclasses.fields(rows):
+                out[f"{kind}.{column.name}"] = getattr(rows, column.name)
+        out |= {"torque_bias": self.torque_bias, "motor_tau": self.motor_tau}
+        att_observer = self.att.observer if isinstance(self.att, AttitudeSmcLoop) else None
+        for loop, obs in (("trans", self.trans.observer), ("att", att_observer)):
             if obs is not None:
                 out |= {f"{loop}.z1": obs.z1, f"{loop}.z2": obs.z2, f"{loop}.z3": obs.z3}
+        if isinstance(self.att, PidAttitudeLoop):
+            assert self.att.pid.prev_omega is not None  # set in _firmware
+            out |= {
+                "att.integral": self.att.pid.integral,
+                "att.prev_omega": self.att.pid.prev_omega,
+            }
         if self.lag is not None:
             out |= {"lag.thrust_n": self.lag.thrust_n, "lag.torque_n_m": self.lag.torque_n_m}
+        fw = self.firmware
+        if fw is not None:
+            w, rate = fw.world, fw.rate
+            out |= {
+                "world.commands": w.commands,
+                "world.rotor_thrust_n": w.rotor_thrust_n,
+                "world.motor_efficiency": w.motor_efficiency,
+                "world.motor_alpha": self.motor_alpha,
+                "inner.rho_d": fw.rho_d,
+                "inner.thrust_n": fw.thrust_n,
+                "inner.flying": fw.flying,
+                "inner.restart": fw.restart,
+                "inner.rate.prev": rate.prev,
+                "inner.rate.dot": rate.dot,
+                "inner.rate.since_s": rate.since_s,
+                "inner.rate.interval_s": rate.interval_s,
+            }
         for f in _REFERENCE_FIELDS:
             out[f"ref.{f}"] = getattr(self.ref, f)
         return out
@@ -702,16 +955,28 @@ class FormationEnv:
         self._update_reference()
         return observation(*self._consensus(self.seen_pos, self.seen_vel))
 
-    def _mass_delta(self) -> Array:
-        t = self._time()
+    def _disturbances(self, t: Array, pos: Array) -> tuple[Array, Array, Array]:
+        """Every drone's disturbance force (D, 3), torque (D, 3) and mass change (D,) at its
+        episode time ``t`` (D,) and true position ``pos`` (D, 3); a kind that no drone has
+        costs nothing."""
+        force = _value_at(self.force.rows, t)
+        if self.fans.force_n.any():
+            force += self.fans.force(pos, t)
+        if self.ropes.mass_kg.any():
+            force += self.ropes.force(t)
+        if self.gusts.peak_n.any():
+            force += self.gusts.force(t)
+        torque = _value_at(self.torque.rows, t)
+        if self.torque_bias.any():
+            torque += self.torque_bias
         active = (self.mass_change_start < t) & (t <= self.mass_change_end)
-        return self.mass_error + np.where(active, self.mass_change, 0.0)
+        return force, torque, self.mass_error + np.where(active, self.mass_change, 0.0)
 
     def _fly(self, action: Array) -> Array:
         """One period of every drone on the gains of ``action``; returns the commanded ``u``."""
         g, _ = gains_from_action(action, self.config.gain_floor_eps, self.fallback)
         self.gain_source.value = smc_gains_from_rows(g, self.k3, self.boundary)
-        v, d, t = self.scenario.vehicle, self.num_envs, self._time()
+        v, d = self.scenario.vehicle, self.num_envs
         ref = self.ref
         pos, vel = self.seen_pos, self.seen_vel
         nb = NeighbourStates(
@@ -721,6 +986,41 @@ class FormationEnv:
         rho_d, thrust = attitude_thrust_from_accel(
             cmd.u, np.zeros(d), v.mass_kg, v.gravity_m_s2, self.limits
         )
+        self.rho_d_cmd, self.thrust_cmd = rho_d, thrust
+        if self.firmware is not None:
+            self._fly_firmware(self.firmware, rho_d, thrust)
+        else:
+            self._fly_simulator(rho_d, thrust)
+        self.u_prev = cmd.u
+        self.z3_pub = self.trans.z3
+        return cmd.u
+
+    def _fly_firmware(self, fw: InnerLoops, rho_d: Array, thrust: Array) -> None:
+        """The period's setpoints flown by the firmware, tick by tick as ``mock-px4``'s
+        physics flies them (:class:`mock_px4.swarm.Physics`): the disturbances of the tick,
+        the inner loops (on their attitude periods), the world. A fresh drone starts its
+        law and setpoint rate afresh, its motors settled at its first command."""
+        world = fw.world
+        if self.fresh.any():
+            f = self.fresh
+            fw.flying[f] = False  # fly_all restarts them
+            settled = fw.airframe.commands(thrust[f], np.zeros((int(f.sum()), 3)))
+            world.commands[f] = settled
+            world.rotor_thrust_n[f] = fw.airframe.thrust_of(settled) * world.motor_efficiency[f]
+            self.fresh = np.zeros(self.num_envs, dtype=bool)
+        fw.fly_all(rho_d, thrust)
+        t = self._time()
+        for j in range(self.ticks_per_period):
+            force, torque, mass = self._disturbances(t + j * world.h, world.x[:, POS])
+            world.force_dist_n[:], world.torque_dist_n_m[:] = force, torque
+            world.mass_delta_kg[:] = mass
+            fw.run()
+            world.step()
+
+    def _fly_simulator(self, rho_d: Array, thrust: Array) -> None:
+        """The period flown by the simulator's loops (:func:`flightapp.sim.runner.fly_period`),
+        the disturbances of the period's start held."""
+        d = self.num_envs
         if self.fresh.any():
             f = self.fresh
             self.att.reset_rows(f, self.x[:, RHO], self.x[:, OMEGA], rho_d)
@@ -730,15 +1030,10 @@ class FormationEnv:
             self.fresh = np.zeros(d, dtype=bool)
         rho_d_dot = (rho_d - self.rho_d_prev) / self.dt
         self.rho_d_prev = rho_d
-        inputs = PlantInputs(
-            thrust_n=thrust,
-            torque_n_m=np.zeros((d, 3)),
-            force_dist_n=_value_at(self.force.rows, t),
-            torque_dist_n_m=_value_at(self.torque.rows, t),
-            mass_delta_kg=self._mass_delta(),
-        )
+        force, torque, mass = self._disturbances(self._time(), self.x[:, POS])
+        inputs = PlantInputs(thrust, np.zeros((d, 3)), force, torque, mass)
         self.x = fly_period(
-            v,
+            self.scenario.vehicle,
             self.x,
             self.att,
             rho_d,
@@ -749,9 +1044,6 @@ class FormationEnv:
             self.scenario.spec.attitude_substeps,
             self.lag,
         )
-        self.u_prev = cmd.u
-        self.z3_pub = self.trans.z3
-        return cmd.u
 
     def step(self, action: Array) -> StepResult:
         """Apply raw actions (D, 9), one row per drone, and advance one period."""
@@ -806,7 +1098,7 @@ def _fields(s: SineSignals) -> tuple[Array, Array, Array, Array]:
     return s.offset, s.amp, s.omega_rad_s, s.phase_rad
 
 
-STATE_FORMAT = 1
+STATE_FORMAT = 2
 """Layout of :meth:`FormationEnv.state_dict`."""
 _SINE_FIELDS = ("offset", "amp", "omega_rad_s", "phase_rad")
 _REFERENCE_FIELDS = tuple(f.name for f in dataclasses.fields(Reference))
@@ -820,6 +1112,19 @@ def _sines_from_state(state: Mapping[str, Any]) -> SineSignals:
     return SineSignals(*(np.array(state[f], dtype=np.float64) for f in _SINE_FIELDS))
 
 
+_Rows = TypeVar("_Rows", FanRows, RopeRows, GustRows)
+
+
+def _rows_state(rows: FanRows | RopeRows | GustRows) -> dict[str, Any]:
+    return {f.name: getattr(rows, f.name).tolist() for f in dataclasses.fields(rows)}
+
+
+def _rows_from_state(cls: type[_Rows], state: Mapping[str, Any]) -> _Rows:
+    return cls(
+        **{f.name: np.array(state[f.name], dtype=np.float64) for f in dataclasses.fields(cls)}
+    )
+
+
 def _episode_state(ep: Episode) -> dict[str, Any]:
     return {
         "name": ep.name,
@@ -831,6 +1136,12 @@ def _episode_state(ep: Episode) -> dict[str, Any]:
         "torque_n_m": _sines_state(ep.torque_n_m),
         "mass_error_kg": ep.mass_error_kg.tolist(),
         "mass_change_kg": ep.mass_change_kg.tolist(),
+        "fans": _rows_state(ep.fans),
+        "ropes": _rows_state(ep.ropes),
+        "gusts": _rows_state(ep.gusts),
+        "motor_efficiency": ep.motor_efficiency.tolist(),
+        "motor_tau_s": ep.motor_tau_s.tolist(),
+        "torque_bias_n_m": ep.torque_bias_n_m.tolist(),
         "mass_change_start_s": ep.mass_change_start_s,
         "mass_change_end_s": ep.mass_change_end_s,
     }
@@ -846,6 +1157,12 @@ def _episode_from_state(state: Mapping[str, Any]) -> Episode:
         torque_n_m=_sines_from_state(state["torque_n_m"]),
         mass_error_kg=np.array(state["mass_error_kg"], dtype=np.float64),
         mass_change_kg=np.array(state["mass_change_kg"], dtype=np.float64),
+        fans=_rows_from_state(FanRows, state["fans"]),
+        ropes=_rows_from_state(RopeRows, state["ropes"]),
+        gusts=_rows_from_state(GustRows, state["gusts"]),
+        motor_efficiency=np.array(state["motor_efficiency"], dtype=np.float64),
+        motor_tau_s=np.array(state["motor_tau_s"], dtype=np.float64),
+        torque_bias_n_m=np.array(state["torque_bias_n_m"], dtype=np.float64),
         mass_change_start_s=float(state["mass_change_start_s"]),
         mass_change_end_s=float(state["mass_change_end_s"]),
     )
