@@ -27,7 +27,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TypeVar
+from typing import ClassVar, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,16 +37,10 @@ Array = NDArray[np.float64]
 _Rows = TypeVar("_Rows", "FanRows", "RopeRows", "GustRows")
 
 
-def _empty(cls: type[_Rows], n: int, k: int) -> _Rows:
-    """``n`` rows of ``k`` places each, all without force."""
-    shapes = {"position_m": (n, k, 3), "direction": (n, k, 3), "turbulence": (n,)}
-    return cls(**{f.name: np.zeros(shapes.get(f.name, (n, k))) for f in dataclasses.fields(cls)})
-
-
 def stack_rows(rows: Sequence[_Rows]) -> _Rows:
     """Rows of several sets one after the other (each set's places, padded to the most)."""
     k = max(r.places for r in rows)
-    out = _empty(type(rows[0]), sum(r.count for r in rows), k)
+    out = type(rows[0]).empty(sum(r.count for r in rows), k)
     start = 0
     for r in rows:
         write_rows(out, slice(start, start + r.count), r)
@@ -74,8 +68,29 @@ def take_rows(src: _Rows, order: NDArray[np.intp] | Sequence[int]) -> _Rows:
     return type(src)(**{f.name: getattr(src, f.name)[p] for f in dataclasses.fields(src)})
 
 
+class _Places:
+    """What the rows of every kind share: ``count`` drones of ``places`` places each, by the
+    shape of the kind's (N, K) ``_key`` field; :meth:`empty` rows hold no force."""
+
+    _key: ClassVar[str]
+
+    @property
+    def count(self) -> int:
+        return int(getattr(self, self._key).shape[0])
+
+    @property
+    def places(self) -> int:
+        return int(getattr(self, self._key).shape[1])
+
+    @classmethod
+    def empty(cls, n: int, k: int) -> Self:
+        shapes = {"position_m": (n, k, 3), "direction": (n, k, 3), "turbulence": (n,)}
+        fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+        return cls(**{f.name: np.zeros(shapes.get(f.name, (n, k))) for f in fields})
+
+
 @dataclass(frozen=True)
-class FanRows:
+class FanRows(_Places):
     """``K`` fans for each of ``N`` drones."""
 
     position_m: Array  # (N, K, 3)
@@ -86,18 +101,7 @@ class FanRows:
     gust_hz: Array  # (N, K)
     gust_phase_rad: Array  # (N, K)
     turbulence: Array  # (N,)
-
-    @property
-    def count(self) -> int:
-        return int(self.force_n.shape[0])
-
-    @property
-    def places(self) -> int:
-        return int(self.force_n.shape[1])
-
-    @staticmethod
-    def empty(n: int, k: int) -> FanRows:
-        return _empty(FanRows, n, k)
+    _key: ClassVar[str] = "force_n"
 
     def force(self, pos_m: Array, t_s: Array) -> Array:
         """Fan force (N, 3) on drones at ``pos_m`` (N, 3) at their times ``t_s`` (N,)."""
@@ -117,7 +121,7 @@ class FanRows:
 
 
 @dataclass(frozen=True)
-class RopeRows:
+class RopeRows(_Places):
     """``K`` weights on elastic ropes for each of ``N`` drones (mass 0: no weight)."""
 
     mass_kg: Array  # (N, K)
@@ -125,18 +129,7 @@ class RopeRows:
     stiffness_hz: Array  # (N, K)
     damping: Array  # (N, K), in (0, 1)
     gravity_m_s2: Array  # (N, K)
-
-    @property
-    def count(self) -> int:
-        return int(self.mass_kg.shape[0])
-
-    @property
-    def places(self) -> int:
-        return int(self.mass_kg.shape[1])
-
-    @staticmethod
-    def empty(n: int, k: int) -> RopeRows:
-        return _empty(RopeRows, n, k)
+    _key: ClassVar[str] = "mass_kg"
 
     def force(self, t_s: Array) -> Array:
         """Vertical pull (N, 3) at the drones' times ``t_s`` (N,): each rope's step response."""
@@ -155,25 +148,14 @@ class RopeRows:
 
 
 @dataclass(frozen=True)
-class GustRows:
+class GustRows(_Places):
     """``K`` discrete gusts for each of ``N`` drones (peak 0: no gust)."""
 
     direction: Array  # (N, K, 3): unit
     peak_n: Array  # (N, K)
     start_s: Array  # (N, K)
     duration_s: Array  # (N, K), > 0 where there is a gust
-
-    @property
-    def count(self) -> int:
-        return int(self.peak_n.shape[0])
-
-    @property
-    def places(self) -> int:
-        return int(self.peak_n.shape[1])
-
-    @staticmethod
-    def empty(n: int, k: int) -> GustRows:
-        return _empty(GustRows, n, k)
+    _key: ClassVar[str] = "peak_n"
 
     def force(self, t_s: Array) -> Array:
         """Gust force (N, 3) at the drones' times ``t_s`` (N,)."""
