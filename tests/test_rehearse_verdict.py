@@ -267,3 +267,67 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     assert "**The default is not first**" in "\n".join(shipped_default(tmp_path / "v", tuned))
     assert "is not in every verdict" in "\n".join(shipped_default(tmp_path / "v", other))
     assert shipped_default(tmp_path / "none", policy) == []
+
+
+def test_runs_are_reused_by_the_bytes_of_their_gains_not_by_where_they_lie(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A verdict with digests: the shipped formation policy copied into another folder keeps
+    its runs under its new name; a policy retrained in a folder the saved verdict flew (its
+    .npz changed) flies again, as do the constants' seeds that were never saved."""
+    import shutil
+
+    shipped = DEPLOY / "policies" / "formation"
+    moved, retrained = tmp_path / "moved", tmp_path / "retrained"
+    shutil.copytree(shipped, moved)
+    shutil.copytree(shipped, retrained)
+    flying = {
+        "constants": "",
+        "policy:formation": str(shipped.resolve()),
+        "policy:retrained": str(retrained.resolve()),
+    }
+    digests = {src: verdict.source_digest(path) for src, path in flying.items()}
+    assert digests["policy:retrained"] == digests["policy:formation"] == verdict.source_digest(
+        str(moved)
+    )
+    rehearsal = load_rehearsal(DEPLOY / "rehearsals" / "p1.yaml")
+    runs = [{"seed": s, "source": src, "ok": True, "rms_last10s_m": 0.04, "drone_lost": False}
+            for s in range(2) for src in flying]  # fmt: skip
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({
+        "command": "earlier", "rehearsal": str(rehearsal.path),
+        "graph": str(rehearsal.graph_path), "seeds": 2, "duration_s": 20.0,
+        "source_paths": flying, "source_digests": digests, "runs": runs,
+    }))  # fmt: skip
+    npz = retrained / "position.npz"
+    npz.write_bytes(npz.read_bytes() + b"\0")  # retrained: other bytes, same folder
+    flown: list[str] = []
+
+    def fly(spec: Path, *rest: object) -> dict[str, object]:
+        flown.append(spec.stem)
+        return {"ok": True, "rms_last10s_m": 0.05, "exit_codes": {}, "drone_lost": False}
+
+    monkeypatch.setattr(verdict, "fly_one", fly)
+    args = ["p1", "--seeds", "3", "--policies", str(moved), "--policies", str(retrained),
+            "--reuse", str(old)]  # fmt: skip
+    assert verdict.main(args) == 0
+    new = json.loads(capsys.readouterr().out)
+    assert sorted(flown) == [
+        "p1-constants-s2", "p1-policy-moved-s2",
+        "p1-policy-retrained-s0", "p1-policy-retrained-s1", "p1-policy-retrained-s2",
+    ]  # fmt: skip
+    reused = {(r["seed"], r["source"]) for r in new["runs"] if "reused_from" in r}
+    assert reused == {(0, "constants"), (1, "constants"), (0, "policy:moved"), (1, "policy:moved")}
+    assert new["source_digests"]["policy:moved"] == digests["policy:formation"]
+    assert new["source_digests"]["policy:retrained"] != digests["policy:retrained"]
+
+
+def test_a_policy_folder_without_its_files_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(verdict, "fly_one", lambda *a: pytest.fail("flew a policy it cannot read"))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert verdict.main(["p1", "--seeds", "1", "--policies", str(empty)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "position.json" in err and "Traceback" not in err

@@ -29,10 +29,14 @@ The rehearsal file's own ``seed`` and ``policy``/``policies`` are overridden; ``
 flies another graph with the same scenario (an eight-drone mission, say).
 
 ``--reuse FILE`` takes the runs of an earlier verdict instead of flying them again, for every
-(seed, source) whose source flew the same gains (the same CMA-ES file, the same policy
-folder), on the same rehearsal, graph and formation duration: a lockstep run is a function of
-its inputs, so a source can be added to a verdict without flying the others again. Reused runs
-say so (``reused_from``); a file that flew something else is refused in one line. Runs are
+(seed, source) whose source flew the same gains, on the same rehearsal, graph and formation
+duration: a lockstep run is a function of its inputs, so a source can be added to a verdict
+without flying the others again. The same gains are the same bytes (``source_digests``: the
+SHA-256 of the CMA-ES file, of the policy folder's ``position.json`` and ``.npz``), wherever
+they lie and whatever the source is called: a policy moved into another folder keeps its runs,
+one retrained in its folder flies again. (A verdict saved before it recorded digests is matched
+by path.) Reused runs say so (``reused_from``); a file that flew something else is refused in
+one line. Runs are
 only as current as the code that flew them: after a change to the app, the mock or the
 world, fly the verdict whole.
 """
@@ -40,6 +44,7 @@ world, fly the verdict whole.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import statistics
@@ -149,10 +154,28 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
 
 
+def source_digest(path: str) -> str:
+    """The gains a source flies, as a SHA-256: of the CMA-ES file, or of the policy folder's
+    ``position.json`` and ``position.npz``; ``"constants"`` for the scenario's own (``""``)."""
+    if not path:
+        return "constants"
+    where = Path(path)
+    digest = hashlib.sha256()
+    for f in [where] if where.is_file() else [where / "position.json", where / "position.npz"]:
+        digest.update(f.name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()
+
+
 def reusable(
-    path: Path, rehearsal: Path, graph: str, duration_s: float, flying: dict[str, str]
+    path: Path,
+    rehearsal: Path,
+    graph: str,
+    duration_s: float,
+    flying: dict[str, str],
+    digests: dict[str, str],
 ) -> dict[tuple[int, str], dict[str, Any]]:
-    """The runs of the saved verdict ``path`` that this verdict would fly the same way."""
+    """The runs of the saved verdict ``path`` that this verdict would fly the same way: by
+    the gains' digests, or by path in a verdict saved before it had them."""
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
         same = {
@@ -162,6 +185,7 @@ def reusable(
         }
         runs = [(int(r["seed"]), str(r["source"]), r) for r in old["runs"]]
         paths = source_paths(old)
+        saved_digests = old.get("source_digests")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise args_.UsageError(f"argument --reuse: {path} is not a saved verdict ({exc})") from None
     differ = [what for what, ok in same.items() if not ok]
@@ -169,10 +193,17 @@ def reusable(
         raise args_.UsageError(
             f"argument --reuse: {path} flew another {' and '.join(differ)}; fly it whole"
         )
+    if saved_digests is None:  # saved before the digests: the same path
+        return {
+            (seed, src): {**run, "reused_from": str(path)}
+            for seed, src, run in runs
+            if src in flying and paths.get(src) == flying[src]
+        }
     return {
         (seed, src): {**run, "reused_from": str(path)}
-        for seed, src, run in runs
-        if src in flying and paths.get(src) == flying[src]
+        for seed, saved, run in runs
+        for src, digest in digests.items()
+        if saved_digests.get(saved) == digest
     }
 
 
@@ -217,9 +248,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     base["geofence"] = str(rehearsal.geofence_path)
     base["duration_s"] = args.duration
     try:
+        digests = {src: source_digest(path) for src, path in flying.items()}
         kept = {} if args.reuse is None else reusable(
-            args.reuse, rehearsal.path, base["graph"], args.duration, flying
+            args.reuse, rehearsal.path, base["graph"], args.duration, flying, digests
         )  # fmt: skip
+    except OSError as exc:  # a policy folder without its position.json / .npz
+        return args_.fail(PROG, f"argument --policies: {exc.strerror}: {exc.filename}")
     except args_.UsageError as exc:
         return args_.fail(PROG, exc)
     with tempfile.TemporaryDirectory(prefix="verdict-") as tmp_name:
@@ -245,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report: dict[str, Any] = {
         "command": f"{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
         "rehearsal": str(rehearsal.path), "graph": base["graph"], "seeds": args.seeds,
-        "duration_s": args.duration, "source_paths": flying,
+        "duration_s": args.duration, "source_paths": flying, "source_digests": digests,
         "runs": [{**runs[(s, src)], "seed": s, "source": src} for s, src in jobs],
     }  # fmt: skip
     good = {
