@@ -180,6 +180,7 @@ def test_every_drone_observes_its_own_error(scenario: Scenario, graph: str) -> N
         slot_sizes=(6 if graph == "s1" else 5,),
         graphs=(graph,),
         mocap_noise=False,  # noise rows would not follow the drones
+        mocap_latency=True,
         episode_s=0.6,
         fan_probability=1.0,
         rope_probability=1.0,
@@ -208,7 +209,7 @@ def test_every_drone_observes_its_own_error(scenario: Scenario, graph: str) -> N
 
 
 def test_latency_shows_the_state_of_one_period_ago(scenario: Scenario) -> None:
-    cfg = FormationEnvConfig(slot_sizes=(4,), graphs=("p1",), mocap_noise=False)
+    cfg = FormationEnvConfig(slot_sizes=(4,), graphs=("p1",), mocap_noise=False, mocap_latency=True)
     env = FormationEnv(scenario, cfg)
     env.reset(seed=0)
     action = _constant(scenario, env, cfg.gain_floor_eps)
@@ -218,12 +219,16 @@ def test_latency_shows_the_state_of_one_period_ago(scenario: Scenario) -> None:
     np.testing.assert_array_equal(env.seen_pos, before[:, 0:3])
     np.testing.assert_array_equal(env.seen_vel, before[:, 3:6])
     assert not np.array_equal(env.seen_pos, env.x[:, 0:3])
-    noisy = FormationEnv(scenario, dataclasses.replace(cfg, mocap_noise=True))
+    noisy = FormationEnv(
+        scenario, dataclasses.replace(cfg, mocap_noise=True, velocity_noise_m_s=0.02)
+    )
     noisy.reset(seed=0)
     for _ in range(2):
         noisy.step(action)
     err = noisy.seen_pos - before[:, 0:3]
-    assert 0.0 < np.abs(err).max() < 0.006  # 1 mm std noise on that same state
+    assert 0.0 < np.abs(err).max() < 0.0045  # 0.7 mm std noise on that same state
+    vel_err = noisy.seen_vel - before[:, 3:6]
+    assert 0.005 < np.abs(vel_err).max() < 0.12  # and 20 mm/s on its velocity
 
 
 def test_a_broken_formation_ends_alone_and_whole(scenario: Scenario) -> None:
@@ -325,14 +330,17 @@ RESUME_ENV = FormationEnvConfig(
     episode_s=0.15,
     initial_spread_m=0.05,
     mass_change_probability=1.0,
+    mocap_latency=True,
+    velocity_noise_m_s=0.02,
     fan_probability=1.0,
     rope_probability=0.5,
     gust_probability=1.0,
 )
 """Two slots that draw among two graphs each, every flight-like option on (the firmware's
-inner loop with each drone's rotors, mocap noise and latency), a mass change, fans and a
-gust in every episode, ropes on half the drones and a random start: all of the state.
-15-period episodes, so a 10-step rollout checkpoints mid-episode after a redraw."""
+inner loop with each drone's rotors, noise on position and velocity, latency), a mass
+change, fans and a gust in every episode, ropes on half the drones and a random start: all
+of the state. 15-period episodes, so a 10-step rollout checkpoints mid-episode after a
+redraw."""
 SIMULATOR_RESUME = dataclasses.replace(
     RESUME_ENV, inner_loop="simulator", motor_spread_frac=0.0, motor_lag_spread_frac=0.0
 )

@@ -38,8 +38,9 @@ attitude and thrust setpoint, what the flight app sends PX4, is flown by
 knows nothing of the rotors' spread) on a :class:`mock_px4.world.World` (each rotor's lag and
 efficiency, the plant and the floor at 500 Hz), with the disturbances of every tick, as
 ``mock-px4`` flies a rehearsal: the same code, shown to give the same states as ``mock-px4``'s
-vehicles flown on the same setpoints (tests/test_formation_env.py). Mocap noise and latency
-sit on the position and velocity that the controllers and the observation see. With
+vehicles flown on the same setpoints (tests/test_formation_env.py). The position and velocity
+that the controllers and the observation see carry the noise of the app's estimate (its
+latency, which the app's filter removes, is an option). With
 ``inner_loop="simulator"``, the flight-like options off and one graph fixed, every drone flies
 exactly what ``flightapp-sim`` flies (tests/test_formation_env.py).
 
@@ -140,12 +141,19 @@ class FormationEnvConfig:
     motor_lag: bool = True
     """first-order lag of thrust and torque, the vehicle file's motor_time_constant_s"""
     mocap_noise: bool = True
-    mocap_noise_m: float = 0.001
-    """std of the white noise on every measured position coordinate (the velocity, an
-    estimator's output, is delayed but not noised)"""
-    mocap_latency: bool = True
+    mocap_noise_m: float = 0.0007
+    """std of the white noise on every coordinate of the position the controllers see"""
+    velocity_noise_m_s: float = 0.0
+    """the same on the velocity (with ``mocap_noise``). The app's estimate differs from the
+    world's truth by 0.7 mm and 22 mm/s per axis in the p1 rehearsals, but 22 mm/s of white
+    noise here makes the law's ``|ė|^{1/3}`` term shake ``u`` four times as hard as the
+    rehearsals' ``u`` shakes (docs/performance.md): white noise is not that error, so off"""
+    mocap_latency: bool = False
     mocap_latency_s: float = 0.006
-    """age of the measured state, rounded to whole periods (6 ms at 100 Hz: one period)"""
+    """age of the state the controllers see, rounded to whole periods (6 ms at 100 Hz: one
+    period). Off by default: the app's filter carries the late mocap forward with the IMU,
+    and its estimate lags the truth by 0.0 ms in the rehearsals; a controller fed the raw
+    mocap would see it"""
     out_of_bounds: float = 5.0
     """termination bound on ‖e‖ of the consensus error (m)"""
     gain_floor_eps: float = GAIN_FLOOR_EPS
@@ -397,11 +405,12 @@ class _Signals:
 
 @dataclass
 class _Measured:
-    """What the drones measure of their state: the true state ``latency`` periods ago plus
-    white position noise (mocap)."""
+    """What the drones' controllers see of their state: the true state ``latency`` periods
+    ago plus white noise on the position and the velocity (the app's estimate)."""
 
     latency: int
     noise_m: float
+    velocity_noise_m_s: float
     rng: np.random.Generator
     history: deque[tuple[Array, Array]] = field(default_factory=deque)
 
@@ -423,6 +432,8 @@ class _Measured:
         pos, vel = pos[rows], vel[rows]
         if self.noise_m > 0.0:
             pos = pos + self.rng.normal(0.0, self.noise_m, pos.shape)
+        if self.velocity_noise_m_s > 0.0:
+            vel = vel + self.rng.normal(0.0, self.velocity_noise_m_s, vel.shape)
         return pos, vel
 
 
@@ -513,7 +524,8 @@ class FormationEnv:
         self.fresh = np.ones(d, dtype=bool)
         latency = round(config.mocap_latency_s / self.dt) if config.mocap_latency else 0
         noise = config.mocap_noise_m if config.mocap_noise else 0.0
-        self.measured = _Measured(latency, noise, np.random.default_rng(0))
+        vel_noise = config.velocity_noise_m_s if config.mocap_noise else 0.0
+        self.measured = _Measured(latency, noise, vel_noise, np.random.default_rng(0))
         self.seen_pos = np.zeros((d, 3))
         self.seen_vel = np.zeros((d, 3))
         self.ref = Reference(*(np.zeros((d, 3)) for _ in range(6)))
