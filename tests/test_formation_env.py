@@ -330,6 +330,7 @@ RESUME_ENV = FormationEnvConfig(
     episode_s=0.15,
     initial_spread_m=0.05,
     mass_change_probability=1.0,
+    mocap_noise=True,
     mocap_latency=True,
     velocity_noise_m_s=0.02,
     fan_probability=1.0,

@@ -39,8 +39,9 @@ knows nothing of the rotors' spread) on a :class:`mock_px4.world.World` (each ro
 efficiency, the plant and the floor at 500 Hz), with the disturbances of every tick, as
 ``mock-px4`` flies a rehearsal: the same code, shown to give the same states as ``mock-px4``'s
 vehicles flown on the same setpoints (tests/test_formation_env.py). The position and velocity
-that the controllers and the observation see carry the noise of the app's estimate (its
-latency, which the app's filter removes, is an option). With
+that the controllers and the observation see are the truth by default, which of the models
+measured reproduces the rehearsals' tracking (noise and latency are options: see
+:class:`FormationEnvConfig`). With
 ``inner_loop="simulator"``, the flight-like options off and one graph fixed, every drone flies
 exactly what ``flightapp-sim`` flies (tests/test_formation_env.py).
 
@@ -140,9 +141,15 @@ class FormationEnvConfig:
     """each drone starts within this distance of its reference point (the scenarios: 0)"""
     motor_lag: bool = True
     """first-order lag of thrust and torque, the vehicle file's motor_time_constant_s"""
-    mocap_noise: bool = True
+    mocap_noise: bool = False
     mocap_noise_m: float = 0.0007
-    """std of the white noise on every coordinate of the position the controllers see"""
+    """std of the white noise on every coordinate of the position the controllers see (the
+    app's estimate differs from the truth by 0.7 mm per axis in the p1 rehearsals). Off by
+    default: fed white noise of that size, the translational FTDO's fractional-power
+    innovation shakes p1's own mission to 41 cm RMS in this environment, where the flown
+    mission holds 3.35 cm and the truth-fed environment 3.81 cm
+    (bench/bench_formation_fidelity.py); the filter's error does not act like white noise,
+    and why is not found"""
     velocity_noise_m_s: float = 0.0
     """the same on the velocity (with ``mocap_noise``). The app's estimate differs from the
     world's truth by 0.7 mm and 22 mm/s per axis in the p1 rehearsals, but 22 mm/s of white

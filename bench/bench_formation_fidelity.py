@@ -1,0 +1,117 @@
+"""How p1's own mission flies in the formation environment under each model of what the
+controllers see (not a test; prints JSON).
+
+    .venv/bin/python bench/bench_formation_fidelity.py [--seconds 10]
+
+One slot of p1 (its graph, offsets and its own leader, a fixed point at 1.5 m, as the
+rehearsals fly it), the scenario's constant gains, the firmware's inner loop, for
+``--seconds``; the lab's disturbances and the vehicles' spread off (``lab off``) or at their
+default odds (``lab on``). The models of the state the controllers see: the truth (the
+default); the truth one period late plus 1 mm of position noise (the environment's model
+until 2026-12-25); 0.2 mm and 0.7 mm of white position noise (0.7 mm: the size of the app's
+estimate error in the rehearsals, whose filter leaves no lag), the latter also without the
+translational FTDO; 0.7 mm plus 22 mm/s of white velocity noise (the size of the estimate's
+velocity error). Per run: the formation's RMS position error on the truth over
+the second half, the hub's period-to-period change of ``u`` (std, m/s² per axis), and the
+time a drone's consensus error left the 5 m bound, if it did (the run stops there). The p1
+rehearsal with the same gains (lockstep, seed 0) flies 3.35 cm over its last 10 s with a hub
+``u`` changing by 0.15 m/s² a period (``docs/performance.md``). Figures, not timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightapp.config import load_scenario, smc_gains
+from flightapp.control.gain_contract import constant_action
+from flightapp.train.formation_env import FormationEnv, FormationEnvConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from speed import probe
+
+ROOT = Path(__file__).resolve().parents[1]
+P1 = ROOT / "deploy" / "scenarios" / "p1.yaml"
+LAB_OFF = {
+    "fan_probability": 0.0,
+    "rope_probability": 0.0,
+    "gust_probability": 0.0,
+    "cog_offset_max_m": 0.0,
+    "motor_spread_frac": 0.0,
+    "motor_lag_spread_frac": 0.0,
+    "mass_error_frac": 0.0,
+    "mass_change_probability": 0.0,
+}
+SEEN: dict[str, dict[str, Any]] = {
+    "truth (default)": {},
+    "one period late + 1 mm (before)": {
+        "mocap_noise": True,
+        "mocap_latency": True,
+        "mocap_noise_m": 0.001,
+    },
+    "0.2 mm": {"mocap_noise": True, "mocap_noise_m": 0.0002},
+    "0.7 mm": {"mocap_noise": True},
+    "0.7 mm, no FTDO": {"mocap_noise": True, "with_observer": False},
+    "0.7 mm + 22 mm/s white": {"mocap_noise": True, "velocity_noise_m_s": 0.022},
+}
+
+
+def fly(seconds: float, lab: dict[str, Any], seen: dict[str, Any]) -> dict[str, Any]:
+    cfg = FormationEnvConfig(
+        slot_sizes=(4,), graphs=("p1",), episode_s=seconds + 1.0, **lab, **seen
+    )
+    env = FormationEnv(load_scenario(P1), cfg)
+    env.reset(seed=0)
+    episode = env.draw_episode(4)
+    env.set_episode(0, dataclasses.replace(episode, leader=env.formations["p1"].leader))
+    gains = smc_gains(env.scenario.spec.control.translational)
+    action = np.tile(constant_action(gains, cfg.gain_floor_eps), (env.num_envs, 1))
+    periods = round(seconds / env.dt)
+    errors, hub_u = [], []
+    left_bound_s = None
+    for k in range(periods):
+        r = env.step(action)
+        if r.terminated.any():
+            left_bound_s = (k + 1) * env.dt
+            break
+        target = env.ref.leader_pos + env.ref.offset_pos
+        errors.append(np.sum((env.x[:, 0:3] - target) ** 2, axis=1))
+        hub_u.append(env.u_prev[0].copy())
+    half = len(errors) // 2
+    return {
+        "formation_rms_second_half_cm": round(100.0 * float(np.sqrt(np.mean(errors[half:]))), 2)
+        if errors[half:]
+        else None,
+        "hub_u_change_std_m_s2": np.diff(np.array(hub_u), axis=0).std(axis=0).round(3).tolist(),
+        "left_bound_at_s": left_bound_s,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    args = parser.parse_args()
+    before = probe()
+    results = {
+        f"lab {lab_name}, {seen_name}": fly(args.seconds, lab, seen)
+        for lab_name, lab in (("off", LAB_OFF), ("on", {}))
+        for seen_name, seen in SEEN.items()
+    }
+    out = {
+        "benchmark": "formation_fidelity",
+        "probe_before": before,
+        "probe_after": probe(),
+        "seconds": args.seconds,
+        "results": results,
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
