@@ -117,11 +117,18 @@ def test_the_record_was_flown_with_the_shipped_policies() -> None:
     )
 
 
+SIM_TOLERANCE_M = 0.02
+"""How far the simulator's recorded flights may move on a CPU unlike the recording one: numpy
+picks its SIMD kernels for sin, tanh and the powers by CPU, and their last-bit differences grow
+through the closed loop's fractional powers (on an AVX-512 machine, 2026-12-25: 5.6 mm for
+``proposed`` and 2.2 mm for ``fntsmc-ftdo`` over the 3 s, six drones)."""
+
+
 def test_simulator_and_app_fly_the_recorded_bits() -> None:
     """Bit for bit on the kind of machine that recorded it (x86-64 without AVX-512, the
-    CI's); elsewhere to 1e-9, because numpy picks its SIMD kernels for sin, tanh and the
-    powers by CPU, and those may differ in the last bits (a change of the arithmetic moves
-    these flights by far more)."""
+    CI's). Elsewhere the app's one-drone step, open loop, to 1e-9, and the simulator's
+    closed-loop flights to :data:`SIM_TOLERANCE_M`; a change of the arithmetic moves the
+    app's step by far more than 1e-9."""
     now = flights()
     exact = _recording_cpu()
     with np.load(RECORD) as rec:
@@ -131,6 +138,10 @@ def test_simulator_and_app_fly_the_recorded_bits() -> None:
             assert np.isfinite(value).all(), key
             if exact:
                 assert np.array_equal(value, rec[key]), key
+            elif key.startswith("sim_"):
+                np.testing.assert_allclose(
+                    value, rec[key], rtol=0, atol=SIM_TOLERANCE_M, err_msg=key
+                )
             else:
                 np.testing.assert_allclose(value, rec[key], rtol=1e-9, atol=1e-12, err_msg=key)
 
