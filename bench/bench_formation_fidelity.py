@@ -34,20 +34,13 @@ from flightapp.control.gain_contract import constant_action
 from flightapp.train.formation_env import FormationEnv, FormationEnvConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_formation_failures import NO_LAB, NO_ROTORS
 from speed import probe
 
 ROOT = Path(__file__).resolve().parents[1]
 P1 = ROOT / "deploy" / "scenarios" / "p1.yaml"
-LAB_OFF = {
-    "fan_probability": 0.0,
-    "rope_probability": 0.0,
-    "gust_probability": 0.0,
-    "cog_offset_max_m": 0.0,
-    "motor_spread_frac": 0.0,
-    "motor_lag_spread_frac": 0.0,
-    "mass_error_frac": 0.0,
-    "mass_change_probability": 0.0,
-}
+LAB_OFF = {**NO_LAB, **NO_ROTORS, "mass_error_frac": 0.0, "mass_change_probability": 0.0}
+
 SEEN: dict[str, dict[str, Any]] = {
     "truth (default)": {},
     "one period late + 1 mm (before)": {
