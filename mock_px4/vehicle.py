@@ -103,36 +103,42 @@ class InnerLoops:
         """Whether the coming physics tick starts an attitude period."""
         return self.tick % self.ticks_per_attitude == 0
 
-    def fly(self, row: int, rho_d: Array, thrust_n: Array) -> None:
+    def fly(self, row: int, rho_d: Array, thrust_n: Array, restart: bool) -> None:
         """Row ``row``'s setpoint for the coming attitude period: attitude ``rho_d`` (1, 3),
-        thrust ``thrust_n`` (1,). A row that was off starts its law afresh."""
-        self.rho_d[row], self.thrust_n[row] = rho_d[0], thrust_n[0]
-        self.restart[row] = not self.flying[row]
-        self.flying[row] = True
+        thrust ``thrust_n`` (1,); its setpoint rate moves on (``restart``: the row starts
+        afresh, its law and its rate)."""
+        rows = np.zeros(self.world.n, dtype=bool)
+        rows[row] = True
+        self.fly_rows(rows, rho_d, thrust_n, rows if restart else ~rows)
 
-    def fly_all(self, rho_d: Array, thrust_n: Array) -> None:
-        """:meth:`fly` for every row at once: ``rho_d`` (N, 3), ``thrust_n`` (N,)."""
-        self.rho_d[:], self.thrust_n[:] = rho_d, thrust_n
-        self.restart |= ~self.flying
-        self.flying[:] = True
+    def fly_all(self, rho_d: Array, thrust_n: Array, restart: NDArray[np.bool_]) -> None:
+        """:meth:`fly` for every row at once: ``rho_d`` (N, 3), ``thrust_n`` (N,), the rows
+        in ``restart`` (N,) afresh."""
+        self.fly_rows(np.ones(self.world.n, dtype=bool), rho_d, thrust_n, restart)
+
+    def fly_rows(
+        self, rows: NDArray[np.bool_], rho_d: Array, thrust_n: Array, restart: NDArray[np.bool_]
+    ) -> None:
+        self.rho_d[rows], self.thrust_n[rows] = rho_d, thrust_n
+        fresh = rows & restart
+        self.rate.restart(fresh, self.rho_d, self.dt_s)
+        self.rate.update(rows & ~fresh, self.rho_d, self.dt_s)
+        self.flying[rows] = True
+        self.restart[rows] = fresh[rows]
 
     def off(self, row: int) -> None:
         self.flying[row] = False
 
     def run(self) -> None:
-        """The coming physics tick: on an attitude period, every row's setpoint rate,
-        torques and motor commands into the world (held in between)."""
+        """The coming physics tick: on an attitude period, every row's torques and motor
+        commands into the world (held in between)."""
         if self.due:
             x = self.world.x
             rho, omega = x[:, RHO], x[:, OMEGA]
-            rows = self.flying & ~self.restart
-            rho_d_dot = self.rate.update(rows, self.rho_d, self.dt_s)
             if self.restart.any():
                 self.law.reset_rows(self.restart, rho, omega, self.rho_d)
-                self.rate.restart(self.restart, self.rho_d, self.dt_s)
-                rho_d_dot[self.restart] = 0.0
                 self.restart[:] = False
-            torque = self.law.step(rho, omega, self.rho_d, rho_d_dot, self.dt_s)
+            torque = self.law.step(rho, omega, self.rho_d, self.rate.dot, self.dt_s)
             commands = self.airframe.commands(self.thrust_n, torque)
             commands[~self.flying] = 0.0
             self.world.commands[:] = commands
@@ -221,6 +227,7 @@ class MockVehicle:
         self.h = self.world.h
         self.position_pid = PositionPid(PositionPidGains(speed_max_m_s=3.0), 1)
         self.limits = MappingLimits(tilt_max_rad=tilt_max_rad, thrust_max_n=params.thrust_max_n)
+        self._started = False  # flown since the last MOTORS_OFF (its setpoint rate runs on)
 
     # --- this vehicle's row of the world (views: writes go through) ------------------
 
@@ -273,10 +280,12 @@ class MockVehicle:
         if not self.inner.due:
             return
         if g.kind is GuidanceKind.MOTORS_OFF:
+            self._started = False
             self.inner.off(self.index)
             return
         rho_d, thrust = self._outer(g, est_pos, est_vel)
-        self.inner.fly(self.index, rho_d, thrust)
+        self.inner.fly(self.index, rho_d, thrust, restart=not self._started)
+        self._started = True
 
     def step(self, g: Guidance, est_pos: Array, est_vel: Array) -> None:
         """:meth:`command`, the inner loops, then one tick of a world that holds only this

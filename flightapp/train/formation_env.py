@@ -1016,23 +1016,26 @@ class FormationEnv:
 
     def _fly_firmware(self, fw: InnerLoops, rho_d: Array, thrust: Array) -> None:
         """The period's setpoints flown by the firmware, tick by tick as ``mock-px4``'s
-        physics flies them (:class:`mock_px4.swarm.Physics`): the disturbances of the tick,
-        the inner loops (on their attitude periods), the world. A fresh drone starts its
-        law and setpoint rate afresh, its motors settled at its first command."""
+        physics flies them (:class:`mock_px4.swarm.Physics`): the disturbances of the tick, the
+        setpoint on each attitude period, the inner loops, the world. A fresh drone starts
+        its law and setpoint rate afresh, its motors settled at its first command."""
         world = fw.world
-        if self.fresh.any():
-            f = self.fresh
-            fw.flying[f] = False  # fly_all restarts them
-            settled = fw.airframe.commands(thrust[f], np.zeros((int(f.sum()), 3)))
-            world.commands[f] = settled
-            world.rotor_thrust_n[f] = fw.airframe.thrust_of(settled) * world.motor_efficiency[f]
+        fresh = self.fresh
+        if fresh.any():
+            settled = fw.airframe.commands(thrust[fresh], np.zeros((int(fresh.sum()), 3)))
+            world.commands[fresh] = settled
+            world.rotor_thrust_n[fresh] = (
+                fw.airframe.thrust_of(settled) * world.motor_efficiency[fresh]
+            )
             self.fresh = np.zeros(self.num_envs, dtype=bool)
-        fw.fly_all(rho_d, thrust)
         t = self._time()
         for j in range(self.ticks_per_period):
             force, torque, mass = self._disturbances(t + j * world.h, world.x[:, POS])
             world.force_dist_n[:], world.torque_dist_n_m[:] = force, torque
             world.mass_delta_kg[:] = mass
+            if fw.due:  # the setpoint read on every attitude period, as the mock's commander
+                fw.fly_all(rho_d, thrust, fresh)
+                fresh = np.zeros(self.num_envs, dtype=bool)
             fw.run()
             world.step()
 
