@@ -138,6 +138,12 @@ def test_a_drone_the_monitor_landed_is_found_in_the_report() -> None:
     assert verdict.safety_of(report) == ({"fence": 3, "mocap_lost": 2}, 2.25)
     events, span = verdict.safety_of({})
     assert events == {} and math.isnan(span)
+    # A run whose formation never began (eight drones, 2026-12-25: the verdict died on it
+    # after 40 min of flights): no span, and the events still counted.
+    events, span = verdict.safety_of(
+        {"formation": None, "per_drone": {"3": {"health": {"safety_events": {"fence": 1}}}}}
+    )
+    assert events == {"fence": 1} and math.isnan(span)
 
 
 def _saved(tmp_path: Path, seeds: int, **over: object) -> Path:

@@ -102,12 +102,15 @@ def run_spec(
 
 
 def safety_of(report: dict[str, Any]) -> tuple[dict[str, int], float]:
-    """Every drone's safety events added up, and the span all of them flew the formation."""
+    """Every drone's safety events added up, and the span all of them flew the formation
+    (NaN when the report has no formation: a run whose formation never began reports
+    ``"formation": null``)."""
     events: dict[str, int] = {}
-    for drone in report.get("per_drone", {}).values():
-        for kind, n in drone.get("health", {}).get("safety_events", {}).items():
+    for drone in (report.get("per_drone") or {}).values():
+        for kind, n in ((drone.get("health") or {}).get("safety_events") or {}).items():
             events[kind] = events.get(kind, 0) + int(n)
-    return events, float(report.get("formation", {}).get("duration_s", math.nan))
+    span = (report.get("formation") or {}).get("duration_s")
+    return events, math.nan if span is None else float(span)
 
 
 def fly_one(spec: Path, out: Path, timeout_s: float, duration_s: float) -> dict[str, Any]:
