@@ -121,7 +121,8 @@ class InnerLoops:
     ) -> None:
         self.rho_d[rows], self.thrust_n[rows] = rho_d, thrust_n
         fresh = rows & restart
-        self.rate.restart(fresh, self.rho_d, self.dt_s)
+        if fresh.any():  # every attitude period of every vehicle: skip the empty case
+            self.rate.restart(fresh, self.rho_d, self.dt_s)
         self.rate.update(rows & ~fresh, self.rho_d, self.dt_s)
         self.flying[rows] = True
         self.restart[rows] = fresh[rows]

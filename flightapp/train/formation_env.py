@@ -529,6 +529,7 @@ class FormationEnv:
         self.z3_pub = np.zeros((d, 3))
         self.rho_d_prev = np.zeros((d, 3))
         self.fresh = np.ones(d, dtype=bool)
+        self._no_rows = np.zeros(d, dtype=bool)
         latency = round(config.mocap_latency_s / self.dt) if config.mocap_latency else 0
         noise = config.mocap_noise_m if config.mocap_noise else 0.0
         vel_noise = config.velocity_noise_m_s if config.mocap_noise else 0.0
@@ -1027,7 +1028,7 @@ class FormationEnv:
             world.rotor_thrust_n[fresh] = (
                 fw.airframe.thrust_of(settled) * world.motor_efficiency[fresh]
             )
-            self.fresh = np.zeros(self.num_envs, dtype=bool)
+            self.fresh = self._no_rows.copy()
         t = self._time()
         for j in range(self.ticks_per_period):
             force, torque, mass = self._disturbances(t + j * world.h, world.x[:, POS])
@@ -1035,7 +1036,7 @@ class FormationEnv:
             world.mass_delta_kg[:] = mass
             if fw.due:  # the setpoint read on every attitude period, as the mock's commander
                 fw.fly_all(rho_d, thrust, fresh)
-                fresh = np.zeros(self.num_envs, dtype=bool)
+                fresh = self._no_rows  # read-only: no row restarts after the first
             fw.run()
             world.step()
 
