@@ -13,6 +13,8 @@ import pytest
 import yaml
 
 from flightapp.config import load_scenario, load_tuned_gains
+from flightapp.config.paths import shown
+from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse import verdict
 from flightapp.rehearse.config import load_rehearsal
 
@@ -275,6 +277,40 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     assert shipped_default(tmp_path / "none", policy) == []
 
 
+def test_the_shipped_default_pairs_verdicts_by_the_bytes_of_the_gains_not_their_path(
+    tmp_path: Path,
+) -> None:
+    """A CMA-ES file rewritten in place between two verdicts is two sources (it paired the old
+    constants' eight-drone figures with the new ones' p1 figures before, 2026-12-25); the
+    policy moved to another folder is one, ranked under the path of the app's default."""
+    from flightapp.report.results import shipped_default
+
+    policy = DEPLOY / "policies" / "formation"
+    digest = gains_digest(policy)
+    tuned = str(tmp_path / "c.json")
+
+    def saved(name: str, sources: dict[str, tuple[str, str, int, float]]) -> None:
+        v = {"graph": f"/x/{name}.yaml", "command": "",
+             "source_paths": {s: p for s, (p, _, _, _) in sources.items()},
+             "source_digests": {s: d for s, (_, d, _, _) in sources.items()},
+             "sources": {s: {"runs_with_a_drone_lost": n, "rms_mean_m": m}
+                         for s, (_, _, n, m) in sources.items()}}  # fmt: skip
+        (tmp_path / "v").mkdir(exist_ok=True)
+        (tmp_path / "v" / f"{name}.json").write_text(json.dumps(v))
+
+    saved("p1", {"constants": ("", "constants", 1, 0.10), "cmaes": (tuned, "new", 0, 0.035),
+                 "policy:moved": ("/elsewhere/moved", digest, 0, 0.036)})  # fmt: skip
+    saved("eight", {"constants": ("", "constants", 2, 0.37), "cmaes": (tuned, "old", 0, 0.3),
+                    "policy:formation": (str(policy.resolve()), digest, 0, 0.42)})  # fmt: skip
+    text = "\n".join(shipped_default(tmp_path / "v", policy))
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "rank" not in line]
+    assert [r.split(" | ")[1] for r in rows] == [
+        f"`{shown(policy.resolve())}`", "the scenario's constant gains"
+    ]  # the two CMA-ES contents flew one verdict each: neither is ranked
+    assert rows[0].endswith("| 0 | 42.00, 3.60 |")  # eight, then p1: the files' order
+    assert "The default is first" in text
+
+
 def test_runs_are_reused_by_the_bytes_of_their_gains_not_by_where_they_lie(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -292,10 +328,8 @@ def test_runs_are_reused_by_the_bytes_of_their_gains_not_by_where_they_lie(
         "policy:formation": str(shipped.resolve()),
         "policy:retrained": str(retrained.resolve()),
     }
-    digests = {src: verdict.source_digest(path) for src, path in flying.items()}
-    assert digests["policy:retrained"] == digests["policy:formation"] == verdict.source_digest(
-        str(moved)
-    )
+    digests = {src: gains_digest(path) for src, path in flying.items()}
+    assert digests["policy:retrained"] == digests["policy:formation"] == gains_digest(str(moved))
     rehearsal = load_rehearsal(DEPLOY / "rehearsals" / "p1.yaml")
     runs = [{"seed": s, "source": src, "ok": True, "rms_last10s_m": 0.04, "drone_lost": False}
             for s in range(2) for src in flying]  # fmt: skip

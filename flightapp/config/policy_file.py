@@ -34,6 +34,7 @@ Every problem with either file raises :class:`PolicyFormatError`, one line namin
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import math
@@ -92,6 +93,19 @@ def policy_paths(path: Path | str) -> tuple[Path, Path]:
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".json", ".npz") else p
     return Path(f"{stem}.json"), Path(f"{stem}.npz")
+
+
+def gains_digest(path: Path | str) -> str:
+    """The gains a file or folder holds, as a SHA-256: of a CMA-ES result file, or of a policy
+    folder's ``position.json`` and ``position.npz``; ``"constants"`` for ``""`` (a scenario's
+    own gains). Two sources with the same digest fly the same gains, whatever their paths."""
+    if not str(path):
+        return "constants"
+    where = Path(path)
+    digest = hashlib.sha256()
+    for f in [where] if where.is_file() else [where / "position.json", where / "position.npz"]:
+        digest.update(f.name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()
 
 
 def load_policy(path: Path | str, loop: str | None = None) -> GainPolicy:

@@ -44,7 +44,6 @@ world, fly the verdict whole.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import statistics
@@ -61,6 +60,7 @@ import yaml
 
 from flightapp.config import ConfigError, load_tuned_gains
 from flightapp.config import args as args_
+from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse.config import load_rehearsal
 from flightapp.report.results import paired as paired_rows
 from flightapp.report.results import source_paths
@@ -157,18 +157,6 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
 
 
-def source_digest(path: str) -> str:
-    """The gains a source flies, as a SHA-256: of the CMA-ES file, or of the policy folder's
-    ``position.json`` and ``position.npz``; ``"constants"`` for the scenario's own (``""``)."""
-    if not path:
-        return "constants"
-    where = Path(path)
-    digest = hashlib.sha256()
-    for f in [where] if where.is_file() else [where / "position.json", where / "position.npz"]:
-        digest.update(f.name.encode() + b"\0" + f.read_bytes())
-    return digest.hexdigest()
-
-
 def reusable(
     path: Path,
     rehearsal: Path,
@@ -251,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     base["geofence"] = str(rehearsal.geofence_path)
     base["duration_s"] = args.duration
     try:
-        digests = {src: source_digest(path) for src, path in flying.items()}
+        digests = {src: gains_digest(path) for src, path in flying.items()}
         kept = {} if args.reuse is None else reusable(
             args.reuse, rehearsal.path, base["graph"], args.duration, flying, digests
         )  # fmt: skip

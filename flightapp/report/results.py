@@ -25,6 +25,7 @@ import numpy as np
 from flightapp.config import args as args_
 from flightapp.config import load_scenario
 from flightapp.config.paths import DEFAULT_POLICIES, shown
+from flightapp.config.policy_file import gains_digest
 from flightapp.sim import controllers
 from flightapp.sim.compare import compare_table, run_many
 
@@ -153,22 +154,46 @@ def source_paths(report: dict[str, Any]) -> dict[str, str]:
     return out
 
 
+def gains_of(v: dict[str, Any]) -> dict[str, tuple[str, str]]:
+    """Each source of a saved verdict as ``(key, path)``: the key is the digest of the gains it
+    flew (``source_digests``, :func:`~flightapp.config.policy_file.gains_digest`), so a file
+    retrained in place is another source; in a verdict saved before it had digests, the path
+    (``"path:…"``), which pairs with no digest. The constants are ``"constants"`` in both."""
+    digests = v.get("source_digests") or {}
+    return {
+        name: (digests.get(name, "constants" if not path else f"path:{path}"), path)
+        for name, path in source_paths(v).items()
+    }
+
+
+def _default_key(default: Path) -> str:
+    """The key (:func:`gains_of`) of the gains the app flies by default: their digest, or
+    their path where they cannot be read."""
+    try:
+        return gains_digest(default)
+    except OSError:
+        return f"path:{default.resolve()}"
+
+
 def shipped_default(folder: Path, default: Path) -> list[str]:
     """Which gains won end to end over every saved verdict, and whether the flight app flies
-    them by default. A source is the gains it flew (its CMA-ES file or policy folder), so it
-    pairs across verdicts whatever it was called; only sources in every verdict are ranked,
-    first by runs in which the safety monitor landed a drone early (a lost drone is the
-    failure a user sees), then by the mean of the verdicts' mean RMS."""
+    them by default. A source is the gains it flew (the digest of its CMA-ES file or policy
+    folder, :func:`gains_of`), so it pairs across verdicts whatever it was called and wherever
+    it lay; only sources in every verdict are ranked, first by runs in which the safety
+    monitor landed a drone early (a lost drone is the failure a user sees), then by the mean
+    of the verdicts' mean RMS."""
     verdicts = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(folder.glob("*.json"))]
     if not verdicts:
         return []
-    default_key = str(default.resolve())
+    default_key = _default_key(default)
     per: dict[str, list[tuple[int, float]]] = {}
+    where: dict[str, str] = {default_key: str(default.resolve())}
     for v in verdicts:
-        for name, path in source_paths(v).items():
+        for name, (key, path) in gains_of(v).items():
             info = v["sources"].get(name)
             if info is not None:
-                per.setdefault(path, []).append(
+                where.setdefault(key, path)
+                per.setdefault(key, []).append(
                     (int(info.get("runs_with_a_drone_lost", 0)), float(info["rms_mean_m"]))
                 )
     ranked = sorted(
@@ -177,55 +202,57 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
     )
     if not ranked:
         return []
-    names = {"": "the scenario's constant gains"}
+
+    def label(key: str) -> str:
+        return "the scenario's constant gains" if key == "constants" else f"`{shown(where[key])}`"
+
     lines = [
         "## The shipped default",
         "",
-        f"The flight app flies `{shown(default_key)}` unless told otherwise (`flightapp "
+        f"The flight app flies `{shown(where[default_key])}` unless told otherwise (`flightapp "
         "--policies`; a rehearsal with `policy: true`). Over the saved verdicts "
         f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
-        "one, ranked by runs in which a drone was landed early, then by mean RMS:",
+        "one (the same bytes: a file retrained in place is another source), ranked by runs in "
+        "which a drone was landed early, then by mean RMS:",
         "",
         "| rank | gains | runs with a drone lost | mean RMS per verdict (cm) |",
         "|---|---|---|---|",
     ]
     for i, k in enumerate(ranked, 1):
-        label = names.get(k, f"`{shown(k)}`")
         lost = sum(n for n, _ in per[k])
         rms = ", ".join(f"{100 * m:.2f}" for _, m in per[k])
-        lines.append(f"| {i} | {label} | {lost} | {rms} |")
+        lines.append(f"| {i} | {label(k)} | {lost} | {rms} |")
     lines.append("")
     if ranked[0] == default_key:
-        lines.append(f"The default is first: `{shown(default_key)}`.")
+        lines.append(f"The default is first: {label(default_key)}.")
     elif default_key in ranked:
         lines.append(
-            f"**The default is not first**: {names.get(ranked[0], shown(ranked[0]))} is. "
+            f"**The default is not first**: {label(ranked[0])} is. "
             "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
         )
     else:
-        name = shown(default_key)
-        lines.append(f"**The default `{name}` is not in every verdict**: fly it in each.")
-    lines += ["", *_by_how_much(verdicts, default_key), ""]
+        lines.append(f"**The default {label(default_key)} is not in every verdict**: fly it.")
+    lines += ["", *_by_how_much(verdicts, default_key, label(default_key)), ""]
     return lines
 
 
-def _by_how_much(verdicts: list[dict[str, Any]], default_key: str) -> list[str]:
+def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str) -> list[str]:
     """The default's paired differences in each verdict: from the constants and from the
     CMA-ES constants, over every seed and over the whole formations."""
-    lines = [f"By how much, `{shown(default_key)}` against (paired by seed, ± s.e.):", ""]
+    lines = [f"By how much, {shown_as} against (paired by seed, ± s.e.):", ""]
     for v in verdicts:
-        name = next((n for n, p in source_paths(v).items() if p == default_key), None)
+        name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
         if name is None:
             continue
         parts = []
-        for ref, label in (("constants", "the constants"), ("cmaes", "the CMA-ES constants")):
+        for ref, what in (("constants", "the constants"), ("cmaes", "the CMA-ES constants")):
             pair = v.get(f"{name}_vs_{ref}")
             if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
                 continue
             d, se, n = paired(_whole_runs(v), name, ref, key="rms_cm")
             kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
             parts.append(
-                f"{label} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
+                f"{what} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
                 f"over {pair['pairs']} seeds{kept}"
             )
         if parts:
