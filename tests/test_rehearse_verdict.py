@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -148,6 +149,12 @@ def test_a_drone_the_monitor_landed_is_found_in_the_report() -> None:
     assert events == {"fence": 1} and math.isnan(span)
 
 
+def _flown_by(rehearsal: Any) -> str:
+    """The ``flown_by`` a verdict of ``rehearsal`` on its own graph records today."""
+    files = [rehearsal.path, rehearsal.scenario_path, rehearsal.geofence_path]
+    return verdict.flown_by([*files, rehearsal.graph_path])
+
+
 def _saved(tmp_path: Path, seeds: int, **over: object) -> Path:
     """A verdict as ``--out`` writes it, with made-up figures, for p1 with three sources."""
     rehearsal = load_rehearsal(DEPLOY / "rehearsals" / "p1.yaml")
@@ -158,7 +165,8 @@ def _saved(tmp_path: Path, seeds: int, **over: object) -> Path:
             for s in range(seeds) for k, src in enumerate(flying)]  # fmt: skip
     saved = {"command": "earlier", "rehearsal": str(rehearsal.path),
              "graph": str(rehearsal.graph_path), "seeds": seeds, "duration_s": 20.0,
-             "source_paths": flying, "runs": runs} | over  # fmt: skip
+             "flown_by": _flown_by(rehearsal), "source_paths": flying,
+             "runs": runs} | over  # fmt: skip
     path = tmp_path / "old.json"
     path.write_text(json.dumps(saved))
     return path
@@ -231,7 +239,9 @@ def test_the_sources_of_a_verdict_saved_before_it_recorded_them_come_from_its_co
     ("change", "words"),
     [({"duration_s": 30.0}, "flew another duration"),
      ({"graph": str(DEPLOY / "graphs" / "eight.yaml")}, "flew another graph"),
-     ({"runs": "none"}, "is not a saved verdict")],
+     ({"runs": "none"}, "is not a saved verdict"),
+     ({"flown_by": "0" * 64}, "flew another code or deploy files"),
+     ({"flown_by": None}, "flew another code or deploy files")],
 )  # fmt: skip
 def test_a_saved_verdict_of_another_flight_is_refused_in_one_line(
     change: dict[str, object], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -337,7 +347,8 @@ def test_runs_are_reused_by_the_bytes_of_their_gains_not_by_where_they_lie(
     old.write_text(json.dumps({
         "command": "earlier", "rehearsal": str(rehearsal.path),
         "graph": str(rehearsal.graph_path), "seeds": 2, "duration_s": 20.0,
-        "source_paths": flying, "source_digests": digests, "runs": runs,
+        "flown_by": _flown_by(rehearsal), "source_paths": flying, "source_digests": digests,
+        "runs": runs,
     }))  # fmt: skip
     npz = retrained / "position.npz"
     npz.write_bytes(npz.read_bytes() + b"\0")  # retrained: other bytes, same folder
@@ -371,3 +382,29 @@ def test_a_policy_folder_without_its_files_is_one_line(
     assert verdict.main(["p1", "--seeds", "1", "--policies", str(empty)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "position.json" in err and "Traceback" not in err
+
+
+def test_flown_by_changes_with_the_code_and_deploy_files_but_not_the_policies(
+    tmp_path: Path,
+) -> None:
+    """A run is a function of the code and deploy files too: edit either and a saved verdict
+    no longer matches; a policy's own files are its source digest's business."""
+    for pkg in verdict.FLOWN_PACKAGES:
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "a.py").write_text("x = 1\n")
+    (tmp_path / "deploy" / "policies").mkdir(parents=True)
+    (tmp_path / "deploy" / "graphs").mkdir()
+    (tmp_path / "deploy" / "graphs" / "p1.yaml").write_text("name: p1\n")
+    (tmp_path / "deploy" / "policies" / "p.yaml").write_text("a: 1\n")
+    own = tmp_path / "mine.yaml"
+    own.write_text("seed: 0\n")
+    before = verdict.flown_by([own], root=tmp_path)
+    (tmp_path / "deploy" / "policies" / "p.yaml").write_text("a: 2\n")
+    assert verdict.flown_by([own], root=tmp_path) == before
+    for changed in (tmp_path / "mock_px4" / "a.py", tmp_path / "deploy" / "graphs" / "p1.yaml",
+                    own):  # fmt: skip
+        old = changed.read_text()
+        changed.write_text(old + "# edited\n")
+        assert verdict.flown_by([own], root=tmp_path) != before, changed
+        changed.write_text(old)
+    assert verdict.flown_by([own], root=tmp_path) == before

@@ -36,14 +36,17 @@ SHA-256 of the CMA-ES file, of the policy folder's ``position.json`` and ``.npz`
 they lie and whatever the source is called: a policy moved into another folder keeps its runs,
 one retrained in its folder flies again. (A verdict saved before it recorded digests is matched
 by path.) Reused runs say so (``reused_from``); a file that flew something else is refused in
-one line. Runs are
-only as current as the code that flew them: after a change to the app, the mock or the
-world, fly the verdict whole.
+one line. Runs are only as current as the code that flew them: each verdict records
+``flown_by``, the SHA-256 of the Python sources of the packages a rehearsal runs
+(:data:`FLOWN_PACKAGES`) and of the deploy files and the rehearsal's own scenario, graph and
+geofence, and a saved verdict flown by anything else (or saved before it recorded it) is
+refused: fly it whole.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import statistics
@@ -157,6 +160,23 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
             "beyond_2se": bool(n > 1 and abs(mean) > 2 * se)}  # fmt: skip
 
 
+FLOWN_PACKAGES = ("flightapp", "mock_px4", "comms", "estimation")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def flown_by(files: Sequence[Path], root: Path = ROOT) -> str:
+    """What flies a rehearsal besides its gains, as a SHA-256: every Python source of
+    :data:`FLOWN_PACKAGES`, every YAML file under ``deploy/`` but the policies, and ``files``
+    (the rehearsal's own, its scenario, graph and geofence, wherever they lie). A lockstep run
+    is a function of these and its gains; two verdicts with the same digest flew the same."""
+    digest = hashlib.sha256()
+    sources = [f for pkg in FLOWN_PACKAGES for f in sorted((root / pkg).rglob("*.py"))]
+    deploy = sorted(f for f in (root / "deploy").rglob("*.yaml") if "policies" not in f.parts)
+    for f in [*sources, *deploy, *(Path(f).resolve() for f in files)]:
+        digest.update(str(f).encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()
+
+
 def reusable(
     path: Path,
     rehearsal: Path,
@@ -164,15 +184,18 @@ def reusable(
     duration_s: float,
     flying: dict[str, str],
     digests: dict[str, str],
+    code: str,
 ) -> dict[tuple[int, str], dict[str, Any]]:
-    """The runs of the saved verdict ``path`` that this verdict would fly the same way: by
-    the gains' digests, or by path in a verdict saved before it had them."""
+    """The runs of the saved verdict ``path`` that this verdict would fly the same way: on
+    the same code and deploy files (``flown_by`` equal to ``code``), by the gains' digests,
+    or by path in a verdict saved before it had them."""
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
         same = {
             "rehearsal": Path(old["rehearsal"]).resolve() == rehearsal.resolve(),
             "graph": Path(old["graph"]).resolve() == Path(graph).resolve(),
             "duration": float(old["duration_s"]) == duration_s,
+            "code or deploy files (flown_by)": old.get("flown_by") == code,
         }
         runs = [(int(r["seed"]), str(r["source"]), r) for r in old["runs"]]
         paths = source_paths(old)
@@ -240,8 +263,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     base["duration_s"] = args.duration
     try:
         digests = {src: gains_digest(path) for src, path in flying.items()}
+        code = flown_by([rehearsal.path, rehearsal.scenario_path, rehearsal.geofence_path,
+                         Path(base["graph"])])  # fmt: skip
         kept = {} if args.reuse is None else reusable(
-            args.reuse, rehearsal.path, base["graph"], args.duration, flying, digests
+            args.reuse, rehearsal.path, base["graph"], args.duration, flying, digests, code
         )  # fmt: skip
     except OSError as exc:  # a policy folder without its position.json / .npz
         return args_.fail(PROG, f"argument --policies: {exc.strerror}: {exc.filename}")
@@ -270,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     report: dict[str, Any] = {
         "command": f"{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
         "rehearsal": str(rehearsal.path), "graph": base["graph"], "seeds": args.seeds,
-        "duration_s": args.duration, "source_paths": flying, "source_digests": digests,
+        "duration_s": args.duration, "flown_by": code, "source_paths": flying,
+        "source_digests": digests,
         "runs": [{**runs[(s, src)], "seed": s, "source": src} for s, src in jobs],
     }  # fmt: skip
     good = {
