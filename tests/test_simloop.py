@@ -82,6 +82,26 @@ def test_time_never_goes_back() -> None:
         loop.close()
 
 
+def test_a_step_at_the_instant_a_timer_within_the_resolution_moved_the_clock_to_is_taken() -> None:
+    """A timer due a hair (1.6e-12 s) past the step's time runs at once and moves the clock
+    there; the next STEP at the step's own time is the same instant, not a step back."""
+    loop = SimTimeLoop(start_s=27.56)
+    fired: list[float] = []
+    try:
+        loop.advance(27.57)
+        loop.call_at(27.570000000001635, lambda: fired.append(loop.time()))
+        loop.run_until_complete(asyncio.sleep(0))
+        assert fired == [27.570000000001635]
+        loop.advance(27.57)  # the swarm clock's step, as the app took it
+        assert loop.time() == 27.570000000001635
+        with pytest.raises(ValueError):
+            loop.advance(27.569)
+        loop.advance(27.58)
+        assert loop.time() == 27.58
+    finally:
+        loop.close()
+
+
 def test_a_busy_executor_or_a_due_timer_is_not_idle() -> None:
     async def main() -> list[bool]:
         loop = asyncio.get_running_loop()

@@ -82,8 +82,13 @@ class SimTimeLoop(asyncio.SelectorEventLoop):
         return self._sim_now
 
     def advance(self, t_s: float) -> None:
-        """Move simulated time forward to ``t_s`` (never back)."""
+        """Move simulated time forward to ``t_s`` (never back). A ``t_s`` behind the clock by
+        no more than its resolution is the instant it is at: a timer due within the resolution
+        has moved it there (:meth:`_run_once`), e.g. to 27.570000000001635 for a step at 27.57
+        (an app's traceback in an eight-drone lockstep rehearsal, 2026-12-25)."""
         if t_s < self._sim_now:
+            if self._sim_now - t_s <= self._resolution:
+                return
             raise ValueError(f"simulated time cannot go back from {self._sim_now} to {t_s}")
         self._sim_now = t_s
 
