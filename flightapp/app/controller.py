@@ -167,10 +167,20 @@ class FormationController:
     def _take_neighbours(
         self, neighbours: Mapping[int, NeighbourState], now_s: float
     ) -> dict[int, float]:
-        """Copy the neighbours' latest states into the graph-sized arrays; a missing one
-        keeps its last value (the safety monitor decides what a gap means)."""
+        """Copy the neighbours' latest states into the graph-sized arrays, each position
+        moved forward by its message's age (at most :data:`MAX_EXTRAPOLATION_S`) at the
+        velocity it carries; a missing one keeps its last value (the safety monitor decides
+        what a gap means).
+
+        Constant velocity, not model (5) with the neighbour's ``u_j``: ``u_j`` is its command,
+        which reaches its acceleration only through PX4's attitude loop and the motors' lag
+        (20 ms), so predicting with it adds the command's period-to-period swings to the
+        neighbour's velocity (10 m/s² for 10 ms is 10 cm/s). Two hubs that hear each other
+        and four drones each fed those swings back to each other until their commands
+        saturated: on eight drones the constants lost a drone at the fence on 2 seeds of 10,
+        and both seeds fly whole at 4.0 cm without ``u_j`` (``docs/performance.md``).
+        """
         ages: dict[int, float] = {}
-        k = -self.loop.drag_over_mass
         for drone, j in self.listens_to.items():
             s = neighbours.get(drone)
             if s is None:
@@ -181,19 +191,12 @@ class FormationController:
             # Axis by axis on floats: the operations of the (3,) arrays, in the same order,
             # the four rows written in one assignment.
             p0, p1, p2 = s.eta_m.tolist()
-            v0, v1, v2 = s.eta_dot_m_s.tolist()
-            u = u0, u1, u2 = s.u_m_s2.tolist()
-            z3 = d0, d1, d2 = s.z3.tolist()
-            a0, a1, a2 = k * v0 + u0 + d0, k * v1 + u1 + d1, k * v2 + u2 + d2
+            v = v0, v1, v2 = s.eta_dot_m_s.tolist()
             self._neighbours[:, j] = (
-                (
-                    p0 + (v0 + 0.5 * a0 * h) * h,
-                    p1 + (v1 + 0.5 * a1 * h) * h,
-                    p2 + (v2 + 0.5 * a2 * h) * h,
-                ),
-                (v0 + a0 * h, v1 + a1 * h, v2 + a2 * h),
-                u,
-                z3,
+                (p0 + v0 * h, p1 + v1 * h, p2 + v2 * h),
+                v,
+                s.u_m_s2.tolist(),
+                s.z3.tolist(),
             )
         return ages
 
