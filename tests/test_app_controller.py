@@ -118,7 +118,9 @@ def test_the_shipped_policy_on_a_nan_observation_hands_over_and_counts() -> None
 
     constant = smc_gains(SCENARIO.spec.control.translational)
     network = load_policy(ROOT / "deploy" / "policies" / "position", loop="position")
-    gains = BudgetedGains(PolicyGainSource(network, constant), constant, enforce_budget=False)
+    gains = BudgetedGains(  # a clock that stands still: no call is over budget on any load
+        PolicyGainSource(network, constant), constant, clock=lambda: 0.0
+    )
     e = np.array([0.1, math.nan, 0.0])
     assert gains.gains(e, np.zeros(3)) is constant
     assert gains.counters == {"non_finite": 1} and gains.last_fallback == "non_finite"

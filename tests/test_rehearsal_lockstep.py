@@ -141,9 +141,11 @@ def test_a_paused_app_stops_simulated_time_for_everyone(disturbed: Flight) -> No
         t = np.array([r["t"] for r in timing])
         wall = np.array([r["wall_s"] for r in timing])
         assert np.allclose(np.diff(t), 0.01, atol=1e-6)  # not one period lost or stretched
-        gap = int(np.argmax(np.diff(wall)))
-        assert np.diff(wall)[gap] >= PAUSE_S * 0.95, d  # the pause, in wall time only
-        assert abs(t[gap] - fault["t"]) <= 0.02, (d, t[gap], fault["t"])
+        # The pause, in wall time only, at the fault's simulated time. (Not the largest wall
+        # gap: beside a verdict's 18 processes a stall of 3.6 s came 3.6 s after the pause.)
+        at = np.flatnonzero(np.abs(t[:-1] - fault["t"]) <= 0.02)
+        assert at.size, (d, fault["t"])
+        assert np.diff(wall)[at].max() >= PAUSE_S * 0.95, (d, np.diff(wall)[at])
 
 
 def test_a_loaded_machine_flies_the_same_clean_mission(plain: Flight, disturbed: Flight) -> None:
