@@ -66,22 +66,32 @@ def test_one_row_per_drone_equals_the_whole_formation() -> None:
         pos = pos + vel * dt
 
 
-def test_neighbour_states_are_moved_forward_by_their_age_at_constant_velocity() -> None:
-    """The position by velocity × age (capped at 0.1 s), the velocity as sent; the
-    neighbour's command and disturbance estimate are passed on, not used to predict."""
+def test_neighbour_states_are_moved_forward_by_their_age_on_their_reference() -> None:
+    """By velocity and the reference acceleration of the neighbour's place (η̈_d + v̈_j at the
+    mission time), over the message's age capped at 0.1 s; the neighbour's command and
+    disturbance estimate are passed on, not used to predict."""
+    from flightapp.app.controller import _warped
+
     c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
     app = FormationController(f, 2, c, v, policy=None)  # drone 2 listens to drone 1 only
     assert set(app.listens_to) == {1}
+    j = app.listens_to[1]
     u, z3 = np.array([1.0, 0, 0]), np.array([0, 0.5, 0])
     state = NeighbourState(np.array([1.0, 0, 1]), np.array([2.0, 0, 0]), u, z3,
                            Status.FLYING, 10.0)  # fmt: skip
+    t_mission = 7.0  # past the start ramp: the reference moves
+    _, _, a = _warped(app._signals, t_mission, app.start_ramp_s)
+    acc = a[0] + a[1 + j]
+    assert np.linalg.norm(acc) > 0.1
     for now, ahead in ((10.05, 0.05), (11.0, 0.1)):  # capped at 0.1 s
-        out = app.step(0.0, np.zeros(3), np.zeros(3), {1: state}, now_s=now, dt_s=0.01)
+        out = app.step(t_mission, np.zeros(3), np.zeros(3), {1: state}, now_s=now, dt_s=0.01)
         assert out.neighbour_age_s == {1: pytest.approx(now - 10.0)}
-        np.testing.assert_allclose(app._pos[0], state.eta_m + state.eta_dot_m_s * ahead)
-        np.testing.assert_allclose(app._vel[0], state.eta_dot_m_s)
-        np.testing.assert_array_equal(app._u[0], u)
-        np.testing.assert_array_equal(app._z3[0], z3)
+        np.testing.assert_allclose(
+            app._pos[j], state.eta_m + state.eta_dot_m_s * ahead + 0.5 * acc * ahead**2
+        )
+        np.testing.assert_allclose(app._vel[j], state.eta_dot_m_s + acc * ahead)
+        np.testing.assert_array_equal(app._u[j], u)
+        np.testing.assert_array_equal(app._z3[j], z3)
 
 
 class SlowPolicy:

@@ -129,30 +129,36 @@ def test_gain_policy_without_error_state_gives_what_forward_gives(scale: float) 
     assert pol.counters.nan_inputs == 2 * n_nan
 
 
-def test_a_neighbour_is_carried_forward_at_its_velocity_whatever_its_command() -> None:
-    """Its position moves by its velocity times the message's age (clipped to 0 … 0.1 s), its
-    velocity stays as sent: its ``u`` is a command its motors deliver 20 ms later, and fed
-    forward it coupled two hubs into saturation on eight drones (docs/performance.md)."""
+def test_a_neighbour_is_carried_forward_on_its_reference_acceleration_not_its_command() -> None:
+    """Its position and velocity move by the message's age (clipped to 0 … 0.1 s) at its
+    velocity and its place's reference acceleration, on floats as the array formula; its
+    ``u`` is a command its motors deliver 20 ms later, and fed forward it coupled two hubs
+    into saturation on eight drones (docs/performance.md), so swinging it moves nothing."""
     sc = load_scenario(ROOT / "deploy" / "scenarios" / "p2.yaml")
     app = FormationController(sc.formation, 2, sc.spec.control, sc.vehicle, None)
     rng = np.random.default_rng(3)
+    n = len(sc.formation.drone_ids)
     for _ in range(50):
         states = {
             d: NeighbourState(*rng.normal(size=(4, 3)), Status.FLYING, rng.uniform(-0.05, 0.2))
             for d in app.listens_to
         }
-        ages = app._take_neighbours(states, 0.1)
+        ref_acc = rng.normal(size=(n, 3))
+        ages = app._take_neighbours(states, 0.1, ref_acc)
         assert ages.keys() == app.listens_to.keys()
         for d, j in app.listens_to.items():
             s = states[d]
             h = min(max(0.1 - s.t_state_s, 0.0), MAX_EXTRAPOLATION_S)
-            np.testing.assert_array_equal(app._pos[j], s.eta_m + s.eta_dot_m_s * h)
-            np.testing.assert_array_equal(app._vel[j], s.eta_dot_m_s)
+            acc = ref_acc[j]
+            np.testing.assert_array_equal(
+                app._pos[j], s.eta_m + (s.eta_dot_m_s + 0.5 * acc * h) * h
+            )
+            np.testing.assert_array_equal(app._vel[j], s.eta_dot_m_s + acc * h)
             np.testing.assert_array_equal(app._u[j], s.u_m_s2)
             np.testing.assert_array_equal(app._z3[j], s.z3)
         pos, vel = app._pos.copy(), app._vel.copy()
         swung = {d: dataclasses.replace(s, u_m_s2=s.u_m_s2 + 10.0) for d, s in states.items()}
-        app._take_neighbours(swung, 0.1)
+        app._take_neighbours(swung, 0.1, ref_acc)
         np.testing.assert_array_equal(app._pos, pos)
         np.testing.assert_array_equal(app._vel, vel)
 

@@ -140,8 +140,8 @@ class FormationController:
         """This drone's row of the law. ``observe=False``: the caller flies something else
         than ``u`` (a brake, a hold) and feeds that to :meth:`observe` instead; ``z3`` is
         then the estimate before this period's update."""
-        ages = self._take_neighbours(neighbours, now_s)
         p, v, a = _warped(self._signals, t_mission_s, self.start_ramp_s)
+        ages = self._take_neighbours(neighbours, now_s, a[0] + a[1:])
         op, ov, oa = p[1:], v[1:], a[1:]
         i = slice(self.index, self.index + 1)  # this drone's row, (1, 3)
         ref = Reference(p[0], v[0], a[0], op[i], ov[i], oa[i])
@@ -165,20 +165,22 @@ class FormationController:
         return z3
 
     def _take_neighbours(
-        self, neighbours: Mapping[int, NeighbourState], now_s: float
+        self, neighbours: Mapping[int, NeighbourState], now_s: float, ref_acc: Array
     ) -> dict[int, float]:
-        """Copy the neighbours' latest states into the graph-sized arrays, each position
-        moved forward by its message's age (at most :data:`MAX_EXTRAPOLATION_S`) at the
-        velocity it carries; a missing one keeps its last value (the safety monitor decides
-        what a gap means).
+        """Copy the neighbours' latest states into the graph-sized arrays, each moved
+        forward by its message's age (at most :data:`MAX_EXTRAPOLATION_S`) at the velocity it
+        carries and the acceleration of its place in the formation, ``ref_acc[j]`` = η̈_d +
+        v̈_j (every drone knows it from the graph file); a missing one keeps its last value
+        (the safety monitor decides what a gap means).
 
-        Constant velocity, not model (5) with the neighbour's ``u_j``: ``u_j`` is its command,
-        which reaches its acceleration only through PX4's attitude loop and the motors' lag
-        (20 ms), so predicting with it adds the command's period-to-period swings to the
-        neighbour's velocity (10 m/s² for 10 ms is 10 cm/s). Two hubs that hear each other
-        and four drones each fed those swings back to each other until their commands
-        saturated: on eight drones the constants lost a drone at the fence on 2 seeds of 10,
-        and both seeds fly whole at 4.0 cm without ``u_j`` (``docs/performance.md``).
+        Not on model (5) with the neighbour's ``u_j``: ``u_j`` is its command, which reaches its
+        acceleration only through PX4's attitude loop and the motors' lag (20 ms), so
+        predicting with it adds the command's period-to-period swings to the neighbour's
+        velocity (10 m/s² for 10 ms is 10 cm/s). Two hubs that hear each other and four drones
+        each fed those swings back to each other until their commands saturated: on eight
+        drones the constants lost drones at the fence on 2 seeds of 10. The reference's
+        acceleration is smooth and closes no loop between drones; at constant velocity
+        instead, p1 flew 15 % worse (``docs/performance.md``).
         """
         ages: dict[int, float] = {}
         for drone, j in self.listens_to.items():
@@ -191,10 +193,15 @@ class FormationController:
             # Axis by axis on floats: the operations of the (3,) arrays, in the same order,
             # the four rows written in one assignment.
             p0, p1, p2 = s.eta_m.tolist()
-            v = v0, v1, v2 = s.eta_dot_m_s.tolist()
+            v0, v1, v2 = s.eta_dot_m_s.tolist()
+            a0, a1, a2 = ref_acc[j].tolist()
             self._neighbours[:, j] = (
-                (p0 + v0 * h, p1 + v1 * h, p2 + v2 * h),
-                v,
+                (
+                    p0 + (v0 + 0.5 * a0 * h) * h,
+                    p1 + (v1 + 0.5 * a1 * h) * h,
+                    p2 + (v2 + 0.5 * a2 * h) * h,
+                ),
+                (v0 + a0 * h, v1 + a1 * h, v2 + a2 * h),
                 s.u_m_s2.tolist(),
                 s.z3.tolist(),
             )
