@@ -2,9 +2,10 @@
 
 Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
 mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the position
-gain policy of ``deploy/policies/formation/`` (trained on the formation as flown; it won the
-end-to-end verdict of ``docs/results.md``), the control gains and airframe of
-``deploy/scenarios/<graph>.yaml`` and a flight log under ``logs/``. Every config is validated
+gain policy of ``deploy/policies/formation/`` (trained on the formation as flown; second to
+the constant gains, ``--no-policy``, in the end-to-end ranking of ``docs/results.md``), the
+control gains and airframe of ``deploy/scenarios/<graph>.yaml`` and a flight log under
+``logs/``. Every config is validated
 before anything connects; a bad one (or an ``--id`` the graph does not have) is one line on
 stderr and exit status 2.
 """

@@ -33,7 +33,8 @@ SUFFIX: Final = ".yaml"
 DEPLOY: Final = Path(__file__).resolve().parents[2] / "deploy"
 DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
 """The gain policy the flight app flies unless told otherwise (``flightapp --policies``): the
-one that won the end-to-end verdict (``docs/results.md``, "The shipped default")."""
+formation policy; ``docs/results.md`` ("The shipped default") ranks it against the constants
+and the CMA-ES constants end to end."""
 
 
 def shown(path: Path | str) -> str:

@@ -226,10 +226,13 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
     if ranked[0] == default_key:
         lines.append(f"The default is first: {label(default_key)}.")
     elif default_key in ranked:
-        lines.append(
-            f"**The default is not first**: {label(ranked[0])} is. "
-            "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
+        fix = (
+            "Fly the constants by default (`flightapp --no-policy`, `policy: false` in the "
+            "rehearsal files) or retrain."
+            if ranked[0] == "constants"
+            else "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
         )
+        lines.append(f"**The default is not first**: {label(ranked[0])} is. {fix}")
     else:
         lines.append(f"**The default {label(default_key)} is not in every verdict**: fly it.")
     lines += ["", *_by_how_much(verdicts, default_key, label(default_key)), ""]
