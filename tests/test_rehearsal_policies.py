@@ -30,16 +30,20 @@ def _candidate(tmp_path: Path) -> Path:
 
 def test_the_apps_fly_the_named_policy_folder(tmp_path: Path) -> None:
     folder = _candidate(tmp_path)
-    data = rehearsal_data()
+    data = rehearsal_data() | {"policy": True}
     data["policies"] = "candidate"  # relative to the rehearsal file
     r = load_rehearsal(write(tmp_path, data, "candidate.yaml"))
     assert r.policies_path == folder.resolve()
     app = app_parser().parse_args(app_argv(r, 2, _ports(), "lab", tmp_path, None)[1:])
     assert app.policies == folder.resolve() and not app.no_policy
     plain = load_rehearsal(write(tmp_path, rehearsal_data(), "plain.yaml"))
-    assert plain.policies_path is None
+    assert plain.policies_path is None and not plain.spec.policy  # as shipped: the constants
     app = app_parser().parse_args(app_argv(plain, 2, _ports(), "lab", tmp_path, None)[1:])
-    assert app.policies == SHIPPED / "formation"  # the app's own default
+    assert app.no_policy and app.policies is None
+    learned = load_rehearsal(write(tmp_path, rehearsal_data() | {"policy": True}, "on.yaml"))
+    app = app_parser().parse_args(app_argv(learned, 2, _ports(), "lab", tmp_path, None)[1:])
+    assert app.policies == SHIPPED / "formation" and not app.no_policy  # policy: true's own
+    assert app_parser().parse_args(["--id", "2", "--graph", "g.yaml"]).policies is None
     assert app.imu_hz == 200.0
     data = rehearsal_data() | {"imu_hz": 100}
     slow = load_rehearsal(write(tmp_path, data, "slow.yaml"))
@@ -48,7 +52,7 @@ def test_the_apps_fly_the_named_policy_folder(tmp_path: Path) -> None:
 
 
 def test_a_policies_folder_the_apps_could_not_load_is_one_line(tmp_path: Path) -> None:
-    data = rehearsal_data()
+    data = rehearsal_data() | {"policy": True}
     data["policies"] = "nowhere"
     expect(load_rehearsal, write(tmp_path, data, "missing.yaml"), "policies", "no such folder")
     broken = _candidate(tmp_path)

@@ -201,6 +201,9 @@ def test_a_verdict_whose_runs_are_all_saved_flies_nothing_and_pairs_policy_with_
     line = "- p1: the constants +0.40 ± 0.00 cm over 3 seeds, +0.40 ± 0.00 cm on the 3 whole"
     assert line in ranked
     assert "the CMA-ES constants +0.20 ± 0.00 cm over 3 seeds" in ranked
+    ranked = "\n".join(shipped_default(tmp_path / "v", None))  # the app flies the constants
+    assert "- p1: `cmaes` +0.20 ± 0.00 cm over 3 seeds" in ranked
+    assert "`policy:formation` +0.40 ± 0.00 cm over 3 seeds, +0.40 ± 0.00 cm on the 3" in ranked
 
 
 def test_only_runs_of_the_same_gains_are_reused(
@@ -284,6 +287,9 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     assert rows[0].endswith("| 2 | 42.00, 3.60 |") and "The default is first" in text
     assert "**The default is not first**" in "\n".join(shipped_default(tmp_path / "v", tuned))
     assert "is not in every verdict" in "\n".join(shipped_default(tmp_path / "v", other))
+    constants = "\n".join(shipped_default(tmp_path / "v", None))  # the app flies the constants
+    assert "The flight app flies the scenario's constant gains unless" in constants
+    assert "**The default is not first**: `" in constants
     assert shipped_default(tmp_path / "none", policy) == []
 
 

@@ -1,11 +1,11 @@
 """``flightapp --id N --graph deploy/graphs/p1.yaml``: fly drone N of a formation.
 
 Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
-mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the position
-gain policy of ``deploy/policies/formation/`` (trained on the formation as flown; second to
-the constant gains, ``--no-policy``, in the end-to-end ranking of ``docs/results.md``), the
-control gains and airframe of ``deploy/scenarios/<graph>.yaml`` and a flight log under
-``logs/``. Every config is validated
+mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the scenario's
+constant gains (first in the end-to-end ranking of ``docs/results.md``; ``--policies DIR``
+flies a gain policy instead, e.g. ``deploy/policies/formation``), the control gains and
+airframe of ``deploy/scenarios/<graph>.yaml`` and a flight log under ``logs/``. Every config
+is validated
 before anything connects; a bad one (or an ``--id`` the graph does not have) is one line on
 stderr and exit status 2.
 """
@@ -32,7 +32,7 @@ from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
-from flightapp.config.paths import DEFAULT_POLICIES
+from flightapp.config.paths import APP_POLICIES, DEFAULT_POLICIES, shown
 from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
 from flightapp.control.policy import PolicyGainSource
 
@@ -50,10 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--geofence", type=args_.path, default=ROOT / "deploy" / "geofence.yaml")
     p.add_argument(
-        "--policies", type=args_.path, default=DEFAULT_POLICIES,
-        help="folder of the position policy (position.json/.npz)",
+        "--policies", type=args_.path, default=APP_POLICIES,
+        help="fly the position policy in this folder (position.json/.npz), e.g. "
+             f"{shown(DEFAULT_POLICIES)}; default: the scenario's constant gains",
     )  # fmt: skip
-    p.add_argument("--no-policy", action="store_true", help="fly the constant gains")
+    p.add_argument(
+        "--no-policy", action="store_true", help="fly the constant gains (the default)"
+    )
     p.add_argument(
         "--px4",
         type=args_.px4_url,
@@ -110,7 +113,7 @@ def _log_dir(args: argparse.Namespace) -> Path:
 
 
 def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
-    if args.no_policy:
+    if args.no_policy or args.policies is None:
         return None, {"path": None}
     stem = args.policies / "position"
     policy = load_policy(stem, loop="position")  # PolicyFormatError if missing or bad

@@ -32,9 +32,14 @@ SUFFIX: Final = ".yaml"
 # flightapp/config/paths.py -> the repository root (or site-packages once installed)
 DEPLOY: Final = Path(__file__).resolve().parents[2] / "deploy"
 DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
-"""The gain policy the flight app flies unless told otherwise (``flightapp --policies``): the
-formation policy; ``docs/results.md`` ("The shipped default") ranks it against the constants
-and the CMA-ES constants end to end."""
+"""The gain policy a rehearsal with ``policy: true`` flies unless it names another, and the
+simulator's ``formation-policy``: the formation policy. The flight app flies the scenario's
+constant gains unless given ``--policies`` (they rank first end to end: ``docs/results.md``,
+"The shipped default")."""
+
+APP_POLICIES: Final[Path | None] = None
+"""What the flight app flies without ``--policies``: ``None``, the scenario's constant gains
+(first over the end-to-end verdicts of 2026-12-25, ``docs/results.md``), or a policy folder."""
 
 
 def shown(path: Path | str) -> str:

@@ -103,8 +103,9 @@ class RehearsalFile:
     seed: Annotated[int, Ge(0), Lt(2**63)] = 0
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
     policy: bool = True
-    # The folder of the gain policy the apps fly (its position.json/.npz), relative to this
-    # file; none: the app's own (deploy/policies). A candidate is rehearsed before it ships.
+    # The folder of the gain policy the apps fly with policy: true (its position.json/.npz),
+    # relative to this file; none: deploy/policies/formation. A candidate is rehearsed before
+    # it ships. (policy: false, as the shipped files: the scenario's constant gains.)
     policies: FileRef | None = None
     mocap: MocapSpec = MocapSpec()
     # The IMU rate every app asks PX4 for and fuses (flightapp --imu-hz).

@@ -40,6 +40,7 @@ from comms.payloads import Command, CommandCode, NeighbourState, Role, Status
 from comms.ports import free_block, free_port, sitl_udp_ports
 from comms.session import loopback, open_session
 from flightapp.app.command import send
+from flightapp.config.paths import DEFAULT_POLICIES
 from flightapp.rehearse.config import FaultSpec, Rehearsal
 from flightapp.rehearse.progress import Progress, diagnose
 
@@ -302,9 +303,9 @@ def app_argv(
         argv.append("--sim-time")
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every app
         argv += ["--profile", str(logdir / f"app{drone}.prof")]
-    if r.policies_path is not None:
-        argv += ["--policies", str(r.policies_path)]
-    return argv if r.spec.policy else [*argv, "--no-policy"]
+    if not r.spec.policy:
+        return [*argv, "--no-policy"]
+    return [*argv, "--policies", str(r.policies_path or DEFAULT_POLICIES)]
 
 
 class Watcher:

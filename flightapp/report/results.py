@@ -24,7 +24,7 @@ import numpy as np
 
 from flightapp.config import args as args_
 from flightapp.config import load_scenario
-from flightapp.config.paths import DEFAULT_POLICIES, shown
+from flightapp.config.paths import APP_POLICIES, shown
 from flightapp.config.policy_file import gains_digest
 from flightapp.sim import controllers
 from flightapp.sim.compare import compare_table, run_many
@@ -166,16 +166,18 @@ def gains_of(v: dict[str, Any]) -> dict[str, tuple[str, str]]:
     }
 
 
-def _default_key(default: Path) -> str:
-    """The key (:func:`gains_of`) of the gains the app flies by default: their digest, or
-    their path where they cannot be read."""
+def _default_key(default: Path | None) -> str:
+    """The key (:func:`gains_of`) of the gains the app flies by default: ``"constants"``
+    (``None``: the scenario's), their digest, or their path where they cannot be read."""
+    if default is None:
+        return "constants"
     try:
         return gains_digest(default)
     except OSError:
         return f"path:{default.resolve()}"
 
 
-def shipped_default(folder: Path, default: Path) -> list[str]:
+def shipped_default(folder: Path, default: Path | None) -> list[str]:
     """Which gains won end to end over every saved verdict, and whether the flight app flies
     them by default. A source is the gains it flew (the digest of its CMA-ES file or policy
     folder, :func:`gains_of`), so it pairs across verdicts whatever it was called and wherever
@@ -187,7 +189,7 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
         return []
     default_key = _default_key(default)
     per: dict[str, list[tuple[int, float]]] = {}
-    where: dict[str, str] = {default_key: str(default.resolve())}
+    where: dict[str, str] = {} if default is None else {default_key: str(default.resolve())}
     for v in verdicts:
         for name, (key, path) in gains_of(v).items():
             info = v["sources"].get(name)
@@ -209,8 +211,8 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
     lines = [
         "## The shipped default",
         "",
-        f"The flight app flies `{shown(where[default_key])}` unless told otherwise (`flightapp "
-        "--policies`; a rehearsal with `policy: true`). Over the saved verdicts "
+        f"The flight app flies {label(default_key)} unless told otherwise (`flightapp "
+        "--policies DIR`, `--no-policy`; a rehearsal's `policy:`). Over the saved verdicts "
         f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
         "one (the same bytes: a file retrained in place is another source), ranked by runs in "
         "which a drone was landed early, then by mean RMS:",
@@ -227,10 +229,8 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
         lines.append(f"The default is first: {label(default_key)}.")
     elif default_key in ranked:
         fix = (
-            "Fly the constants by default (`flightapp --no-policy`, `policy: false` in the "
-            "rehearsal files) or retrain."
-            if ranked[0] == "constants"
-            else "Change `DEFAULT_POLICIES` (`flightapp/config/paths.py`) or retrain."
+            "Fly the constants by default (`APP_DEFAULT_GAINS`, `flightapp/report/results.py`, "
+            "the app's `--policies` default, `policy:` in the rehearsal files) or retrain."
         )
         lines.append(f"**The default is not first**: {label(ranked[0])} is. {fix}")
     else:
@@ -242,6 +242,8 @@ def shipped_default(folder: Path, default: Path) -> list[str]:
 def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str) -> list[str]:
     """The default's paired differences in each verdict: from the constants and from the
     CMA-ES constants, over every seed and over the whole formations."""
+    if default_key == "constants":
+        return _against_the_constants(verdicts)
     lines = [f"By how much, {shown_as} against (paired by seed, ± s.e.):", ""]
     for v in verdicts:
         name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
@@ -256,6 +258,28 @@ def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str
             kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
             parts.append(
                 f"{what} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
+                f"over {pair['pairs']} seeds{kept}"
+            )
+        if parts:
+            lines.append(f"- {Path(v['graph']).stem}: " + "; ".join(parts) + ".")
+    return lines
+
+
+def _against_the_constants(verdicts: list[dict[str, Any]]) -> list[str]:
+    """When the app flies the constants: every other source against them in each verdict
+    (the source minus the constants, paired by seed), over every seed and the whole
+    formations."""
+    lines = ["By how much the others differ from the constants (paired by seed, ± s.e.):", ""]
+    for v in verdicts:
+        parts = []
+        for name in v["sources"]:
+            pair = v.get(f"{name}_vs_constants")
+            if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
+                continue
+            d, se, n = paired(_whole_runs(v), name, "constants", key="rms_cm")
+            kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
+            parts.append(
+                f"`{name}` {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
                 f"over {pair['pairs']} seeds{kept}"
             )
         if parts:
@@ -383,7 +407,7 @@ def build(seeds: list[int], jobs: int) -> str:
         sections += [*verdict(rows), ""]
     sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
     sections += end_to_end(VERDICTS)
-    sections += shipped_default(VERDICTS, DEFAULT_POLICIES)
+    sections += shipped_default(VERDICTS, APP_POLICIES)
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "
