@@ -78,8 +78,9 @@ def test_cli_names_a_missing_policy(tmp_path: Path) -> None:
 
 
 def test_the_formation_controllers_fly_the_apps_policy_and_their_scenarios_cmaes_file() -> None:
-    """``formation-policy`` flies the app's default policy in the position loop only;
-    ``cmaes-formation`` the CMA-ES constants tuned with the scenario it flies."""
+    """``formation-policy`` flies the formation policy (the app's ``--policies
+    deploy/policies/formation``) in the position loop only; ``cmaes-formation`` the CMA-ES
+    constants tuned with the scenario it flies."""
     from flightapp.config import load_tuned_gains
     from flightapp.config.policy_file import load_policy
     from flightapp.control.loops import AttitudeSmcLoop, ConstantGains

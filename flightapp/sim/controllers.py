@@ -109,7 +109,8 @@ def formation_tuned_path(scenario: Scenario) -> Path:
 
 
 FORMATION_POLICY = DEFAULT_POLICIES / "position"
-"""The position policy trained on the formation environment: the flight app's default."""
+"""The position policy trained on the formation environment, as the flight app flies it with
+``--policies deploy/policies/formation``."""
 
 
 def _tuned_file_missing(path: Path) -> str | None:
@@ -248,7 +249,7 @@ register(
     ControllerSpec(
         "formation-policy",
         "② with translational gains from the formation-trained position policy (the flight "
-        "app's default), constant attitude gains",
+        "app's with `--policies`), constant attitude gains",
         formation_policy_controller,
         _formation_policy_missing,
     )
