@@ -414,3 +414,8 @@ def test_flown_by_changes_with_the_code_and_deploy_files_but_not_the_policies(
         assert verdict.flown_by([own], root=tmp_path) != before, changed
         changed.write_text(old)
     assert verdict.flown_by([own], root=tmp_path) == before
+    import shutil  # the same files in a clone elsewhere: the same digest
+
+    clone = tmp_path.parent / f"{tmp_path.name}-clone"
+    shutil.copytree(tmp_path, clone)
+    assert verdict.flown_by([clone / "mine.yaml"], root=clone) == before

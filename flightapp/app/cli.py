@@ -5,9 +5,8 @@ mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, th
 constant gains (first in the end-to-end ranking of ``docs/results.md``; ``--policies DIR``
 flies a gain policy instead, e.g. ``deploy/policies/formation``), the control gains and
 airframe of ``deploy/scenarios/<graph>.yaml`` and a flight log under ``logs/``. Every config
-is validated
-before anything connects; a bad one (or an ``--id`` the graph does not have) is one line on
-stderr and exit status 2.
+is validated before anything connects; a bad one (or an ``--id`` the graph does not have) is
+one line on stderr and exit status 2.
 """
 
 from __future__ import annotations

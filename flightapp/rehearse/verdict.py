@@ -63,6 +63,7 @@ import yaml
 
 from flightapp.config import ConfigError, load_tuned_gains
 from flightapp.config import args as args_
+from flightapp.config.paths import DEPLOY
 from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse.config import load_rehearsal
 from flightapp.report.results import paired as paired_rows
@@ -161,7 +162,7 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, float | bool | i
 
 
 FLOWN_PACKAGES = ("flightapp", "mock_px4", "comms", "estimation")
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = DEPLOY.parent
 
 
 def flown_by(files: Sequence[Path], root: Path = ROOT) -> str:
@@ -173,7 +174,9 @@ def flown_by(files: Sequence[Path], root: Path = ROOT) -> str:
     sources = [f for pkg in FLOWN_PACKAGES for f in sorted((root / pkg).rglob("*.py"))]
     deploy = sorted(f for f in (root / "deploy").rglob("*.yaml") if "policies" not in f.parts)
     for f in [*sources, *deploy, *(Path(f).resolve() for f in files)]:
-        digest.update(str(f).encode() + b"\0" + f.read_bytes())
+        # named relative to the root, so a clone elsewhere digests the same
+        name = f.relative_to(root) if f.is_relative_to(root) else f
+        digest.update(str(name).encode() + b"\0" + f.read_bytes())
     return digest.hexdigest()
 
 

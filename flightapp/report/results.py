@@ -240,51 +240,40 @@ def shipped_default(folder: Path, default: Path | None) -> list[str]:
 
 
 def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str) -> list[str]:
-    """The default's paired differences in each verdict: from the constants and from the
-    CMA-ES constants, over every seed and over the whole formations."""
+    """The default's paired differences in each verdict, over every seed and over the whole
+    formations: from the constants and the CMA-ES constants, or, when the app flies the
+    constants, every other source's from them."""
     if default_key == "constants":
-        return _against_the_constants(verdicts)
-    lines = [f"By how much, {shown_as} against (paired by seed, ± s.e.):", ""]
+        lines = ["By how much the others differ from the constants (paired by seed, ± s.e.):"]
+    else:
+        lines = [f"By how much, {shown_as} against (paired by seed, ± s.e.):"]
+    lines.append("")
     for v in verdicts:
-        name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
-        if name is None:
-            continue
-        parts = []
-        for ref, what in (("constants", "the constants"), ("cmaes", "the CMA-ES constants")):
-            pair = v.get(f"{name}_vs_{ref}")
-            if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
+        if default_key == "constants":
+            pairs = [(name, "constants", f"`{name}`") for name in v["sources"]]
+        else:
+            name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
+            if name is None:
                 continue
-            d, se, n = paired(_whole_runs(v), name, ref, key="rms_cm")
-            kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
-            parts.append(
-                f"{what} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
-                f"over {pair['pairs']} seeds{kept}"
-            )
+            pairs = [(name, "constants", "the constants"), (name, "cmaes", "the CMA-ES constants")]
+        parts = [t for t in (_pair_text(v, *pair) for pair in pairs) if t is not None]
         if parts:
             lines.append(f"- {Path(v['graph']).stem}: " + "; ".join(parts) + ".")
     return lines
 
 
-def _against_the_constants(verdicts: list[dict[str, Any]]) -> list[str]:
-    """When the app flies the constants: every other source against them in each verdict
-    (the source minus the constants, paired by seed), over every seed and the whole
-    formations."""
-    lines = ["By how much the others differ from the constants (paired by seed, ± s.e.):", ""]
-    for v in verdicts:
-        parts = []
-        for name in v["sources"]:
-            pair = v.get(f"{name}_vs_constants")
-            if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
-                continue
-            d, se, n = paired(_whole_runs(v), name, "constants", key="rms_cm")
-            kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
-            parts.append(
-                f"`{name}` {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
-                f"over {pair['pairs']} seeds{kept}"
-            )
-        if parts:
-            lines.append(f"- {Path(v['graph']).stem}: " + "; ".join(parts) + ".")
-    return lines
+def _pair_text(v: dict[str, Any], name: str, ref: str, what: str) -> str | None:
+    """``<name>_vs_<ref>`` of a verdict as ``what ±…``, over every seed and the whole
+    formations; None where it has fewer than two pairs."""
+    pair = v.get(f"{name}_vs_{ref}")
+    if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
+        return None
+    d, se, n = paired(_whole_runs(v), name, ref, key="rms_cm")
+    kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
+    return (
+        f"{what} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
+        f"over {pair['pairs']} seeds{kept}"
+    )
 
 
 def _legend(v: dict[str, Any]) -> list[str]:
