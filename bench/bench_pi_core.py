@@ -134,10 +134,12 @@ def find_app(drone: int) -> int | None:
     return None
 
 
-def process_cpu_s(pid: int) -> float | None:
-    """User + system CPU of every thread of ``pid`` so far (``/proc/PID/stat``)."""
+def process_cpu_s(pid: int, tid: int | None = None) -> float | None:
+    """User + system CPU of every thread of ``pid`` so far (``/proc/PID/stat``), or of its
+    thread ``tid`` alone."""
+    stat = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        fields = Path(stat).read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -153,6 +155,7 @@ class Mover(threading.Thread):
         self.pid: int | None = None
         self.moved: set[int] = set()
         self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
+        self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
         self.done = threading.Event()
 
     def run(self) -> None:
@@ -164,7 +167,8 @@ class Mover(threading.Thread):
             if not threads:
                 if len(self.samples) > 1:  # this run's app has exited: its samples stay
                     return
-                self.pid, self.samples = None, []  # an earlier run's app, exiting: look again
+                # an earlier run's app, exiting: look again
+                self.pid, self.samples, self.main_samples = None, [], []
                 continue
             for tid in threads:
                 if tid in self.moved:
@@ -175,9 +179,11 @@ class Mover(threading.Thread):
                     self.moved.add(tid)
                 except (ProcessLookupError, PermissionError):
                     pass
-            cpu = process_cpu_s(self.pid)
-            if cpu is not None:
-                self.samples.append((time.time(), cpu))
+            cpu, main = process_cpu_s(self.pid), process_cpu_s(self.pid, self.pid)
+            if cpu is not None and main is not None:
+                now = time.time()
+                self.samples.append((now, cpu))
+                self.main_samples.append((now, main))
 
 
 def cpu_share(samples: list[tuple[float, float]], start: float, end: float) -> float:
@@ -226,6 +232,7 @@ def main() -> None:
             a, b = walls[0], walls[-1]
             middle = (a + (b - a) / 4, b - (b - a) / 4)
             out["app"]["process_cpu_share_here"] = cpu_share(mover.samples, *middle)
+            out["app"]["main_thread_cpu_share_here"] = cpu_share(mover.main_samples, *middle)
         out["slow_core"]["probe_on_it_after"] = probe_on(args.core)  # still slowed
     finally:
         slower.kill()
@@ -237,6 +244,8 @@ def main() -> None:
     # CPU time scales with py_loop_ns: divide by this machine's scale_to_reference to state
     # it on the reference machine, multiply by the slow core's own to state it there.
     out["app"]["process_cpu_share_of_reference_core"] = share_here / (machine / 100.0)
+    main_here = out["app"].get("main_thread_cpu_share_here", float("nan"))
+    out["app"]["main_thread_cpu_share_of_reference_core"] = main_here / (machine / 100.0)
     out["app"]["process_cpu_share_of_slow_core"] = share_here * slow / machine
     out["app"]["process_cpu_share_of_300ns_core"] = share_here * 300.0 / machine
     print(as_json(out))

@@ -7,6 +7,11 @@ Use::
     kf.update(pose)        # every mocap pose, when it arrives
     kf.estimate(), kf.health(now_s)
 
+or, as the flight app does, once a control period with what arrived in it::
+
+    kf.predict_span(samples)   # one step over the period's IMU samples (exact composition)
+    kf.update_mean(poses)      # each pose gated alone, those that pass fused as their mean
+
 The model is :mod:`estimation.model`. Before the first pose the filter is not initialised:
 ``predict`` ignores (and counts) samples and :meth:`MocapImuFilter.estimate` raises; the first
 valid pose sets the position and yaw, with zero velocity and biases.
@@ -75,6 +80,8 @@ from estimation.report import (
 
 Array = NDArray[np.float64]
 Measurement = tuple[float, float, float, float]  # position_m (x, y, z), yaw_rad
+# One IMU sample on floats: time, R world ← body row-major (9), specific force and rates (3)
+ImuFloats = tuple[float, Sequence[float], Sequence[float], Sequence[float]]
 
 logger = logging.getLogger(__name__)
 
@@ -95,12 +102,12 @@ class MocapImuFilter:
             cfg.gyro_noise_rad_s_per_rthz,
             cfg.gyro_bias_walk_rad_s2_per_rthz,
         )
-        self._gravity_terms = model.gravity_terms(cfg.gravity_m_s2)
+        self._gravity_m_s2 = cfg.gravity_m_s2
         self._eye = np.eye(STATE_SIZE)
         self._history = StateHistory(cfg.history_len, STATE_SIZE)
         self._counts = FilterCounts.zeros()
         self._t_s: float | None = None  # time of the state; None until initialised
-        self._prev_terms: Array | None = None  # the last valid IMU sample's terms
+        self._prev_terms: list[float] | None = None  # the last valid IMU sample's terms
         self._prev_imu_t_s = -math.inf
         self._last_accepted_capture_s = -math.inf
         self._nis_mean = float(model.POSITION_DOF)
@@ -135,26 +142,56 @@ class MocapImuFilter:
     ) -> Verdict:
         """:meth:`predict` of a sample given as plain floats: ``R`` world ← body row-major
         (9 numbers), the specific force and the rates (3 each), as :class:`ImuSample`
-        documents them. The flight app's IMU path, which keeps its 3-vectors as floats
-        (an :class:`ImuSample` costs more to build and check than the terms to compute)."""
-        floats = model.sample_terms_floats(r_world_body, accel_body_m_s2, gyro_body_rad_s)
-        if floats is None or not math.isfinite(t_s):
-            return self._count("imu_rejected_invalid", Verdict.REJECTED_INVALID)
-        if t_s <= self._prev_imu_t_s or (self._t_s is not None and t_s <= self._t_s):
-            return self._count("imu_rejected_out_of_order", Verdict.REJECTED_OUT_OF_ORDER)
-        terms = np.array(floats)
-        prev = self._prev_terms if self._prev_terms is not None else terms
-        self._prev_terms, self._prev_imu_t_s = terms, t_s
-        if self._t_s is None:
-            return self._count("imu_ignored_uninitialised", Verdict.IGNORED_UNINITIALISED)
-        inputs = 0.5 * (prev + terms) + self._gravity_terms
-        f, u, q = model.discretise(t_s - self._t_s, inputs, self._q_basis)
+        documents them."""
+        return self.predict_span(((t_s, r_world_body, accel_body_m_s2, gyro_body_rad_s),))[0]
+
+    def predict_span(self, samples: Sequence[ImuFloats]) -> list[Verdict]:
+        """Propagate over several samples (each ``(t_s, R rows, f, ω)`` as
+        :meth:`predict_floats` takes them, in time order) as one step, to the newest valid one:
+        the flight app's once-a-period predict. Each sample is checked, counted and gets its
+        verdict as alone; the trapezoid intervals between them are composed exactly
+        (:func:`estimation.model.span_sums`), so the state is what one predict per sample
+        gives, to rounding, with one covariance product and one history entry in all."""
+        verdicts: list[Verdict] = []
+        intervals: list[tuple[float, list[float]]] = []
+        t_state = self._t_s
+        gravity = self._gravity_m_s2
+        for t_s, r_world_body, accel, gyro in samples:
+            terms = model.sample_terms_floats(r_world_body, accel, gyro)
+            if terms is None or not math.isfinite(t_s):
+                verdicts.append(self._count("imu_rejected_invalid", Verdict.REJECTED_INVALID))
+                continue
+            if t_s <= self._prev_imu_t_s or (t_state is not None and t_s <= t_state):
+                verdict = self._count("imu_rejected_out_of_order", Verdict.REJECTED_OUT_OF_ORDER)
+                verdicts.append(verdict)
+                continue
+            prev = self._prev_terms if self._prev_terms is not None else terms
+            self._prev_terms, self._prev_imu_t_s = terms, t_s
+            if t_state is None:
+                verdict = self._count("imu_ignored_uninitialised", Verdict.IGNORED_UNINITIALISED)
+                verdicts.append(verdict)
+                continue
+            inputs = [0.5 * (a + b) for a, b in zip(prev, terms, strict=True)]
+            inputs[model.IN_ACC.stop - 1] -= gravity
+            intervals.append((t_s - t_state, inputs))
+            t_state = t_s
+            verdicts.append(self._count("imu_applied", Verdict.APPLIED))
+        if len(intervals) == 1:
+            self._step(t_state, model.discretise(*intervals[0], self._q_basis))
+        elif intervals:
+            dt, h_sums, d_sums = model.span_sums(intervals)
+            self._step(t_state, model.discretise_span(dt, h_sums, d_sums, self._q_basis))
+        return verdicts
+
+    def _step(self, t_s: float | None, fuq: tuple[Array, Array, Array]) -> None:
+        """The state and covariance moved to ``t_s`` by ``(F, u, Q)``, stored in the history."""
+        assert t_s is not None
+        f, u, q = fuq
         self._propagate(f, u, q)
         hist = self._history
         phi = f @ hist.phi[hist.newest]
         self._t_s = t_s
         hist.push(t_s, self._kf.x[:, 0], self._kf.P, phi)
-        return self._count("imu_applied", Verdict.APPLIED)
 
     def _propagate(self, f: Array, u: Array, q: Array) -> None:
         kf = self._kf
@@ -168,43 +205,142 @@ class MocapImuFilter:
 
     def update(self, pose: MocapPose) -> Verdict:
         """Fuse a pose at its capture time (see the module docstring)."""
-        z = self._measurement(pose)
-        if z is None:
-            return self._count("mocap_rejected_invalid", Verdict.REJECTED_INVALID)
-        self._last_latency_s = pose.latency_s
-        if self._t_s is None:
-            self._initialise(pose, z)
-            return self._count("mocap_accepted", Verdict.INITIALISED)
-        t_c, hist = pose.t_capture_s, self._history
-        j = hist.first_at_or_after(t_c)
-        if j is None:
-            return self._count("mocap_rejected_too_old", Verdict.REJECTED_TOO_OLD)
-        if t_c <= self._last_accepted_capture_s or t_c > self._t_s + self.config.max_capture_lead_s:
-            return self._count("mocap_rejected_out_of_order", Verdict.REJECTED_OUT_OF_ORDER)
-        delta = hist.time_of(j) - t_c
+        return self.update_mean((pose,))[0]
+
+    def update_mean(self, poses: Sequence[MocapPose]) -> list[Verdict]:
+        """Fuse several poses (in capture order) in one correction: the flight app's
+        once-a-period update. Each pose is checked, gated and counted as :meth:`update`
+        would alone (not finite, older than the history or than the last accepted pose, too
+        far ahead, or beyond the gate with one pose's covariance: rejected, the others still
+        fused; the first pose of an uninitialised filter initialises it). Those that pass are
+        fused as their mean at their mean capture time with ``R / n``: for poses a few ms
+        apart that is what fusing them one by one tells of the state (the mean of ``p(t_k)``
+        is ``p(t̄)`` to ``O(a δt²)``), less the velocity their differences would give, which
+        the IMU gives far better. The innovation of the mean is the mean of the poses'
+        innovations, and its ``H`` is shifted by the mean ``δ``: both exact, being linear."""
+        verdicts: list[Verdict | None] = [None] * len(poses)
+        taken: list[tuple[int, float, Measurement]] = []  # (index, capture time, z)
+        last = self._last_accepted_capture_s
+        lead = self.config.max_capture_lead_s
+        for i, pose in enumerate(poses):
+            z = self._measurement(pose)
+            if z is None:
+                verdicts[i] = self._count("mocap_rejected_invalid", Verdict.REJECTED_INVALID)
+                continue
+            self._last_latency_s = pose.latency_s
+            if self._t_s is None:
+                self._initialise(pose, z)
+                last = pose.t_capture_s
+                verdicts[i] = self._count("mocap_accepted", Verdict.INITIALISED)
+                continue
+            t_c = pose.t_capture_s
+            if self._history.first_at_or_after(t_c) is None:
+                verdicts[i] = self._count("mocap_rejected_too_old", Verdict.REJECTED_TOO_OLD)
+                continue
+            if t_c <= last or t_c > self._t_s + lead:
+                verdict = self._count("mocap_rejected_out_of_order", Verdict.REJECTED_OUT_OF_ORDER)
+                verdicts[i] = verdict
+                continue
+            taken.append((i, t_c, z))
+            last = t_c
+        reset_at = self._fuse(taken, verdicts) if taken else None
+        if reset_at is not None:  # the filter restarted from that pose: check the rest again
+            later = range(reset_at + 1, len(poses))
+            again = self.update_mean([poses[i] for i in later])
+            for i, verdict in zip(later, again, strict=True):
+                verdicts[i] = verdict
+        out = [v for v in verdicts if v is not None]
+        assert len(out) == len(poses)
+        return out
+
+    def _fuse(
+        self, taken: list[tuple[int, float, Measurement]], verdicts: list[Verdict | None]
+    ) -> int | None:
+        """Gate each of the checked poses ``taken`` and fuse those that pass, writing each
+        one's verdict into ``verdicts``. Returns the index of the pose the filter was reset
+        from (``reset_after_rejections``), whose later poses the caller checks again."""
+        hist, cfg = self._history, self.config
+        n = len(taken)
+        t_mean = taken[0][1] if n == 1 else math.fsum(t for _, t, _ in taken) / n
+        j = hist.first_at_or_after(t_mean)
+        assert j is not None  # every pose taken is within the history
+        delta = hist.time_of(j) - t_mean
         h = self._shifted_h(delta)
         pht = hist.p[j] @ h.T
-        m00, m10, m11, m20, m21, m22, m33 = _whitening(h @ pht, self._r_var)
-        px, py, pz, yaw = z
-        hx, hy, hz, h_yaw = self._predicted(j, delta)
-        y0, y1, y2 = px - hx, py - hy, pz - hz
+        s = h @ pht
+        m00, m10, m11, m20, m21, m22, m33 = _whitening(s, self._r_var)
+        passed: list[tuple[float, tuple[float, float, float, float]]] = []  # (t_c, innovation)
+        yaw_rejected = 0
+        for i, t_c, (px, py, pz, yaw) in taken:
+            j_c = hist.first_at_or_after(t_c)
+            assert j_c is not None
+            hx, hy, hz, h_yaw = self._predicted(j_c, hist.time_of(j_c) - t_c)
+            y0, y1, y2 = px - hx, py - hy, pz - hz
+            e0, e1, e2 = m00 * y0, m10 * y0 + m11 * y1, m20 * y0 + m21 * y1 + m22 * y2
+            nis = e0 * e0 + e1 * e1 + e2 * e2
+            # Clipped at the gate, one outlier moves the mean by at most gate / window.
+            self._nis_mean += (min(nis, cfg.gate_chi2_position) - self._nis_mean) / cfg.nis_window
+            if nis > cfg.gate_chi2_position:
+                verdicts[i] = self._count("mocap_rejected_gate", Verdict.REJECTED_GATE)
+                self._consecutive_rejections += 1
+                limit = cfg.reset_after_rejections
+                if limit is not None and self._consecutive_rejections >= limit:
+                    self._apply(passed, yaw_rejected)
+                    self._counts["mocap_rejected_gate"] -= 1  # not rejected: the reset's pose
+                    verdicts[i] = self._reset(t_c, (px, py, pz, yaw), nis)
+                    return i
+                continue
+            y3 = model.wrap_angle(yaw - h_yaw)
+            if (m33 * y3) ** 2 > cfg.gate_chi2_yaw:
+                yaw_rejected += 1
+            verdicts[i] = Verdict.APPLIED
+            self._consecutive_rejections = 0
+            passed.append((t_c, (y0, y1, y2, y3)))
+        if len(passed) == n:  # the usual case: the covariance at the mean time is at hand
+            self._apply(passed, yaw_rejected, (j, pht, s))
+        else:
+            self._apply(passed, yaw_rejected)
+        return None
+
+    def _apply(
+        self,
+        passed: list[tuple[float, tuple[float, float, float, float]]],
+        yaw_rejected: int,
+        at: tuple[int, Array, Array] | None = None,
+    ) -> None:
+        """The correction from the mean of the innovations ``passed`` (``(t_c, y)``) with
+        ``R / n``; ``at`` the history index of their mean time with its ``P Hᵀ`` and ``H P Hᵀ``
+        when the caller has them. The yaw is left out if any pose's was beyond its gate."""
+        k = len(passed)
+        if not k:
+            return
+        hist = self._history
+        if at is None:
+            t_mean = passed[0][0] if k == 1 else math.fsum(t for t, _ in passed) / k
+            j = hist.first_at_or_after(t_mean)
+            assert j is not None
+            h = self._shifted_h(hist.time_of(j) - t_mean)
+            pht = hist.p[j] @ h.T
+            s = h @ pht
+        else:
+            j, pht, s = at
+        r_var: tuple[float, ...] = self._r_var
+        if k == 1:
+            y0, y1, y2, y3 = passed[0][1]
+        else:
+            r_var = tuple(v / k for v in r_var)
+            y0, y1, y2, y3 = (math.fsum(y[c] for _, y in passed) / k for c in range(4))
+        m00, m10, m11, m20, m21, m22, m33 = _whitening(s, r_var)
         e0, e1, e2 = m00 * y0, m10 * y0 + m11 * y1, m20 * y0 + m21 * y1 + m22 * y2
-        nis = e0 * e0 + e1 * e1 + e2 * e2
-        gate = self.config.gate_chi2_position
-        # Clipped at the gate, one outlier moves the mean by at most gate / window.
-        self._nis_mean += (min(nis, gate) - self._nis_mean) / self.config.nis_window
-        if nis > gate:
-            return self._reject(pose, z, nis, self._t_s)
-        e3 = m33 * model.wrap_angle(yaw - h_yaw)
-        if e3 * e3 > self.config.gate_chi2_yaw:  # fuse the position alone
+        e3 = m33 * y3
+        if yaw_rejected:  # fuse the position alone
             m33 = e3 = 0.0
-            self._counts["yaw_rejected_gate"] += 1
+            self._counts["yaw_rejected_gate"] += yaw_rejected
         m_t = np.array([m00, m10, m20, 0, 0, m11, m21, 0, 0, 0, m22, 0, 0, 0, 0, m33])
         # W = P Hᵀ L⁻ᵀ with S = L Lᵀ: the gain is K = W L⁻¹ and K S Kᵀ = W Wᵀ.
         self._correct(j, pht @ m_t.reshape(4, 4), np.array([e0, e1, e2, e3]))
-        self._last_accepted_capture_s = t_c
-        self._consecutive_rejections = 0
-        return self._count("mocap_accepted", Verdict.APPLIED)
+        self._last_accepted_capture_s = passed[-1][0]
+        self._counts["mocap_accepted"] += k
 
     def _shifted_h(self, delta_s: float) -> Array:
         """``H`` of the pose at ``t_j − δ`` seen from the state at ``t_j``: ``p_c ≈ p_j − δ v_j``.
@@ -274,18 +410,17 @@ class MocapImuFilter:
         self._kf.x = hist.x[newest][:, None].copy()
         self._kf.P = 0.5 * (p_now + p_now.T)
 
-    def _reject(self, pose: MocapPose, z: Measurement, nis: float, t_now_s: float) -> Verdict:
-        self._consecutive_rejections += 1
-        limit = self.config.reset_after_rejections
-        if limit is not None and self._consecutive_rejections >= limit:
-            logger.warning(
-                "%d consecutive mocap poses beyond the gate (NIS %.3g): resetting position",
-                self._consecutive_rejections,
-                nis,
-            )
-            self._reset_position(pose, z, t_now_s)
-            return Verdict.INITIALISED
-        return self._count("mocap_rejected_gate", Verdict.REJECTED_GATE)
+    def _reset(self, t_capture_s: float, z: Measurement, nis: float) -> Verdict:
+        """``reset_after_rejections`` consecutive poses beyond the gate: the position starts
+        again from the last of them (captured at ``t_capture_s``)."""
+        logger.warning(
+            "%d consecutive mocap poses beyond the gate (NIS %.3g): resetting position",
+            self._consecutive_rejections,
+            nis,
+        )
+        assert self._t_s is not None
+        self._reset_position(t_capture_s, z, self._t_s)
+        return Verdict.INITIALISED
 
     # ------------------------------------------------------------------ (re)initialise
 
@@ -299,7 +434,7 @@ class MocapImuFilter:
         self._last_accepted_capture_s = pose.t_capture_s
         logger.info("initialised from the mocap pose captured at %.6f s", pose.t_capture_s)
 
-    def _reset_position(self, pose: MocapPose, z: Measurement, t_now_s: float) -> None:
+    def _reset_position(self, t_capture_s: float, z: Measurement, t_now_s: float) -> None:
         """Position from the pose (at the current time); velocity and bias kept, their
         covariance re-inflated; the yaw pair untouched."""
         cfg = self.config
@@ -314,7 +449,7 @@ class MocapImuFilter:
         ):
             p[block, block] = np.eye(3) * sigma**2
         self._start(t_now_s, x, p)
-        self._last_accepted_capture_s = pose.t_capture_s
+        self._last_accepted_capture_s = t_capture_s
         self._consecutive_rejections = 0
         self._counts["resets"] += 1
         self._counts["mocap_accepted"] += 1

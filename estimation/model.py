@@ -130,18 +130,67 @@ def discretise(
     plain floats). The matrices are built from the inputs' floats in a few array calls,
     where slicing the inputs' array took a dozen (8.2 → 6.5 µs a call here)."""
     values = inputs.tolist() if isinstance(inputs, np.ndarray) else inputs
-    r0, r1, r2, r3, r4, r5, r6, r7, r8, ax, ay, az, rate, gain = values
-    h, d = 0.5 * dt_s * dt_s, dt_s
+    h = 0.5 * dt_s * dt_s
+    return _assemble(dt_s, [h * v for v in values], [dt_s * v for v in values], q_basis)
+
+
+def span_sums(
+    intervals: Sequence[tuple[float, Sequence[float]]],
+) -> tuple[float, list[float], list[float]]:
+    """Several IMU intervals ``(dt_k, inputs_k)``, in time order, as the sums one step over
+    them needs: ``(T, Σ w_k in_k, Σ dt_k in_k)`` with ``T = Σ dt_k`` and
+    ``w_k = dt_k²/2 + dt_k (T − t_k)``, ``t_k`` the end of interval ``k`` counted from the
+    start (how long its acceleration still moves the position).
+
+    The model is linear with inputs held constant over each interval, so the product of the
+    intervals' ``F`` is ``I + N`` with ``N``'s blocks ``T`` (p ← v), ``−Σ w_k R̄_k`` (p ← b_a),
+    ``−Σ dt_k R̄_k`` (v ← b_a) and ``−Σ dt_k c_k`` (ψ ← b_g), and their composed ``u`` is
+    ``(Σ w_k a_k, Σ dt_k a_k, Σ dt_k r_k)``: :func:`discretise_span` of these sums is the
+    intervals' composition, exactly (to rounding)."""
+    total = 0.0
+    for dt, _ in intervals:
+        total += dt
+    h_sums = [0.0] * INPUT_SIZE
+    d_sums = [0.0] * INPUT_SIZE
+    end = 0.0
+    for dt, values in intervals:
+        end += dt
+        w = 0.5 * dt * dt + dt * (total - end)
+        for i, v in enumerate(values):
+            h_sums[i] += w * v
+            d_sums[i] += dt * v
+    return total, h_sums, d_sums
+
+
+def discretise_span(
+    dt_s: float, h_sums: Sequence[float], d_sums: Sequence[float], q_basis: Array
+) -> tuple[Array, Array, Array]:
+    """``(F, u, Q)`` of one step of ``dt_s`` over several IMU intervals (see
+    :func:`span_sums`). ``Q`` is the continuous white-noise model's over ``dt_s``, which is
+    the intervals' composition for the position and velocity blocks (the noise model is
+    time-invariant); what differs are the bias walks' couplings into p, v and ψ, which the
+    model leaves out anyway."""
+    return _assemble(dt_s, h_sums, d_sums, q_basis)
+
+
+def _assemble(
+    dt_s: float, hv: Sequence[float], dv: Sequence[float], q_basis: Array
+) -> tuple[Array, Array, Array]:
+    """``(F, u, Q)`` from the inputs weighted for the position rows (``hv``) and for the
+    velocity and yaw rows (``dv``)."""
+    h0, h1, h2, h3, h4, h5, h6, h7, h8, hx, hy, hz, _, _ = hv
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, dx, dy, dz, d_rate, d_gain = dv
     f = _EYE.copy()
-    f[0, 3] = f[1, 4] = f[2, 5] = d
-    # −(dt²/2) R̄ and −dt R̄: the position and velocity rows' coupling to the accel bias
+    f[0, 3] = f[1, 4] = f[2, 5] = dt_s
+    # −Σ w R̄ and −Σ dt R̄: the position and velocity rows' coupling to the accel bias
     f[POS.start : VEL.stop, ACC_BIAS] = np.array([
-        -h * r0, -h * r1, -h * r2, -h * r3, -h * r4, -h * r5, -h * r6, -h * r7, -h * r8,
-        -d * r0, -d * r1, -d * r2, -d * r3, -d * r4, -d * r5, -d * r6, -d * r7, -d * r8,
+        -h0, -h1, -h2, -h3, -h4, -h5, -h6, -h7, -h8,
+        -d0, -d1, -d2, -d3, -d4, -d5, -d6, -d7, -d8,
     ]).reshape(6, 3)  # fmt: skip
-    f[YAW, GYRO_BIAS] = -d * gain
-    u = np.array([h * ax, h * ay, h * az, d * ax, d * ay, d * az, 0.0, 0.0, 0.0, d * rate, 0.0])
-    q = np.dot((d * h * (2.0 / 3.0), h, d), q_basis).reshape(STATE_SIZE, STATE_SIZE)
+    f[YAW, GYRO_BIAS] = -d_gain
+    u = np.array([hx, hy, hz, dx, dy, dz, 0.0, 0.0, 0.0, d_rate, 0.0])
+    h = 0.5 * dt_s * dt_s
+    q = np.dot((dt_s * h * (2.0 / 3.0), h, dt_s), q_basis).reshape(STATE_SIZE, STATE_SIZE)
     return f, u, q
 
 
@@ -182,11 +231,13 @@ __all__ = [
     "VEL",
     "YAW",
     "discretise",
+    "discretise_span",
     "gravity_terms",
     "initial_state",
     "process_noise_basis",
     "sample_terms",
     "sample_terms_floats",
+    "span_sums",
     "transition_inverse",
     "wrap_angle",
 ]

@@ -98,6 +98,11 @@ def _vec(n: int, description: str) -> dict[str, Any]:
     }
 
 
+def _list(item: dict[str, Any]) -> dict[str, Any]:
+    """A list of ``item`` (a period's samples, one entry each)."""
+    return {"type": "array", "items": item, "description": item["description"]}
+
+
 def _str(description: str) -> dict[str, Any]:
     return {"type": "string", "description": description}
 
@@ -151,20 +156,24 @@ TOPICS: dict[str, dict[str, Any]] = {
     ),
     "/mocap": _schema(
         "flightapp.Mocap",
-        "One motion-capture pose as received, ENU world frame.",
+        "The motion-capture poses received in one control period, as received, ENU world "
+        "frame: one list entry per pose, in arrival order.",
         {
-            "t_capture": _num("capture time, wall s"),
-            "pos": _vec(3, "position, m"),
-            "quat_wxyz": _vec(4, "attitude quaternion, w x y z (FLU body to ENU world)"),
-            "verdict": _str("what the gate did with it"),
+            "t_capture": _list(_num("capture time, wall s")),
+            "t_arrival": _list(_num("arrival time, the app's clock, s")),
+            "pos": _list(_vec(3, "position, m")),
+            "quat_wxyz": _list(_vec(4, "attitude quaternion, w x y z (FLU body to ENU world)")),
+            "verdict": _list(_str("what the filter did with it (pending: fused later)")),
         },
     ),
     "/imu": _schema(
         "flightapp.Imu",
-        "One IMU sample, FRD body frame.",
+        "The IMU samples received in one control period, FRD body frame: one list entry "
+        "per sample, in arrival order.",
         {
-            "accel_frd": _vec(3, "specific force, m/s²"),
-            "gyro_frd": _vec(3, "angular rate, rad/s"),
+            "stamp": _list(_num("the autopilot's sample time, s")),
+            "accel_frd": _list(_vec(3, "specific force, m/s²")),
+            "gyro_frd": _list(_vec(3, "angular rate, rad/s")),
         },
     ),
     "/setpoint": _schema(

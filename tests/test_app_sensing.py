@@ -108,38 +108,44 @@ class OldTracker:
         return self.r
 
 
-class OldSensing(Sensing):
-    """:class:`Sensing` with its IMU path as it was: numpy 3-vectors, the sign vector, an
-    :class:`ImuSample` and a numpy tracker."""
+class PerSampleSensing(Sensing):
+    """:class:`Sensing` as it was before the filter ran once a period: a predict per IMU
+    sample (numpy 3-vectors, an :class:`ImuSample`, a numpy tracker) and an update per pose
+    as soon as the IMU has passed its capture."""
 
     def __init__(self) -> None:
         super().__init__()
         self.attitude = OldTracker()  # type: ignore[assignment]
 
     def on_imu(self, stamp_s: float, accel_frd: object, gyro_frd: object,
-               t_arrival_s: float) -> Verdict:  # fmt: skip
+               t_arrival_s: float) -> None:  # fmt: skip
         frd_to_flu = np.array([1.0, -1.0, -1.0])
         t = self.clock.wall(stamp_s, t_arrival_s)
         gyro = np.asarray(gyro_frd) * frd_to_flu
         r_world_body = self.attitude.on_gyro(t, gyro)
         if r_world_body is None:
             self.counters["imu_before_mocap"] += 1
-            return Verdict.IGNORED_UNINITIALISED
+            return
         verdict = self.filter.predict(
             ImuSample(t, np.asarray(accel_frd) * frd_to_flu, gyro, r_world_body)
         )
         self.counters[f"imu_{verdict.value}"] += 1
         self._t_imu = max(self._t_imu, t)
         while self.pending and self.pending[0].t_capture_s <= self._t_imu:
-            self._fuse(self.pending.popleft())
-        return verdict
+            verdict = self.filter.update(self.pending.popleft())
+            self.counters[f"mocap_{verdict.value}"] += 1
+
+    def fuse(self) -> list[tuple[float, Verdict]]:
+        return []
 
 
 def test_imu_samples_as_floats_or_arrays_feed_the_same_filter() -> None:
     """The real PX4 path hands :meth:`Sensing.on_imu` tuples, a test's fake numpy arrays: the
-    filter runs the same either way, and as it did on numpy (the old path) to 1e-12."""
+    filter runs the same either way. Fused once a period, it tracks what a predict per sample
+    and an update per pose gave to a fraction of the mocap's noise."""
     rng = np.random.default_rng(5)
-    a, b, old = Sensing(), Sensing(), OldSensing()
+    a, b, old = Sensing(), Sensing(), PerSampleSensing()
+    gaps = []
     for k in range(600):
         t = 100.0 + 0.005 * k
         accel = rng.normal([0.0, 0.0, -9.81], 0.2)
@@ -148,17 +154,23 @@ def test_imu_samples_as_floats_or_arrays_feed_the_same_filter() -> None:
             pos = np.array([1.0, 2.0, 1.5]) + rng.normal(scale=1e-3, size=3)
             quat = np.array([0.99, 0.01, -0.02, 0.1]) + rng.normal(scale=1e-3, size=4)
             pose = WirePose(1, t - 0.003 + 0.006 * (k % 4 == 0), pos, quat / np.linalg.norm(quat))
-            assert a.on_mocap(pose, t) == b.on_mocap(pose, t) == old.on_mocap(pose, t)
-        va = a.on_imu(t, tuple(accel.tolist()), tuple(gyro.tolist()), t + 0.001)
-        vb = b.on_imu(t, accel, gyro, t + 0.001)
-        assert va is vb is old.on_imu(t, accel, gyro, t + 0.001)
-    ea, eb, eo = a.filter.estimate(), b.filter.estimate(), old.filter.estimate()
+            for sensing in (a, b, old):
+                sensing.on_mocap(pose, t)
+        a.on_imu(t, tuple(accel.tolist()), tuple(gyro.tolist()), t + 0.001)
+        b.on_imu(t, accel, gyro, t + 0.001)
+        old.on_imu(t, accel, gyro, t + 0.001)
+        if k % 2 == 1:  # the top of a 10 ms period
+            assert a.fuse() == b.fuse()
+            if a.filter.initialised and old.filter.initialised:
+                gaps.append(a.filter.estimate().position_m - old.filter.estimate().position_m)
+    ea, eb = a.filter.estimate(), b.filter.estimate()
     np.testing.assert_array_equal(ea.position_m, eb.position_m)
     np.testing.assert_array_equal(ea.covariance, eb.covariance)
-    for got, want in ((ea.position_m, eo.position_m), (ea.velocity_m_s, eo.velocity_m_s),
-                      (ea.accel_bias_body_m_s2, eo.accel_bias_body_m_s2),
-                      (ea.covariance, eo.covariance)):  # fmt: skip
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
-    assert ea.yaw_rad == pytest.approx(eo.yaw_rad, abs=1e-12)
-    assert a.counters == b.counters == old.counters
+    assert a.counters == b.counters
+    gap = np.linalg.norm(gaps[20:], axis=1)  # after the first 0.1 s
+    assert gap.max() < 0.5e-3, gap.max()  # the mocap's noise is 1 mm a pose
+    # Only the start differs: the first pose initialises the filter at the period's top, so
+    # that period's IMU sample is before it, where a predict per sample had applied it.
+    assert a.counters["imu_applied"] == old.counters["imu_applied"] - 1
+    assert a.counters["mocap_applied"] == old.counters["mocap_applied"] > 250
     assert a.counters["imu_applied"] > 500 and a.counters["mocap_applied"] > 250

@@ -999,3 +999,152 @@ def test_discretise_on_floats_is_the_array_slicing_it_replaced() -> None:
         for got in (model.discretise(dt, inputs, basis), from_floats):
             for g, w in zip(got, want, strict=True):
                 np.testing.assert_allclose(g, w, rtol=1e-12, atol=0.0)
+
+
+# ---------------------------------------------------------------- once a period (the app's way)
+
+
+def floats(s: ImuSample) -> tuple[float, list[float], list[float], list[float]]:
+    r = s.r_world_body.ravel().tolist()
+    return s.t_s, r, s.accel_body_m_s2.tolist(), s.gyro_body_rad_s.tolist()
+
+
+def run_periods(
+    truth: Truth,
+    imu: tuple[Index, list[ImuSample]],
+    poses: Sequence[MocapPose],
+    period_s: float = 0.01,
+) -> tuple[MocapImuFilter, float]:
+    """The flight app's way: the inputs that arrived in a period wait for its end, then one
+    :meth:`predict_span` and one :meth:`update_mean` of the poses the IMU has passed (the
+    others wait). Returns the filter and the position RMS at the periods' ends after
+    ``SETTLE_S``."""
+    kf = MocapImuFilter()
+    idx, samples = imu
+    waiting_imu: list[ImuSample] = []
+    waiting_poses: list[MocapPose] = []
+    errors = []
+    top = period_s
+    for kind, k in [*events(samples, poses), (2, 0)]:
+        at = math.inf if kind == 2 else samples[k].t_s if kind == 0 else poses[k].t_arrival_s
+        while at >= top:  # the period ends before this input: the filter's work on it
+            kf.predict_span([floats(s) for s in waiting_imu])
+            t_imu = waiting_imu[-1].t_s if waiting_imu else -math.inf
+            ready = [p for p in waiting_poses if p.t_capture_s <= t_imu]
+            waiting_poses = waiting_poses[len(ready) :]
+            kf.update_mean(ready)
+            if waiting_imu and kf.initialised and top >= SETTLE_S:
+                i = idx[samples.index(waiting_imu[-1])]
+                errors.append(kf.estimate().position_m - truth.pos[i])
+            waiting_imu = []
+            top += period_s
+            if kind == 2:
+                break
+        if kind == 0:
+            waiting_imu.append(samples[k])
+        elif kind == 1:
+            waiting_poses.append(poses[k])
+    return kf, float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+
+
+def test_a_period_s_samples_as_one_predict_are_their_predicts_one_by_one() -> None:
+    """The trapezoid intervals of four samples composed into one step give the state four
+    predicts give, to rounding; the covariance differs only by the bias walks' couplings into
+    position, velocity and yaw, which the model leaves out of every step anyway."""
+    (_, samples), _, poses = streams(250)
+    one, span = MocapImuFilter(), MocapImuFilter()
+    for kf in (one, span):
+        kf.predict(samples[0])
+        kf.update(poses[0])
+    chunk = samples[1:5]
+    for s in chunk:
+        assert one.predict(s) is Verdict.APPLIED
+    assert span.predict_span([floats(s) for s in chunk]) == [Verdict.APPLIED] * 4
+    a, b = one.estimate(), span.estimate()
+    assert a.t_s == b.t_s
+    np.testing.assert_allclose(b.position_m, a.position_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.velocity_m_s, a.velocity_m_s, rtol=0, atol=1e-12)
+    assert b.yaw_rad == pytest.approx(a.yaw_rad, abs=1e-12)
+    np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-6, atol=1e-12)
+    assert span.counts.imu_applied == one.counts.imu_applied == 4
+
+
+def test_a_period_s_bad_sample_is_refused_alone() -> None:
+    (_, samples), _, poses = streams(250)
+    kf = MocapImuFilter()
+    kf.predict(samples[0])
+    kf.update(poses[0])
+    bad = floats(samples[2])
+    bad = (bad[0], bad[1], [math.nan, 0.0, 0.0], bad[3])
+    got = kf.predict_span([floats(samples[1]), bad, floats(samples[1]), floats(samples[3])])
+    assert got == [Verdict.APPLIED, Verdict.REJECTED_INVALID, Verdict.REJECTED_OUT_OF_ORDER,
+                   Verdict.APPLIED]  # fmt: skip
+    assert kf.estimate().t_s == samples[3].t_s
+
+
+def test_fused_once_a_period_the_filter_is_as_accurate_as_per_sample() -> None:
+    """The plant's flight, 200 Hz IMU and mocap as the app gets them: fused once a 10 ms
+    period (one predict, the poses' mean), the position error is that of a predict per sample
+    and an update per pose, within a few percent, and no more poses are gated."""
+    imu, _, poses = streams(200)
+    per_sample = run_filter(flight(), imu, poses)
+    kf, rms = run_periods(flight(), imu, poses)
+    want = per_sample.rms(per_sample.pos_err)
+    assert rms < 1.05 * want, (rms, want)
+    assert kf.counts.mocap_rejected_gate <= per_sample.kf.counts.mocap_rejected_gate
+    assert kf.counts.mocap_accepted >= per_sample.kf.counts.mocap_accepted - 1
+
+
+def test_a_period_s_outlier_is_gated_alone_and_the_rest_fused() -> None:
+    """Two poses in a period, the second 0.5 m off: it is gated on its own innovation with
+    one pose's covariance, and the first is fused exactly as if it had come alone."""
+    kf, samples, poses = started_filter()
+    alone, _, _ = started_filter()
+    for s in samples[:3]:
+        kf.predict(s)
+        alone.predict(s)
+    t_now = kf.estimate().t_s
+    good, bad = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
+                 and p.t_capture_s <= t_now][:2]  # fmt: skip
+    jumped = dataclasses.replace(bad, position_m=bad.position_m + np.array([0.5, 0.0, 0.0]))
+    assert kf.update_mean([good, jumped]) == [Verdict.APPLIED, Verdict.REJECTED_GATE]
+    assert alone.update(good) is Verdict.APPLIED
+    assert_same_state(kf, alone.estimate())
+    assert kf.counts.mocap_rejected_gate == 1
+
+
+def test_a_systematic_offset_one_pose_passes_passes_in_a_pair() -> None:
+    """The gate of a period's poses is one pose's: an offset a single pose's gate accepts is
+    not refused because two poses' mean has half the noise."""
+    kf, samples, poses = started_filter()
+    single, _, _ = started_filter()
+    for s in samples[:3]:
+        kf.predict(s)
+        single.predict(s)
+    t_now = kf.estimate().t_s
+    pair = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
+            and p.t_capture_s <= t_now][:2]  # fmt: skip
+    sigma = math.sqrt(kf.estimate().covariance[0, 0] + KalmanConfig().mocap_position_sigma_m**2)
+    offset = np.array([0.9 * math.sqrt(KalmanConfig().gate_chi2_position) * sigma, 0.0, 0.0])
+    moved = [dataclasses.replace(p, position_m=p.position_m + offset) for p in pair]
+    assert single.update(moved[0]) is Verdict.APPLIED
+    assert kf.update_mean(moved) == [Verdict.APPLIED, Verdict.APPLIED]
+
+
+def test_a_reset_inside_a_period_checks_the_later_poses_again() -> None:
+    """``reset_after_rejections`` reached at a period's third jumped pose: it resets the
+    position, as it would alone, and the fourth, captured before the reset, is too old."""
+    kf, samples, poses = started_filter(KalmanConfig(reset_after_rejections=3))
+    for s in samples[:4]:
+        kf.predict(s)
+    t_now = kf.estimate().t_s
+    four = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
+            and p.t_capture_s < t_now][:4]  # fmt: skip
+    assert len(four) == 4
+    jumped = [dataclasses.replace(p, position_m=p.position_m + np.array([1.0, 0.0, 0.0]))
+              for p in four]  # fmt: skip
+    got = kf.update_mean(jumped)
+    assert got == [Verdict.REJECTED_GATE, Verdict.REJECTED_GATE, Verdict.INITIALISED,
+                   Verdict.REJECTED_TOO_OLD], got  # fmt: skip
+    assert kf.counts.resets == 1
+    assert kf.counts.mocap_rejected_gate == 2

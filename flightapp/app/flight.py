@@ -45,7 +45,7 @@ from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
 from flightapp.app.lockstep import AppLockstep, AppReport, StepInputs
 from flightapp.app.px4 import Autopilot, Connect, ConnectStoppedError, ImuReading, Px4, Px4Error
-from flightapp.app.sensing import Sensing
+from flightapp.app.sensing import MAX_WAITING_IMU, Sensing
 from flightapp.app.simloop import SimTimeLoop
 from flightapp.config.build import FormationConfig, Scenario
 from flightapp.control.policy import PolicyGainSource
@@ -61,6 +61,13 @@ OFFBOARD_PRIME = 6  # setpoints at 20 Hz before asking for OFFBOARD
 PX4_SILENT_S = 0.3  # no IMU from PX4 for this long: the link is down
 ESTIMATE_LOST_S = 0.2  # formation periods without a filter state before landing
 LEFT_OFFBOARD_S = 0.5  # PX4 out of OFFBOARD this long in formation: its failsafe has it
+# A period's inputs as one record each (flightlog's /imu and /mocap): a list per field
+IMU_FIELDS = ("stamp", "accel_frd", "gyro_frd")
+MOCAP_FIELDS = ("t_capture", "t_arrival", "pos", "quat_wxyz")
+
+
+def _input_record(fields: tuple[str, ...]) -> dict[str, list[Any]]:
+    return {name: [] for name in fields}
 
 
 def neighbour_plausibility(safety: SafetyConfig) -> Plausibility:
@@ -162,6 +169,8 @@ class FlightApp:
             lambda stop: Px4.connect(cfg.px4_url, cfg.connect_timeout_s, cfg.connect_attempts, stop)
         )
         self.sensing = Sensing(stamps_on_clock=cfg.sim_time)
+        self._imu_record = _input_record(IMU_FIELDS)  # the period's samples, for the log
+        self._mocap_record = _input_record(MOCAP_FIELDS)
         self.mission = Mission()
         s = cfg.scenario
         self.controller = FormationController(
@@ -346,7 +355,7 @@ class FlightApp:
         self._phase("health", "waiting for mocap, the filter and PX4's local position")
 
         def healthy() -> bool:
-            h = self.sensing.filter.health(self.clock())
+            h = self.sensing.health(self.clock())
             return h.ok and px4.state.local_position_ok and px4.state.armable
 
         await self._wait(healthy, self.cfg.health_timeout_s, "a healthy filter and PX4")
@@ -423,6 +432,7 @@ class FlightApp:
                 if self.inbox is not None:
                     self.inbox.drain()
                 now = self.clock()
+                self._settle(now)
                 if now - t0 >= self.cfg.duration_s:
                     return
                 started, cpu_started = loop.time(), time.thread_time()
@@ -492,7 +502,7 @@ class FlightApp:
         own = self.sensing.state(now)
         if own is None:
             return None
-        health = self.sensing.filter.health(now)
+        health = self.sensing.health(now)
         neighbours = {j: e.state for j, e in link.neighbours().items()}
         # While the filter gates pose after pose (it has diverged, or the mocap jumped), the
         # fence file's mocap timeout counts from the last pose it accepted: the estimate is
@@ -596,8 +606,28 @@ class FlightApp:
         stamp = s.timestamp_us * 1e-6
         self.sensing.on_imu(stamp, s.accel_frd_m_s2, s.gyro_frd_rad_s, now)
         self.mission.last_imu_s = now
-        record = {"accel_frd": s.accel_frd_m_s2, "gyro_frd": s.gyro_frd_rad_s, "stamp": stamp}
-        self._log("/imu", record, now)
+        imu = self._imu_record
+        imu["stamp"].append(stamp)
+        imu["accel_frd"].append(s.accel_frd_m_s2)
+        imu["gyro_frd"].append(s.gyro_frd_rad_s)
+        if len(imu["stamp"]) >= MAX_WAITING_IMU:  # nobody settled for a while
+            self._settle(now)
+
+    def _settle(self, now: float) -> None:
+        """Once a period, after its inputs were taken: the filter's work on them
+        (:meth:`Sensing.fuse`), and one ``/imu`` and one ``/mocap`` record holding the
+        period's samples (a record per sample was a sixth of the app's CPU)."""
+        fused = self.sensing.fuse()
+        imu = self._imu_record
+        if imu["stamp"]:
+            self._log("/imu", imu, now)
+            self._imu_record = _input_record(IMU_FIELDS)
+        poses = self._mocap_record
+        if poses["t_capture"]:
+            verdicts = {t: v.value for t, v in fused}
+            poses["verdict"] = [verdicts.get(t, "pending") for t in poses["t_capture"]]
+            self._log("/mocap", poses, now)
+            self._mocap_record = _input_record(MOCAP_FIELDS)
 
     def _take_inputs(self, inputs: StepInputs, now: float) -> None:
         """Lockstep: one step's inputs, at its start: the IMU, then mocap, each in arrival
@@ -606,6 +636,7 @@ class FlightApp:
             self._take_imu(sample, now)
         for pose in inputs.mocap:
             self._take_mocap(pose, now)
+        self._settle(now)
         if self._link is not None:
             self._link.take_held(now, inputs.fresh_from)
 
@@ -617,6 +648,7 @@ class FlightApp:
         while True:
             await self._pump_inbox.wait()
             self.inbox.drain()
+            self._settle(self.clock())
             await asyncio.sleep(period)
 
     async def _run_vision(self, px4: Autopilot) -> None:
@@ -719,17 +751,12 @@ class FlightApp:
             self._take_mocap(body, t_recv)
 
     def _take_mocap(self, body: MocapPose, t_recv: float) -> None:
-        verdict = self.sensing.on_mocap(body, t_recv)
-        self._log(
-            "/mocap",
-            {
-                "t_capture": body.t_capture_s,
-                "pos": body.position_m.tolist(),
-                "quat_wxyz": body.quat_wxyz.tolist(),
-                "verdict": "pending" if verdict is None else verdict.value,
-            },
-            t_recv,
-        )
+        self.sensing.on_mocap(body, t_recv)
+        poses = self._mocap_record
+        poses["t_capture"].append(body.t_capture_s)
+        poses["t_arrival"].append(t_recv)
+        poses["pos"].append(body.position_m.tolist())
+        poses["quat_wxyz"].append(body.quat_wxyz.tolist())
 
     def _on_command(self, data: bytes, key: str, t_recv: float) -> None:
         try:

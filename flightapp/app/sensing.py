@@ -19,7 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from comms.payloads import MocapPose as WirePose
-from estimation import KalmanConfig, MocapImuFilter, MocapPose, Verdict
+from estimation import FilterHealth, KalmanConfig, MocapImuFilter, MocapPose, Verdict
+from estimation.kalman import ImuFloats
 from flightapp.model import frames
 
 Array = NDArray[np.float64]
@@ -32,6 +33,7 @@ MAX_PENDING = 8
 # 0.3 gated 2 (docs/performance.md).
 FLIGHT_KALMAN = KalmanConfig(accel_noise_m_s2_per_rthz=0.3)
 MAX_IMU_GAP_S = 0.2
+MAX_WAITING_IMU = 16  # IMU samples taken before the filter runs, at most
 _IMU_KEY = {v: f"imu_{v.value}" for v in Verdict}  # the counters' keys, built once
 _MOCAP_KEY = {v: f"mocap_{v.value}" for v in Verdict}
 
@@ -155,9 +157,18 @@ class OwnState:
 
 
 class Sensing:
-    """The filter fed from both streams. A pose captured after the newest IMU sample (the
-    IMU reaches the app through the autopilot link, often a few ms behind the mocap) waits
-    in :attr:`pending` until the IMU has caught up, instead of being refused."""
+    """The filter fed from both streams, once a period.
+
+    The inputs are taken as they come (:meth:`on_imu`, :meth:`on_mocap`): the IMU's stamp is
+    mapped to the app's clock and its rate carries the attitude forward at once, on floats,
+    and both wait. :meth:`fuse`, which the app calls once a period after it took the
+    period's inputs (and which :meth:`state` and :meth:`health` call first), does the
+    filter's work: one predict over the waiting IMU samples
+    (:meth:`~estimation.MocapImuFilter.predict_span`), then one update from the waiting poses
+    the IMU has caught up with (:meth:`~estimation.MocapImuFilter.update_mean`). A pose
+    captured after the newest IMU sample (the IMU reaches the app through the autopilot link,
+    often a few ms behind the mocap) waits in :attr:`pending` until the IMU has caught up,
+    instead of being refused."""
 
     def __init__(self, config: KalmanConfig = FLIGHT_KALMAN, stamps_on_clock: bool = False) -> None:
         """``stamps_on_clock``: the IMU's stamps already read the app's clock (lockstep, where
@@ -170,10 +181,12 @@ class Sensing:
         self.last_pose: MocapPose | None = None
         self.pending: deque[MocapPose] = deque(maxlen=MAX_PENDING)
         self.counters: Counter[str] = Counter()
-        self._t_imu = -float("inf")
+        self._imu: list[ImuFloats] = []  # taken since the last fuse, for the filter
+        self._t_imu = -float("inf")  # the newest IMU sample taken
 
-    def on_mocap(self, pose: WirePose, t_arrival_s: float) -> Verdict | None:
-        """Fuse (or queue) one pose; its verdict, or None while it waits for the IMU."""
+    def on_mocap(self, pose: WirePose, t_arrival_s: float) -> None:
+        """Take one pose: its attitude rotates the IMU from now on; the filter fuses it at
+        the next :meth:`fuse` once the IMU has passed its capture."""
         est_pose = MocapPose(pose.t_capture_s, t_arrival_s, pose.position_m, pose.quat_wxyz)
         # The attitude is its own measurement: it rotates the IMU whatever the position gate
         # decides, or one gated pose would leave the IMU rotated by a stale attitude.
@@ -185,18 +198,10 @@ class Sensing:
         self.last_pose = est_pose
         if self._t_imu == -float("inf"):  # no IMU yet: the filter would have nothing to run on
             self.counters["mocap_before_imu"] += 1
-            return None
-        if self.filter.initialised and pose.t_capture_s > self._t_imu:
-            if len(self.pending) == self.pending.maxlen:
-                self.counters["mocap_pending_overflow"] += 1
-            self.pending.append(est_pose)
-            return None
-        return self._fuse(est_pose)
-
-    def _fuse(self, pose: MocapPose) -> Verdict:
-        verdict = self.filter.update(pose)
-        self.counters[_MOCAP_KEY[verdict]] += 1
-        return verdict
+            return
+        if len(self.pending) == self.pending.maxlen:
+            self.counters["mocap_pending_overflow"] += 1
+        self.pending.append(est_pose)
 
     def on_imu(
         self,
@@ -204,8 +209,8 @@ class Sensing:
         accel_frd: Sequence[float],
         gyro_frd: Sequence[float],
         t_arrival_s: float,
-    ) -> Verdict:
-        """Feed one IMU sample (FRD body, three floats each: PX4's 200 Hz stream, kept off
+    ) -> None:
+        """Take one IMU sample (FRD body, three floats each: PX4's 200 Hz stream, kept off
         numpy, whose calls on a 3-vector cost more than the arithmetic)."""
         t = stamp_s if self.stamps_on_clock else self.clock.wall(stamp_s, t_arrival_s)
         ax, ay, az = accel_frd
@@ -214,27 +219,51 @@ class Sensing:
         r_world_body = self.attitude.on_gyro(t, gyro)
         if r_world_body is None:
             self.counters["imu_before_mocap"] += 1
-            return Verdict.IGNORED_UNINITIALISED
+            return
         if self.filter.initialised and t - self._t_imu > MAX_IMU_GAP_S:
             # Nothing is known of what happened in the gap (link outage): start again from
             # the next pose rather than integrate one long, stale step.
+            self.fuse()  # what came before the gap, as it would have been
             self.filter = MocapImuFilter(self.config)
             self.pending.clear()
             self.counters["imu_gap_reset"] += 1
-        verdict = self.filter.predict_floats(t, r_world_body, (ax, -ay, -az), gyro)
-        self.counters[_IMU_KEY[verdict]] += 1
+        self._imu.append((t, r_world_body, (ax, -ay, -az), gyro))
         self._t_imu = max(self._t_imu, t)
-        while self.pending and self.pending[0].t_capture_s <= self._t_imu:
-            self._fuse(self.pending.popleft())
-        return verdict
+        if len(self._imu) >= MAX_WAITING_IMU:  # nobody fused for a while: bound the wait
+            self.fuse()
+
+    def fuse(self) -> list[tuple[float, Verdict]]:
+        """The filter's work on what was taken since the last call: one predict over the IMU
+        samples, then one update from the poses it has caught up with. Returns each fused
+        pose's capture time and verdict (the poses still pending are not in it)."""
+        if self._imu:
+            samples, self._imu = self._imu, []
+            for verdict in self.filter.predict_span(samples):
+                self.counters[_IMU_KEY[verdict]] += 1
+        pending = self.pending
+        if not pending or pending[0].t_capture_s > self._t_imu:
+            return []
+        ready: list[MocapPose] = []
+        while pending and pending[0].t_capture_s <= self._t_imu:
+            ready.append(pending.popleft())
+        verdicts = self.filter.update_mean(ready)
+        for verdict in verdicts:
+            self.counters[_MOCAP_KEY[verdict]] += 1
+        return [(pose.t_capture_s, v) for pose, v in zip(ready, verdicts, strict=True)]
+
+    def health(self, now_s: float) -> FilterHealth:
+        """The filter's health at ``now_s``, after it fused what is waiting."""
+        self.fuse()
+        return self.filter.health(now_s)
 
     def mocap_age_s(self, now_s: float) -> float:
         """Since the capture of the newest valid pose (whatever the filter made of it)."""
         return float("inf") if self.last_pose is None else now_s - self.last_pose.t_capture_s
 
     def state(self, now_s: float) -> OwnState | None:
-        """The filter state moved forward to ``now_s`` (at most 50 ms), or None before the
-        first pose."""
+        """The filter state moved forward to ``now_s`` (at most 50 ms), after it fused what is
+        waiting; None before the first pose."""
+        self.fuse()
         if not self.filter.initialised:
             return None
         est = self.filter.estimate()
