@@ -213,3 +213,75 @@ def test_the_observer_learns_from_what_was_flown_not_from_what_was_asked() -> No
     assert np.linalg.norm(z3) < 1e-6
     invented = asked.loop.z3[0]  # ≈ −u, lagging the moving reference a little
     assert np.linalg.norm(invented + out.u_m_s2) < 0.1 * np.linalg.norm(out.u_m_s2)
+
+
+def test_the_start_blend_leaves_from_its_values_and_arrives_at_rest() -> None:
+    """φ starts at 1 with no slope, ψ at 0 with slope 1; both end at 0 with zero slope and
+    curvature at the ramp's end and stay there; the derivatives are the shapes'."""
+    from flightapp.control.trajectory import start_blend
+
+    ramp, h = 4.0, 1e-6
+    assert start_blend(0.0, ramp) == pytest.approx((1.0, 0.0, 0.0, 0.0, 1.0, 0.0))
+    assert start_blend(ramp, ramp) == (0.0,) * 6 == start_blend(9.0, ramp)
+    assert start_blend(1.0, 0.0) == (0.0,) * 6
+    end = start_blend(ramp - 1e-9, ramp)
+    assert end == pytest.approx((0.0,) * 6, abs=1e-6)
+    for t in np.linspace(0.1, ramp - 0.1, 17):
+        b, after, before = start_blend(t, ramp), start_blend(t + h, ramp), start_blend(t - h, ramp)
+        for k in (0, 1, 3, 4):  # each value's numerical derivative is the next one
+            assert (after[k] - before[k]) / (2 * h) == pytest.approx(b[k + 1], abs=1e-6)
+
+
+def _p1_hover(app: FormationController, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """p1's drones near their start places (0.3 m off, 0.3 m/s), and what drone
+    ``app.drone_id`` hears of its neighbours."""
+    f = SCENARIO.formation
+    rng = np.random.default_rng(seed)
+    places = np.array([f.place(d, 0.0) for d in f.drone_ids])
+    pos = places + 0.3 * rng.uniform(-1, 1, places.shape)
+    vel = 0.3 * rng.uniform(-1, 1, places.shape)
+    z = np.zeros(3)
+    heard = {d: NeighbourState(pos[j], vel[j], z, z, Status.FLYING, 100.0)
+             for j, d in enumerate(f.drone_ids) if d in app.listens_to}  # fmt: skip
+    return pos, vel, heard
+
+
+def test_a_start_error_is_faded_out_so_the_law_opens_without_a_step() -> None:
+    """Drone 1 (p1's hub) starts 0.3 m and 0.3 m/s off its place relative to its
+    neighbours: the consensus error its law sees is zero at the first step, grows back to
+    the true one as the blend fades, and is the true one once the ramp is over."""
+    from flightapp.app.controller import _warped
+    from flightapp.control.consensus import consensus_error
+
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    app = FormationController(f, 1, c, v, policy=None)
+    i = f.index_of(1)
+    pos, vel, heard = _p1_hover(app, seed=4)
+    app.reset(pos[i], vel[i])
+    first = app.step(0.0, pos[i], vel[i], heard, now_s=100.0, dt_s=0.01)
+    np.testing.assert_allclose(first.e, 0.0, atol=1e-12)
+    np.testing.assert_allclose(first.e_dot, 0.0, atol=1e-12)
+    rows = app.loop.rows
+    for t, fading in ((1.0, True), (2.5, True), (4.0, False), (7.0, False)):
+        out = app.step(t, pos[i], vel[i], heard, now_s=100.0 + t, dt_s=0.01)
+        p, _, _ = _warped(app._signals, t, app.start_ramp_s)
+        nb_pos = np.array(app._pos)
+        true_e = consensus_error(rows, pos[i][None], p[1:][[i]], nb_pos, p[1:], p[0])[0]
+        assert bool(np.abs(out.e - true_e).max() > 1e-3) is fading, (t, out.e, true_e)
+        if not fading:
+            np.testing.assert_allclose(out.e, true_e, rtol=0, atol=1e-12)
+
+
+def test_the_start_error_is_taken_once_every_neighbour_is_heard() -> None:
+    """A first step without a neighbour's state takes no start error (it would count the
+    missing neighbour as standing at the origin); the first step that hears them all does."""
+    c, v, f = SCENARIO.spec.control, SCENARIO.vehicle, SCENARIO.formation
+    app = FormationController(f, 1, c, v, policy=None)
+    i = f.index_of(1)
+    pos, vel, heard = _p1_hover(app, seed=5)
+    app.reset(pos[i], vel[i])
+    some = dict(list(heard.items())[:-1])
+    early = app.step(0.0, pos[i], vel[i], some, now_s=100.0, dt_s=0.01)
+    assert np.abs(early.e).max() > 1e-3  # no blend yet: the raw error
+    later = app.step(0.01, pos[i], vel[i], heard, now_s=100.01, dt_s=0.01)
+    np.testing.assert_allclose(later.e, 0.0, atol=1e-12)

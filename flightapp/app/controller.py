@@ -23,14 +23,14 @@ from comms.payloads import NeighbourState
 from flightapp.app.gains import DEFAULT_BUDGET_S, BudgetedGains
 from flightapp.config.build import FormationConfig, ftdo_params, smc_gains
 from flightapp.config.schema import Control
-from flightapp.control.consensus import ConsensusRows, Reference
+from flightapp.control.consensus import ConsensusRows, Reference, consensus_error
 from flightapp.control.fntsmc import SmcExponents, SmcGains
 from flightapp.control.ftdo import FixedTimeObserver
 from flightapp.control.gain_contract import gains_vector as gains_vector  # the log's (9,) row
 from flightapp.control.loops import ConsensusSmcLoop, NeighbourStates
 from flightapp.control.mapping import MappingLimits, attitude_thrust_from_accel
 from flightapp.control.policy import PolicyGainSource
-from flightapp.control.trajectory import PreparedSines, SineSignals
+from flightapp.control.trajectory import PreparedSines, SineSignals, start_blend
 from flightapp.model.dynamics import VehicleParams
 
 Array = NDArray[np.float64]
@@ -117,6 +117,8 @@ class FormationController:
         # What this drone knows of every drone: pos, vel, u, z3 (4, n, 3), one plane each.
         self._neighbours = np.zeros((4, n, 3))
         self._pos, self._vel, self._u, self._z3 = self._neighbours
+        # (t₀, c₀, c₁) of the start error's fade-out, once the formation's first step took it
+        self._start: tuple[float, Array, Array] | None = None
 
     def target(self, t_mission_s: float) -> Array:
         """Where the formation wants this drone at mission time ``t``: ``η_d + v_i``."""
@@ -124,8 +126,39 @@ class FormationController:
         return self.formation.place(self.drone_id, s)
 
     def reset(self, pos: Array, vel: Array) -> None:
-        """Start the observer at the drone's state (call when the formation begins)."""
+        """Start the observer at the drone's state (call when the formation begins); the
+        next step with every neighbour heard takes the start error to fade out."""
         self.loop.reset(pos[None], vel[None])
+        self._start = None
+
+    def _start_shift(
+        self, t_mission_s: float, pos: Array, vel: Array, p: Array, v: Array, heard: bool
+    ) -> tuple[Array, Array, Array] | None:
+        """The shift of this drone's own place that fades its start error out
+        (``docs/equations.md`` §4, the start): ``c(t) = c₀ φ(t) + c₁ ψ(t)`` with
+        ``c₀ = e(0) / (d_i + b_i)`` and ``c₁ = ė(0) / (d_i + b_i)``, so that the consensus
+        error the law sees starts at zero with zero rate. The drones hover near their start
+        points (within ``flight.ARRIVED_M``, wandering under the lab's gusts), so without it
+        the law would open with a step, and a hub sums its neighbours' start errors: on the
+        eight-drone mission such steps saturated the two hubs' commands into an oscillation
+        that lost drones (the formation environment loses them too, from a 0.3 m start
+        spread). Taken at the first step with every neighbour heard; ``(c, ċ, c̈)``, or
+        None (no shift) before it and after the ramp."""
+        if self._start is None:
+            if not heard:
+                return None
+            rows, i = self.loop.rows, slice(self.index, self.index + 1)
+            e0 = consensus_error(rows, pos[None], p[1:][i], self._pos, p[1:], p[0])
+            e0_dot = consensus_error(rows, vel[None], v[1:][i], self._vel, v[1:], v[0])
+            gain = float(rows.gain[0])
+            self._start = (t_mission_s, e0[0] / gain, e0_dot[0] / gain)
+        t0, c0, c1 = self._start
+        if t_mission_s - t0 >= self.start_ramp_s:
+            return None
+        phi, phi_dot, phi_ddot, psi, psi_dot, psi_ddot = start_blend(
+            t_mission_s - t0, self.start_ramp_s
+        )
+        return c0 * phi + c1 * psi, c0 * phi_dot + c1 * psi_dot, c0 * phi_ddot + c1 * psi_ddot
 
     def step(
         self,
@@ -144,7 +177,12 @@ class FormationController:
         ages = self._take_neighbours(neighbours, now_s, a[0] + a[1:])
         op, ov, oa = p[1:], v[1:], a[1:]
         i = slice(self.index, self.index + 1)  # this drone's row, (1, 3)
-        ref = Reference(p[0], v[0], a[0], op[i], ov[i], oa[i])
+        own_p, own_v, own_a = op[i], ov[i], oa[i]
+        heard = len(ages) == len(self.listens_to)
+        shift = self._start_shift(t_mission_s, pos, vel, p, v, heard)
+        if shift is not None:  # the law's own place, not the neighbours' view of it
+            own_p, own_v, own_a = own_p + shift[0], own_v + shift[1], own_a + shift[2]
+        ref = Reference(p[0], v[0], a[0], own_p, own_v, own_a)
         nb = NeighbourStates(self._pos, self._vel, self._u, self._z3, op, ov, oa)
         out = self.loop.step(pos[None], vel[None], nb, ref, dt_s, observe)
         return StepOutput(

@@ -90,3 +90,25 @@ def _evaluate(sig: SineSignals, aw: Array, aw2: Array, t_s: float) -> tuple[Arra
     vel = add(aw * c, axis=2)
     acc = -add(aw2 * s, axis=2)
     return pos, vel, acc
+
+
+def start_blend(t_s: float, ramp_s: float) -> tuple[float, float, float, float, float, float]:
+    """``(φ, φ̇, φ̈, ψ, ψ̇, ψ̈)`` at ``t_s``: the two shapes that fade a start error out
+    over ``ramp_s`` (docs/equations.md §4, the start). With ``τ = t / ramp_s``,
+    ``φ = 1 − 10τ³ + 15τ⁴ − 6τ⁵`` starts at 1 and ``ψ = t (1 − τ)³ (1 + 3τ)`` at 0 with
+    slope 1; both reach 0 at ``ramp_s`` with zero slope and curvature, and stay 0 after.
+    So ``c₀ φ + c₁ ψ`` starts at ``c₀`` with rate ``c₁`` and blends into nothing without
+    a jerk."""
+    if ramp_s <= 0.0 or t_s >= ramp_s:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    tau = max(t_s, 0.0) / ramp_s
+    r = 1.0 - tau
+    phi = 1.0 - tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+    phi_dot = -30.0 * tau * tau * r * r / ramp_s
+    phi_ddot = -60.0 * tau * r * (1.0 - 2.0 * tau) / (ramp_s * ramp_s)
+    # ψ = T g(τ) with g = τ − 6τ³ + 8τ⁴ − 3τ⁵: ψ̇ = g'(τ), ψ̈ = g''(τ) / T
+    t2 = tau * tau
+    psi = ramp_s * tau * (1.0 - t2 * (6.0 - 8.0 * tau + 3.0 * t2))
+    psi_dot = 1.0 - t2 * (18.0 - 32.0 * tau + 15.0 * t2)
+    psi_ddot = -tau * (36.0 - 96.0 * tau + 60.0 * t2) / ramp_s
+    return phi, phi_dot, phi_ddot, psi, psi_dot, psi_ddot
