@@ -20,7 +20,9 @@ rehearsal with the same gains (lockstep, seed 0) flies 3.35 cm over its last 10 
 ``u`` changing by 0.15 m/s² a period (``docs/performance.md``). ``--mission GRAPH``: that
 graph file's mission instead (its graph, offsets and leader), lab on, the truth seen, one run
 per seed; with each drone's command std over seconds 1–5 (median over the drones), the
-figure the eight-drone rehearsals' losses were read by. Figures, not timings.
+figure the eight-drone rehearsals' losses were read by; ``--spread M`` starts the drones up to
+M m off their places (the environment's ``initial_spread_m``), as the flight app's start from
+PX4's position hold does. Figures, not timings.
 """
 
 from __future__ import annotations
@@ -118,11 +120,21 @@ def main() -> None:
         "--mission", type=Path, help="a graph file: fly its mission, lab on, the truth seen"
     )
     parser.add_argument("--seeds", type=int, default=10, help="with --mission: seeds 0 … n − 1")
+    parser.add_argument(
+        "--spread",
+        type=float,
+        default=0.0,
+        help="with --mission: the drones start this far (m, at most) off their places, "
+        "as the flight app's drones start within 0.3 m of their start points",
+    )
     args = parser.parse_args()
     before = probe()
     if args.mission is not None:
         mission = load_formation(args.mission)
-        results = {f"seed {s}": fly(args.seconds, {}, {}, mission, s) for s in range(args.seeds)}
+        spread = {"initial_spread_m": args.spread}
+        results = {
+            f"seed {s}": fly(args.seconds, {}, spread, mission, s) for s in range(args.seeds)
+        }
     else:
         results = {
             f"lab {lab_name}, {seen_name}": fly(args.seconds, lab, seen)
@@ -135,6 +147,7 @@ def main() -> None:
         "probe_after": probe(),
         "seconds": args.seconds,
         "mission": None if args.mission is None else str(args.mission),
+        "start_spread_m": args.spread,
         "results": results,
     }
     print(json.dumps(out, indent=2))

@@ -17,9 +17,14 @@ the same code:
   ``/mocap`` record holding the period's inputs.
 
 The two alternate in one process, ``--rounds`` times each, so the machine's drift hits both
-alike; the figure is this thread's CPU per period (median over rounds). Also reported: each
-way's position error against the path (RMS, after the first second). Prints JSON with the
-speed probe before and after.
+alike; the figure is this thread's CPU per period (median over rounds). ``--only WAY`` replays
+one way once and prints nothing, for an instruction count that no drift reaches::
+
+    valgrind --tool=callgrind --callgrind-out-file=/dev/null \
+        .venv/bin/python bench/bench_inputs.py --seconds 5 --only per_period   # (and none)
+
+Also reported: each way's position error against the path (RMS, after the first second).
+Prints JSON with the speed probe before and after.
 """
 
 from __future__ import annotations
@@ -120,10 +125,9 @@ def fly(
                     log.write("/mocap", t, dict(zip(poses, record, strict=True), verdict=verdict))
             i += 1
         if per_period:
-            fused = dict(sensing.fuse())
+            verdicts = {t: v.value for t, v in sensing.fuse()}
             log.write("/imu", top, imu)
-            poses["verdict"] = [fused[t].value if t in fused else "pending"
-                                for t in poses["t_capture"]]  # fmt: skip
+            poses["verdict"] = [verdicts.get(t, "pending") for t in poses["t_capture"]]
             log.write("/mocap", top, poses)
             imu = {name: [] for name in imu}
             poses = {name: [] for name in ("t_capture", "t_arrival", "pos", "quat_wxyz")}
@@ -141,8 +145,22 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0, help="of flight replayed per round")
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument(
+        "--only",
+        choices=("per_input", "per_period", "none"),
+        help="replay one way once (or build the inputs only) and print nothing: for counting "
+        "instructions, e.g. under valgrind --tool=callgrind, where the drift does not reach",
+    )
     args = p.parse_args()
     events = inputs(args.seconds)
+    if args.only is not None:
+        if args.only != "none":
+            with (
+                tempfile.TemporaryDirectory() as tmp,
+                FlightLog(Path(tmp) / "only.mcap", {"drone_id": "1"}) as log,
+            ):
+                fly(events, args.only == "per_period", log)
+        return
     out: dict[str, Any] = {"speed_probe_before": probe(), "seconds": args.seconds}
     per: dict[str, list[float]] = {"per_input": [], "per_period": []}
     rms: dict[str, float] = {}

@@ -288,6 +288,35 @@ def test_a_whole_mission_flies_every_phase_and_lands_disarmed(tmp_path: Path) ->
     assert out.sim_s < 10.0
 
 
+def test_the_log_holds_every_input_a_record_a_period(tmp_path: Path) -> None:
+    """The filter runs once a period and so does the inputs' logging: each ``/imu`` and
+    ``/mocap`` record holds that period's samples as lists of one length, the samples'
+    stamps never repeat or go back from one record to the next, and every sample and pose
+    the app took is in the log (those the filter got are counted in ``/counters``)."""
+    from estimation import Verdict
+
+    cfg = config(tmp_path)
+    out = fly(cfg, fake(cfg), start)
+    assert out.code == 0
+    imu, mocap = out.log.topics["/imu"], out.log.topics["/mocap"]
+    stamps = [t for r in imu for t in r["stamp"]]
+    for r in imu:
+        assert 1 <= len(r["stamp"]) == len(r["accel_frd"]) == len(r["gyro_frd"]) <= 16
+    assert stamps == sorted(set(stamps))
+    for r in mocap:
+        n = len(r["t_capture"])
+        assert n >= 1
+        assert all(len(r[k]) == n for k in ("t_arrival", "pos", "quat_wxyz", "verdict"))
+        assert set(r["verdict"]) <= {v.value for v in Verdict} | {"pending"}
+    sensing = out.log.topics["/counters"][-1]["sensing"]
+    to_filter = sum(v for k, v in sensing.items() if k.startswith("imu_") and k != "imu_gap_reset")
+    assert 0 <= len(stamps) - to_filter <= 16  # at most the last period's, never fused
+    poses = sum(len(r["t_capture"]) for r in mocap)
+    fused = sum(v for k, v in sensing.items() if k.startswith("mocap_") and "overflow" not in k)
+    assert 0 <= poses - fused <= 8, (poses, sensing)
+    assert len(imu) > 100 and poses > 200
+
+
 def test_an_operator_land_in_formation_lands_and_exits_cleanly(tmp_path: Path) -> None:
     cfg = config(tmp_path, duration_s=30.0)
     out = fly(cfg, fake(cfg), in_formation(0.3, lambda app, _: command(app, CommandCode.LAND)))

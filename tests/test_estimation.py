@@ -1095,17 +1095,26 @@ def test_fused_once_a_period_the_filter_is_as_accurate_as_per_sample() -> None:
     assert kf.counts.mocap_accepted >= per_sample.kf.counts.mocap_accepted - 1
 
 
+def twins_a_period_on(
+    config: KalmanConfig | None = None, copies: int = 2
+) -> tuple[tuple[MocapImuFilter, ...], list[MocapPose]]:
+    """``copies`` filters fed the same first second and four IMU samples more, and the poses
+    captured since the last one they fused, up to their newest sample (a period's worth)."""
+    filters = []
+    for _ in range(copies):
+        kf, samples, poses = started_filter(config)
+        for s in samples[:4]:
+            kf.predict(s)
+        filters.append(kf)
+    t_now, last = kf.estimate().t_s, kf._last_accepted_capture_s
+    return tuple(filters), [p for p in poses if last < p.t_capture_s < t_now]
+
+
 def test_a_period_s_outlier_is_gated_alone_and_the_rest_fused() -> None:
     """Two poses in a period, the second 0.5 m off: it is gated on its own innovation with
     one pose's covariance, and the first is fused exactly as if it had come alone."""
-    kf, samples, poses = started_filter()
-    alone, _, _ = started_filter()
-    for s in samples[:3]:
-        kf.predict(s)
-        alone.predict(s)
-    t_now = kf.estimate().t_s
-    good, bad = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
-                 and p.t_capture_s <= t_now][:2]  # fmt: skip
+    (kf, alone), waiting = twins_a_period_on()
+    good, bad = waiting[:2]
     jumped = dataclasses.replace(bad, position_m=bad.position_m + np.array([0.5, 0.0, 0.0]))
     assert kf.update_mean([good, jumped]) == [Verdict.APPLIED, Verdict.REJECTED_GATE]
     assert alone.update(good) is Verdict.APPLIED
@@ -1116,14 +1125,8 @@ def test_a_period_s_outlier_is_gated_alone_and_the_rest_fused() -> None:
 def test_a_systematic_offset_one_pose_passes_passes_in_a_pair() -> None:
     """The gate of a period's poses is one pose's: an offset a single pose's gate accepts is
     not refused because two poses' mean has half the noise."""
-    kf, samples, poses = started_filter()
-    single, _, _ = started_filter()
-    for s in samples[:3]:
-        kf.predict(s)
-        single.predict(s)
-    t_now = kf.estimate().t_s
-    pair = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
-            and p.t_capture_s <= t_now][:2]  # fmt: skip
+    (kf, single), waiting = twins_a_period_on()
+    pair = waiting[:2]
     sigma = math.sqrt(kf.estimate().covariance[0, 0] + KalmanConfig().mocap_position_sigma_m**2)
     offset = np.array([0.9 * math.sqrt(KalmanConfig().gate_chi2_position) * sigma, 0.0, 0.0])
     moved = [dataclasses.replace(p, position_m=p.position_m + offset) for p in pair]
@@ -1134,12 +1137,8 @@ def test_a_systematic_offset_one_pose_passes_passes_in_a_pair() -> None:
 def test_a_reset_inside_a_period_checks_the_later_poses_again() -> None:
     """``reset_after_rejections`` reached at a period's third jumped pose: it resets the
     position, as it would alone, and the fourth, captured before the reset, is too old."""
-    kf, samples, poses = started_filter(KalmanConfig(reset_after_rejections=3))
-    for s in samples[:4]:
-        kf.predict(s)
-    t_now = kf.estimate().t_s
-    four = [p for p in poses if p.t_capture_s > kf._last_accepted_capture_s
-            and p.t_capture_s < t_now][:4]  # fmt: skip
+    (kf,), waiting = twins_a_period_on(KalmanConfig(reset_after_rejections=3), copies=1)
+    four = waiting[:4]
     assert len(four) == 4
     jumped = [dataclasses.replace(p, position_m=p.position_m + np.array([1.0, 0.0, 0.0]))
               for p in four]  # fmt: skip

@@ -290,7 +290,16 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     constants = "\n".join(shipped_default(tmp_path / "v", None))  # the app flies the constants
     assert "The flight app flies the scenario's constant gains unless" in constants
     assert "**The default is not first**: `" in constants
+    assert "`APP_POLICIES` in `flightapp/config/paths.py` and `policy: true`" in constants
     assert shipped_default(tmp_path / "none", policy) == []
+    # a CMA-ES file first: constant gains, which the app flies only as a scenario's
+    saved("eight", {"constants": ("", 2, 0.37), "cmaes": (str(tuned), 0, 0.30),
+                    "policy:formation": (str(policy), 2, 0.42)})  # fmt: skip
+    saved("p1", {"constants": ("", 1, 0.10), "cmaes": (str(tuned), 0, 0.035),
+                 "policy:policy": (str(policy), 0, 0.036)})  # fmt: skip
+    text = "\n".join(shipped_default(tmp_path / "v", None))
+    assert f"**The default is not first**: `{tuned}` is." in text
+    assert "scenario's translational k1, k2, k4" in text, text
 
 
 def test_the_shipped_default_pairs_verdicts_by_the_bytes_of_the_gains_not_their_path(

@@ -228,15 +228,33 @@ def shipped_default(folder: Path, default: Path | None) -> list[str]:
     if ranked[0] == default_key:
         lines.append(f"The default is first: {label(default_key)}.")
     elif default_key in ranked:
-        fix = (
-            "Fly the constants by default (`APP_DEFAULT_GAINS`, `flightapp/report/results.py`, "
-            "the app's `--policies` default, `policy:` in the rehearsal files) or retrain."
-        )
-        lines.append(f"**The default is not first**: {label(ranked[0])} is. {fix}")
+        ship = _how_to_ship(ranked[0], where.get(ranked[0], ""))
+        lines.append(f"**The default is not first**: {label(ranked[0])} is. {ship}")
     else:
         lines.append(f"**The default {label(default_key)} is not in every verdict**: fly it.")
     lines += ["", *_by_how_much(verdicts, default_key, label(default_key)), ""]
     return lines
+
+
+def _how_to_ship(key: str, path: str) -> str:
+    """What flying ``key``'s gains (at ``path``) by default takes, by the kind of source:
+    the constants, a CMA-ES result file or a policy folder."""
+    if key == "constants":
+        return (
+            "To fly the constants by default: `APP_POLICIES = None` in "
+            "`flightapp/config/paths.py` and `policy: false` in the rehearsal files."
+        )
+    if Path(path).suffix == ".json":
+        return (
+            "A CMA-ES result is constant gains: the app flies it only as a scenario's "
+            "translational k1, k2, k4 (as the verdict does, `scenario_with_gains`), so to "
+            "fly it by default write them into the scenario the app reads, or give the app "
+            "an option for a tuned-gains file."
+        )
+    return (
+        "To fly it by default: `APP_POLICIES` in `flightapp/config/paths.py` and "
+        "`policy: true` in the rehearsal files."
+    )
 
 
 def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str) -> list[str]:
