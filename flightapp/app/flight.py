@@ -616,7 +616,7 @@ class FlightApp:
     def _settle(self, now: float) -> None:
         """Once a period, after its inputs were taken: the filter's work on them
         (:meth:`Sensing.fuse`), and one ``/imu`` and one ``/mocap`` record holding the
-        period's samples (a record per sample was a sixth of the app's CPU)."""
+        period's samples (a record per sample was 400 records a second)."""
         fused = self.sensing.fuse()
         imu = self._imu_record
         if imu["stamp"]:
