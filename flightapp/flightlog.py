@@ -129,6 +129,11 @@ TOPICS: dict[str, dict[str, Any]] = {
             "scenario": _str("text of the scenario file"),
             "geofence": _str("text of the geofence file"),
             "policy": {"type": "object", "description": "gain policy: path, sha256, version"},
+            "gains": {
+                "type": "object",
+                "description": "CMA-ES gain file whose k1, k2, k4 fly: path, sha256 (null path: "
+                "the scenario's or the policy's)",
+            },
         },
     ),
     "/lifecycle": _schema(

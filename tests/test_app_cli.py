@@ -7,10 +7,15 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
+from flightapp.app.cli import build_config, build_parser
 from flightapp.app.cli import main as app_main
+from flightapp.config import load_scenario, load_tuned_gains
+from flightapp.config.paths import APP_GAINS, APP_POLICIES
 from flightapp.rehearse.cli import main as rehearse_main
 from tests.support import run_main
 
@@ -86,6 +91,38 @@ def test_a_bad_policy_file(tmp_path: Path) -> None:
     one_line_error(proc, "flightapp", "position.json")
 
 
+def test_the_app_flies_the_cmaes_constants_unless_told_otherwise(tmp_path: Path) -> None:
+    """The default gains are ``APP_GAINS``'s k1, k2, k4 on the scenario's k3 and sign boundary;
+    ``--scenario-gains`` flies the scenario's own; a policy keeps the scenario's as its base and
+    fallback (as it was trained)."""
+    base = ["--id", "2", "--graph", GRAPH, "--log-dir", str(tmp_path)]
+
+    def flown(*more: str) -> tuple[Any, Any]:
+        cfg = build_config(build_parser().parse_args([*base, *more]))
+        return cfg.scenario.spec.control.translational, cfg
+
+    own = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml").spec.control.translational
+    assert APP_GAINS is not None and APP_POLICIES is None
+    tuned = load_tuned_gains(APP_GAINS)
+    for gains, cfg in (flown(), flown("--no-policy"), flown("--gains", str(APP_GAINS))):
+        for k in ("k1", "k2", "k4"):
+            np.testing.assert_array_equal(getattr(gains, k), getattr(tuned, k))
+        assert (gains.k3, gains.sign_boundary) == (own.k3, own.sign_boundary)
+        assert cfg.policy is None and cfg.config_texts["gains"]["path"] == str(APP_GAINS)
+    gains, cfg = flown("--scenario-gains")
+    assert gains == own and cfg.policy is None and cfg.config_texts["gains"] == {"path": None}
+    gains, cfg = flown("--policies", str(ROOT / "deploy" / "policies" / "formation"))
+    assert gains == own and cfg.policy is not None and cfg.config_texts["gains"]["path"] is None
+
+
+def test_a_bad_gains_file_is_one_line(tmp_path: Path) -> None:
+    bad = write(tmp_path, "bad.json", '{"k1": [0.1, 0.2], "k2": 1, "k3": 2, "k4": 1}')
+    for path, words in ((bad, ["bad.json", "k1"]), (str(tmp_path / "no.json"), ["no.json"])):
+        proc = run_main(app_main, "--id", "2", "--graph", GRAPH, "--gains", path,
+                        "--log-dir", tmp_path)  # fmt: skip
+        one_line_error(proc, "flightapp", *words)
+
+
 def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
     proc = run_main(app_main, "--id", "2", "--graph", GRAPH, "--policies", tmp_path)
     one_line_error(proc, "flightapp", "position")
@@ -98,6 +135,9 @@ def test_a_missing_policy_and_bad_flags(tmp_path: Path) -> None:
         ["--id", "2", "--graph", GRAPH, "--connect-attempts", "0"],
         ["--id", "2", "--graph", GRAPH, "--imu-hz", "20"],
         ["--id", "2", "--graph", GRAPH, "--imu-hz", "nan"],
+        ["--id", "2", "--graph", GRAPH, "--gains", "x.json", "--scenario-gains"],
+        ["--id", "2", "--graph", GRAPH, "--gains", "x.json", "--policies", str(tmp_path)],
+        ["--id", "2", "--graph", GRAPH, "--no-policy", "--policies", str(tmp_path)],
         ["--id", "2"],
     ):
         one_line_error(run_main(app_main, *args), "flightapp")

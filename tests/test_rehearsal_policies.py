@@ -7,7 +7,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pytest
+
 from flightapp.app.cli import build_parser as app_parser
+from flightapp.config import ConfigError
 from flightapp.rehearse.config import load_rehearsal
 from flightapp.rehearse.run import DronePorts, app_argv
 from tests.test_config_bad_input import expect, rehearsal_data, write
@@ -63,3 +66,27 @@ def test_a_policies_folder_the_apps_could_not_load_is_one_line(tmp_path: Path) -
     (broken / "position.npz").unlink()
     _ = shutil.copyfile(SHIPPED / "position.npz", broken / "position.npz")
     expect(load_rehearsal, write(tmp_path, data, "off.yaml"), "policies", "policy is false")
+
+
+def test_the_apps_fly_the_rehearsals_constant_gains(tmp_path: Path) -> None:
+    """``gains:`` default (the app's own), scenario, or a CMA-ES file relative to the file."""
+    shutil.copyfile(SHIPPED / "position_cmaes_formation_s1.json", tmp_path / "tuned.json")
+    for value, flags in (("default", ["--no-policy"]), ("scenario", ["--scenario-gains"]),
+                         ("tuned.json", ["--gains", str(tmp_path / "tuned.json")])):  # fmt: skip
+        r = load_rehearsal(write(tmp_path, rehearsal_data() | {"gains": value}, "g.yaml"))
+        argv = app_argv(r, 2, _ports(), "lab", tmp_path, None)
+        assert argv[-len(flags) :] == flags and "--policies" not in argv
+        app = app_parser().parse_args(argv[1:])  # the app takes them
+        assert app.policies is None and (app.gains is not None) == (value == "tuned.json")
+
+
+def test_rehearsal_gains_the_apps_could_not_read_are_one_line(tmp_path: Path) -> None:
+    data = rehearsal_data() | {"gains": "nowhere.json"}
+    expect(load_rehearsal, write(tmp_path, data, "missing.yaml"), "gains", "no such file")
+    (tmp_path / "bad.json").write_text('{"k1": -1, "k2": 1, "k3": 2, "k4": 1, "sign_boundary": 0}')
+    data["gains"] = "bad.json"
+    with pytest.raises(ConfigError, match=r"bad\.json.*k1"):
+        load_rehearsal(write(tmp_path, data, "bad.yaml"))
+    shutil.copyfile(SHIPPED / "position_cmaes_formation_s1.json", tmp_path / "tuned.json")
+    data |= {"gains": "tuned.json", "policy": True}
+    expect(load_rehearsal, write(tmp_path, data, "both.yaml"), "gains", "policy is true")

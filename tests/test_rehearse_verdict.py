@@ -1,5 +1,5 @@
 """The end-to-end verdict's pieces (``flightapp.rehearse.verdict``): the runs it builds, the
-CMA-ES scenario it flies, the paired statistics, and its one-line errors. (Its flights are
+CMA-ES gains it flies, the paired statistics, and its one-line errors. (Its flights are
 rehearsals, which tests/test_rehearsal*.py fly; here none is flown.)"""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from flightapp.config import load_scenario, load_tuned_gains
+from flightapp.config import load_scenario, load_tuned_gains, with_tuned_gains
 from flightapp.config.paths import shown
 from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse import verdict
@@ -24,17 +24,17 @@ DEPLOY = ROOT / "deploy"
 TUNED = DEPLOY / "policies" / "position_cmaes_formation_s1.json"
 
 
-def test_the_cmaes_scenario_flies_the_files_k1_k2_k4_and_keeps_the_rest(tmp_path: Path) -> None:
-    scenario = DEPLOY / "scenarios" / "p1.yaml"
-    copy = verdict.scenario_with_gains(scenario, TUNED, tmp_path / "s.yaml")
-    flown, own = load_scenario(copy), load_scenario(scenario)
+def test_a_cmaes_file_flies_its_k1_k2_k4_and_keeps_the_rest() -> None:
+    own = load_scenario(DEPLOY / "scenarios" / "p1.yaml")
+    flown = with_tuned_gains(own, TUNED)
     tuned = load_tuned_gains(TUNED)
     t, o = flown.spec.control.translational, own.spec.control.translational
     for k in ("k1", "k2", "k4"):
         np.testing.assert_array_equal(np.asarray(getattr(t, k)), np.asarray(getattr(tuned, k)))
+        assert not np.array_equal(np.asarray(getattr(t, k)), np.asarray(getattr(o, k)))
     assert t.k3 == o.k3 and t.sign_boundary == o.sign_boundary == 0.3
     assert flown.spec.control.attitude == own.spec.control.attitude
-    assert flown.vehicle == own.vehicle  # its vehicle reference made absolute, same file
+    assert flown.vehicle == own.vehicle and flown.formation is own.formation
 
 
 def test_every_source_is_a_lockstep_run_of_its_seed_with_its_gains(tmp_path: Path) -> None:
@@ -42,12 +42,8 @@ def test_every_source_is_a_lockstep_run_of_its_seed_with_its_gains(tmp_path: Pat
     for key, sub in (("graph", "graphs/p1.yaml"), ("scenario", "scenarios/p1.yaml"),
                      ("geofence", "geofence.yaml")):  # fmt: skip
         base[key] = str(DEPLOY / sub)
-    paths = {
-        "policy:policies": DEPLOY / "policies",
-        "cmaes_scenario": verdict.scenario_with_gains(
-            DEPLOY / "scenarios" / "p1.yaml", TUNED, tmp_path / "s.yaml"
-        ),
-    }
+    base["gains"] = str(TUNED)  # a rehearsal file's own gains are overridden by each source's
+    paths: dict[str, Path | None] = {"policy:policies": DEPLOY / "policies", "cmaes": TUNED}
     loaded = {src: load_rehearsal(verdict.run_spec(base, 7, src, paths, tmp_path))
               for src in ("constants", "cmaes", "policy:policies")}  # fmt: skip
     assert {r.spec.seed for r in loaded.values()} == {7}
@@ -57,8 +53,10 @@ def test_every_source_is_a_lockstep_run_of_its_seed_with_its_gains(tmp_path: Pat
         loaded["policy:policies"].spec.policy
         and loaded["policy:policies"].policies_path == DEPLOY / "policies"
     )
-    assert loaded["cmaes"].scenario_path == paths["cmaes_scenario"]
-    assert loaded["constants"].scenario_path == DEPLOY / "scenarios" / "p1.yaml"
+    assert loaded["cmaes"].gains_path == TUNED and loaded["constants"].gains_path is None
+    assert loaded["constants"].spec.gains == "scenario"  # not the app's default
+    assert loaded["policy:policies"].gains_path is None
+    assert {r.scenario_path for r in loaded.values()} == {DEPLOY / "scenarios" / "p1.yaml"}
 
 
 def test_paired_differences_their_standard_error_and_the_2se_rule() -> None:
@@ -197,13 +195,17 @@ def test_a_verdict_whose_runs_are_all_saved_flies_nothing_and_pairs_policy_with_
     assert "- `policy:formation` against `cmaes`: +0.20 ± 0.00 cm over 3 seeds" in text
     from flightapp.report.results import shipped_default
 
+    # every other source against the default, whichever way round the verdict paired them
     ranked = "\n".join(shipped_default(tmp_path / "v", DEPLOY / "policies" / "formation"))
-    line = "- p1: the constants +0.40 ± 0.00 cm over 3 seeds, +0.40 ± 0.00 cm on the 3 whole"
+    line = "- p1: `constants` -0.40 ± 0.00 cm over 3 seeds, -0.40 ± 0.00 cm on the 3 whole"
     assert line in ranked
-    assert "the CMA-ES constants +0.20 ± 0.00 cm over 3 seeds" in ranked
+    assert "; `cmaes` -0.20 ± 0.00 cm over 3 seeds, -0.20 ± 0.00 cm on the 3 whole" in ranked
     ranked = "\n".join(shipped_default(tmp_path / "v", None))  # the app flies the constants
     assert "- p1: `cmaes` +0.20 ± 0.00 cm over 3 seeds" in ranked
     assert "`policy:formation` +0.40 ± 0.00 cm over 3 seeds, +0.40 ± 0.00 cm on the 3" in ranked
+    ranked = "\n".join(shipped_default(tmp_path / "v", TUNED))  # the app flies CMA-ES's
+    assert "- p1: `constants` -0.20 ± 0.00 cm over 3 seeds" in ranked
+    assert "; `policy:formation` +0.20 ± 0.00 cm over 3 seeds, +0.20 ± 0.00 cm on" in ranked
 
 
 def test_only_runs_of_the_same_gains_are_reused(
@@ -292,14 +294,15 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     assert "**The default is not first**: `" in constants
     assert "`APP_POLICIES` in `flightapp/config/paths.py` and `policy: true`" in constants
     assert shipped_default(tmp_path / "none", policy) == []
-    # a CMA-ES file first: constant gains, which the app flies only as a scenario's
+    # a CMA-ES file first: constant gains, which the app flies by APP_GAINS
     saved("eight", {"constants": ("", 2, 0.37), "cmaes": (str(tuned), 0, 0.30),
                     "policy:formation": (str(policy), 2, 0.42)})  # fmt: skip
     saved("p1", {"constants": ("", 1, 0.10), "cmaes": (str(tuned), 0, 0.035),
                  "policy:policy": (str(policy), 0, 0.036)})  # fmt: skip
     text = "\n".join(shipped_default(tmp_path / "v", None))
     assert f"**The default is not first**: `{tuned}` is." in text
-    assert "scenario's translational k1, k2, k4" in text, text
+    assert "`APP_GAINS` in `flightapp/config/paths.py`" in text, text
+    assert "The default is first" in "\n".join(shipped_default(tmp_path / "v", tuned))
 
 
 def test_the_shipped_default_pairs_verdicts_by_the_bytes_of_the_gains_not_their_path(

@@ -1,10 +1,12 @@
 """``flightapp --id N --graph deploy/graphs/p1.yaml``: fly drone N of a formation.
 
 Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
-mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the scenario's
-constant gains (first in the end-to-end ranking of ``docs/results.md``; ``--policies DIR``
-flies a gain policy instead, e.g. ``deploy/policies/formation``), the control gains and
-airframe of ``deploy/scenarios/<graph>.yaml`` and a flight log under ``logs/``. Every config
+mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the control
+gains and airframe of ``deploy/scenarios/<graph>.yaml`` with the translational k1, k2, k4 of
+the formation CMA-ES constants (``deploy/policies/position_cmaes_formation_p1.json``, first in
+the end-to-end ranking of ``docs/results.md``; ``--gains FILE`` flies another CMA-ES file,
+``--scenario-gains`` the scenario's own, ``--policies DIR`` a gain policy such as
+``deploy/policies/formation``) and a flight log under ``logs/``. Every config
 is validated before anything connects; a bad one (or an ``--id`` the graph does not have) is
 one line on stderr and exit status 2.
 """
@@ -28,10 +30,17 @@ from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint
 from flightapp.app import simloop
 from flightapp.app.flight import AppConfig, FlightApp
 from flightapp.app.simloop import SimTimeLoop
-from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario, smc_gains
+from flightapp.config import (
+    ConfigError,
+    load_formation,
+    load_geofence,
+    load_scenario,
+    smc_gains,
+    with_tuned_gains,
+)
 from flightapp.config import args as args_
 from flightapp.config.args import UsageError
-from flightapp.config.paths import APP_POLICIES, DEFAULT_POLICIES, shown
+from flightapp.config.paths import APP_GAINS, APP_POLICIES, DEFAULT_POLICIES, shown
 from flightapp.config.policy_file import PolicyFormatError, load_policy, policy_paths
 from flightapp.control.policy import PolicyGainSource
 
@@ -48,14 +57,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario", type=args_.path, help="gains and airframe (default: by graph name)"
     )
     p.add_argument("--geofence", type=args_.path, default=ROOT / "deploy" / "geofence.yaml")
-    p.add_argument(
-        "--policies", type=args_.path, default=APP_POLICIES,
-        help="fly the position policy in this folder (position.json/.npz), e.g. "
-             f"{shown(DEFAULT_POLICIES)}; default: the scenario's constant gains",
+    gains = p.add_mutually_exclusive_group()
+    gains.add_argument(
+        "--gains", type=args_.path,
+        help="fly this CMA-ES gain file's translational k1, k2, k4 (default: "
+             f"{shown(APP_GAINS) if APP_GAINS else 'none, the scenario gains'})",
     )  # fmt: skip
-    p.add_argument(
-        "--no-policy", action="store_true", help="fly the constant gains (the default)"
+    gains.add_argument(
+        "--scenario-gains", action="store_true", help="fly the scenario's own constant gains"
     )
+    gains.add_argument(
+        "--policies", type=args_.path,
+        help="fly the position policy in this folder (position.json/.npz), e.g. "
+             f"{shown(DEFAULT_POLICIES)}; its constant gains are the scenario's",
+    )  # fmt: skip
+    p.add_argument("--no-policy", action="store_true", help="fly no gain policy (the default)")
     p.add_argument(
         "--px4",
         type=args_.px4_url,
@@ -111,10 +127,23 @@ def _log_dir(args: argparse.Namespace) -> Path:
         raise UsageError(f"argument --log-dir: {exc}") from None
 
 
-def _policy(args: argparse.Namespace, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
-    if args.no_policy or args.policies is None:
+def _gains(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """The CMA-ES gain file and the policy folder the app flies (at most one of them): what
+    the command line names, else the defaults (:data:`APP_GAINS`, :data:`APP_POLICIES`)."""
+    if args.gains is not None:
+        return args.gains, None
+    if args.scenario_gains:
+        return None, None
+    if args.no_policy and args.policies is not None:
+        raise UsageError("argument --no-policy: not allowed with argument --policies")
+    policies = None if args.no_policy else (args.policies or APP_POLICIES)
+    return (APP_GAINS if policies is None else None), policies
+
+
+def _policy(folder: Path | None, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
+    if folder is None:
         return None, {"path": None}
-    stem = args.policies / "position"
+    stem = folder / "position"
     policy = load_policy(stem, loop="position")  # PolicyFormatError if missing or bad
     digest = hashlib.sha256(policy_paths(stem)[1].read_bytes()).hexdigest()
     info = {"path": str(stem), "sha256": digest, "header": dict(policy.header)}
@@ -130,6 +159,9 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         )
     scenario_path = args.scenario or ROOT / "deploy" / "scenarios" / f"{formation.name}.yaml"
     scenario = load_scenario(scenario_path)
+    tuned, policies = _gains(args)
+    if tuned is not None:
+        scenario = with_tuned_gains(scenario, tuned)  # ConfigError if the file is bad
     safety = load_geofence(args.geofence)
     start = formation.place(args.id, 0.0)
     if not safety.fence.inside(start):
@@ -137,7 +169,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
             f"drone {args.id} would start at {[round(float(v), 2) for v in start]}, "
             f"not {safety.fence.margin_m} m inside the fence of {args.geofence}"
         )
-    policy, policy_info = _policy(args, smc_gains(scenario.spec.control.translational))
+    policy, policy_info = _policy(policies, smc_gains(scenario.spec.control.translational))
     listen = args.zenoh_listen or 7400 + args.id
     connect = tuple(endpoint(t) for t in args.zenoh_connect)
     zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
@@ -150,6 +182,9 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         "scenario": scenario.path.read_text(),
         "geofence": safety.path.read_text(),
         "policy": policy_info,
+        "gains": {"path": None} if tuned is None else {
+            "path": str(tuned), "sha256": hashlib.sha256(tuned.read_bytes()).hexdigest()
+        },
     }
     return AppConfig(
         drone_id=args.id,

@@ -14,6 +14,7 @@ from flightapp.config.build import (
     load_tuned_gains,
     load_vehicle,
     smc_gains,
+    with_tuned_gains,
 )
 from flightapp.config.errors import ConfigError
 from flightapp.safety.limits import SafetyConfig  # built here from deploy/geofence.yaml
@@ -30,4 +31,5 @@ __all__ = [
     "load_tuned_gains",
     "load_vehicle",
     "smc_gains",
+    "with_tuned_gains",
 ]

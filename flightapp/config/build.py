@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -256,6 +256,17 @@ def load_tuned_gains(path: Path) -> SmcGains:
     data = read_json(path)
     spec = validate(schema.TunedGainsFile, data, path)
     return smc_gains(spec)
+
+
+def with_tuned_gains(scenario: Scenario, path: Path) -> Scenario:
+    """``scenario`` flying a CMA-ES gain file's translational ``k1``, ``k2``, ``k4``: the
+    gains CMA-ES searched (``flightapp.train.cmaes``); ``k3`` and the sign boundary stay the
+    scenario's. The file is read as :func:`load_tuned_gains` reads it."""
+    tuned = validate(schema.TunedGainsFile, read_json(path), path)
+    control = scenario.spec.control
+    trans = replace(control.translational, k1=tuned.k1, k2=tuned.k2, k4=tuned.k4)
+    spec = replace(scenario.spec, control=replace(control, translational=trans))
+    return replace(scenario, spec=spec)
 
 
 def smc_gains(s: schema.Smc | schema.TunedGainsFile) -> SmcGains:

@@ -33,13 +33,17 @@ SUFFIX: Final = ".yaml"
 DEPLOY: Final = Path(__file__).resolve().parents[2] / "deploy"
 DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
 """The gain policy a rehearsal with ``policy: true`` flies unless it names another, and the
-simulator's ``formation-policy``: the formation policy. The flight app flies the scenario's
-constant gains unless given ``--policies`` (they rank first end to end: ``docs/results.md``,
-"The shipped default")."""
+simulator's ``formation-policy``: the formation policy."""
+
+APP_GAINS: Final[Path | None] = DEPLOY / "policies" / "position_cmaes_formation_p1.json"
+"""The translational gains the flight app flies without ``--gains``, ``--scenario-gains`` or
+``--policies``: a CMA-ES gain file (its k1, k2, k4 replace the scenario's), or ``None`` for
+the scenario's own constants. The formation CMA-ES constants rank first over the end-to-end
+verdicts of 2026-12-25 (``docs/results.md``, "The shipped default")."""
 
 APP_POLICIES: Final[Path | None] = None
-"""What the flight app flies without ``--policies``: ``None``, the scenario's constant gains
-(first over the end-to-end verdicts of 2026-12-25, ``docs/results.md``), or a policy folder."""
+"""A gain policy folder the flight app flies without ``--policies``, in place of
+:data:`APP_GAINS`; ``None``: no policy (the policies rank behind the CMA-ES constants)."""
 
 
 def shown(path: Path | str) -> str:

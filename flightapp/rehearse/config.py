@@ -10,7 +10,13 @@ from typing import Annotated, Literal
 from annotated_types import Ge, Gt, Le, Lt, MaxLen
 
 from comms.keys import KeyExprError, check_swarm
-from flightapp.config import ConfigError, load_formation, load_geofence, load_scenario
+from flightapp.config import (
+    ConfigError,
+    load_formation,
+    load_geofence,
+    load_scenario,
+    load_tuned_gains,
+)
 from flightapp.config.args import MAX_DRONE_ID
 from flightapp.config.build import FormationConfig, Scenario
 from flightapp.config.errors import FieldError
@@ -102,11 +108,16 @@ class RehearsalFile:
     duration_s: Annotated[float, Gt(0.0), Le(3600.0)] = 40.0
     seed: Annotated[int, Ge(0), Lt(2**63)] = 0
     attitude_law: Literal["fntsmc", "pid"] = "fntsmc"
-    policy: bool = True
+    # true: the apps fly a gain policy; false (as the app does by default): constant gains.
+    policy: bool = False
     # The folder of the gain policy the apps fly with policy: true (its position.json/.npz),
     # relative to this file; none: deploy/policies/formation. A candidate is rehearsed before
-    # it ships. (policy: false, as the shipped files: the scenario's constant gains.)
+    # it ships.
     policies: FileRef | None = None
+    # The constant gains the apps fly with policy: false: "default", the app's own
+    # (flightapp.config.paths.APP_GAINS, the formation CMA-ES constants); "scenario", the
+    # scenario's; or a CMA-ES gain file relative to this file (its k1, k2, k4 fly).
+    gains: FileRef = "default"
     mocap: MocapSpec = MocapSpec()
     # The IMU rate every app asks PX4 for and fuses (flightapp --imu-hz).
     imu_hz: Annotated[float, Ge(50.0), Le(1000.0)] = 200.0
@@ -144,6 +155,8 @@ class Rehearsal:
     scenario_path: Path
     geofence_path: Path
     policies_path: Path | None
+    # The CMA-ES gain file the apps fly (gains: a file), else None (gains: default or scenario)
+    gains_path: Path | None
     formation: FormationConfig
     scenario: Scenario
     safety: SafetyConfig
@@ -195,6 +208,18 @@ def _policies(path: Path, spec: RehearsalFile) -> Path:
     return folder
 
 
+def _gains(path: Path, spec: RehearsalFile) -> Path | None:
+    """The ``gains`` file, checked as the apps will read it; None for ``default`` and
+    ``scenario``."""
+    if spec.gains in ("default", "scenario"):
+        return None
+    if spec.policy:
+        raise ConfigError(path, "gains", "names constant gains, but policy is true")
+    tuned = _ref(path, "gains", spec.gains)
+    load_tuned_gains(tuned)  # ConfigError naming the gain file if it is bad
+    return tuned
+
+
 def load_rehearsal(path: Path | str) -> Rehearsal:
     """Load a rehearsal and every file it names (relative to it); a bare name (``p1``) is
     looked for as :func:`flightapp.config.paths.resolve` says."""
@@ -204,6 +229,7 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
     scenario_path = _ref(path, "scenario", spec.scenario)
     geofence_path = _ref(path, "geofence", spec.geofence)
     policies_path = None if spec.policies is None else _policies(path, spec)
+    gains_path = _gains(path, spec)
     formation = load_formation(graph_path)
     if too_big := [d for d in formation.drone_ids if d > MAX_DRONE_ID]:
         rule = f"drone {too_big[0]} has no MAVLink system id (1-{MAX_DRONE_ID}) to fly with"
@@ -230,6 +256,7 @@ def load_rehearsal(path: Path | str) -> Rehearsal:
         scenario_path=scenario_path,
         geofence_path=geofence_path,
         policies_path=policies_path,
+        gains_path=gains_path,
         formation=formation,
         scenario=load_scenario(scenario_path),
         safety=load_geofence(geofence_path),

@@ -303,9 +303,11 @@ def app_argv(
         argv.append("--sim-time")
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every app
         argv += ["--profile", str(logdir / f"app{drone}.prof")]
-    if not r.spec.policy:
-        return [*argv, "--no-policy"]
-    return [*argv, "--policies", str(r.policies_path or DEFAULT_POLICIES)]
+    if r.spec.policy:
+        return [*argv, "--policies", str(r.policies_path or DEFAULT_POLICIES)]
+    if r.gains_path is not None:
+        return [*argv, "--gains", str(r.gains_path)]
+    return [*argv, "--scenario-gains" if r.spec.gains == "scenario" else "--no-policy"]
 
 
 class Watcher:

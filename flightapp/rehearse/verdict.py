@@ -9,10 +9,10 @@ For each seed ``0 … seeds − 1`` the rehearsal is flown once with each of up 
 sources, on the swarm clock (``time: lockstep``: the same seed flies the same flight on any
 machine, so the three differ only in their gains):
 
-- ``constants``: the scenario's translational gains (``policy: false``);
+- ``constants``: the scenario's translational gains (``gains: scenario``);
 - ``cmaes``: the scenario with its translational ``k1, k2, k4`` replaced by a CMA-ES result
-  file's (``flightapp.train.cmaes``; ``k3`` and the sign boundary stay the scenario's), also
-  ``policy: false``;
+  file's (``gains: FILE``, ``flightapp --gains``; ``k3`` and the sign boundary stay the
+  scenario's), the way the app flies its default gains;
 - ``policy:<folder>``: the gain policy in a ``--policies`` folder (its ``position.json`` and
   ``.npz``); ``--policies`` may be given more than once.
 
@@ -58,7 +58,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from flightapp.config import ConfigError, load_tuned_gains
@@ -70,20 +69,6 @@ from flightapp.report.results import paired as paired_rows
 from flightapp.report.results import source_paths
 
 PROG = "python -m flightapp.rehearse.verdict"
-
-
-def scenario_with_gains(scenario: Path, tuned: Path, out: Path) -> Path:
-    """A copy of ``scenario`` (its references made absolute) flying ``tuned``'s k1, k2, k4."""
-    gains = load_tuned_gains(tuned)
-    data = yaml.safe_load(scenario.read_text(encoding="utf-8"))
-    for key in ("graph", "vehicle"):
-        if key in data:
-            data[key] = str((scenario.parent / data[key]).resolve())
-    trans = data["control"]["translational"]
-    for k in ("k1", "k2", "k4"):
-        trans[k] = np.asarray(getattr(gains, k), dtype=float).reshape(-1).tolist()
-    out.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return out
 
 
 def run_spec(
@@ -98,8 +83,9 @@ def run_spec(
     spec["policy"] = source.startswith("policy")
     if spec["policy"]:
         spec["policies"] = str(paths[source])
-    if source == "cmaes":
-        spec["scenario"] = str(paths["cmaes_scenario"])
+        spec["gains"] = "default"
+    else:
+        spec["gains"] = str(paths[source]) if source == "cmaes" else "scenario"
     path = folder / f"{spec['name']}.yaml"
     path.write_text(yaml.safe_dump(spec, sort_keys=False), encoding="utf-8")
     return path
@@ -279,9 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp = Path(tmp_name)
         paths: dict[str, Path | None] = dict(policies)
         if args.cmaes is not None:
-            paths["cmaes_scenario"] = scenario_with_gains(
-                rehearsal.scenario_path, args.cmaes, tmp / "scenario_cmaes.yaml"
-            )
+            paths["cmaes"] = args.cmaes.resolve()
         jobs = [(seed, source) for seed in range(args.seeds) for source in sources]
         to_fly = [job for job in jobs if job not in kept]
         specs = {job: run_spec(base, *job, paths, tmp) for job in to_fly}

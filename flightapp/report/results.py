@@ -24,7 +24,7 @@ import numpy as np
 
 from flightapp.config import args as args_
 from flightapp.config import load_scenario
-from flightapp.config.paths import APP_POLICIES, shown
+from flightapp.config.paths import APP_GAINS, APP_POLICIES, shown
 from flightapp.config.policy_file import gains_digest
 from flightapp.sim import controllers
 from flightapp.sim.compare import compare_table, run_many
@@ -212,7 +212,8 @@ def shipped_default(folder: Path, default: Path | None) -> list[str]:
         "## The shipped default",
         "",
         f"The flight app flies {label(default_key)} unless told otherwise (`flightapp "
-        "--policies DIR`, `--no-policy`; a rehearsal's `policy:`). Over the saved verdicts "
+        "--gains FILE`, `--scenario-gains`, `--policies DIR`; a rehearsal's `gains:` and "
+        "`policy:`). Over the saved verdicts "
         f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
         "one (the same bytes: a file retrained in place is another source), ranked by runs in "
         "which a drone was landed early, then by mean RMS:",
@@ -241,15 +242,13 @@ def _how_to_ship(key: str, path: str) -> str:
     the constants, a CMA-ES result file or a policy folder."""
     if key == "constants":
         return (
-            "To fly the constants by default: `APP_POLICIES = None` in "
-            "`flightapp/config/paths.py` and `policy: false` in the rehearsal files."
+            "To fly the constants by default: `APP_GAINS = None` and `APP_POLICIES = None` in "
+            "`flightapp/config/paths.py`."
         )
     if Path(path).suffix == ".json":
         return (
-            "A CMA-ES result is constant gains: the app flies it only as a scenario's "
-            "translational k1, k2, k4 (as the verdict does, `scenario_with_gains`), so to "
-            "fly it by default write them into the scenario the app reads, or give the app "
-            "an option for a tuned-gains file."
+            "To fly it by default: `APP_GAINS` in `flightapp/config/paths.py` (with "
+            "`APP_POLICIES = None`); rehearsal files with `gains: default` follow it."
         )
     return (
         "To fly it by default: `APP_POLICIES` in `flightapp/config/paths.py` and "
@@ -258,22 +257,14 @@ def _how_to_ship(key: str, path: str) -> str:
 
 
 def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str) -> list[str]:
-    """The default's paired differences in each verdict, over every seed and over the whole
-    formations: from the constants and the CMA-ES constants, or, when the app flies the
-    constants, every other source's from them."""
-    if default_key == "constants":
-        lines = ["By how much the others differ from the constants (paired by seed, ± s.e.):"]
-    else:
-        lines = [f"By how much, {shown_as} against (paired by seed, ± s.e.):"]
-    lines.append("")
+    """Every other source's paired difference from the default in each verdict, over every
+    seed and over the whole formations."""
+    lines = [f"By how much the others differ from {shown_as} (paired by seed, ± s.e.):", ""]
     for v in verdicts:
-        if default_key == "constants":
-            pairs = [(name, "constants", f"`{name}`") for name in v["sources"]]
-        else:
-            name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
-            if name is None:
-                continue
-            pairs = [(name, "constants", "the constants"), (name, "cmaes", "the CMA-ES constants")]
+        name = next((n for n, (k, _) in gains_of(v).items() if k == default_key), None)
+        if name is None:
+            continue
+        pairs = [(other, name, f"`{other}`") for other in v["sources"] if other != name]
         parts = [t for t in (_pair_text(v, *pair) for pair in pairs) if t is not None]
         if parts:
             lines.append(f"- {Path(v['graph']).stem}: " + "; ".join(parts) + ".")
@@ -281,15 +272,18 @@ def _by_how_much(verdicts: list[dict[str, Any]], default_key: str, shown_as: str
 
 
 def _pair_text(v: dict[str, Any], name: str, ref: str, what: str) -> str | None:
-    """``<name>_vs_<ref>`` of a verdict as ``what ±…``, over every seed and the whole
-    formations; None where it has fewer than two pairs."""
-    pair = v.get(f"{name}_vs_{ref}")
+    """``name − ref`` in a verdict as ``what ±…``, over every seed (its ``<name>_vs_<ref>``
+    pair, or ``<ref>_vs_<name>`` turned round) and the whole formations; None where it has
+    fewer than two pairs."""
+    pair, sign = v.get(f"{name}_vs_{ref}"), 1.0
+    if pair is None:
+        pair, sign = v.get(f"{ref}_vs_{name}"), -1.0
     if pair is None or pair["pairs"] < 2 or pair["se_m"] is None:
         return None
     d, se, n = paired(_whole_runs(v), name, ref, key="rms_cm")
     kept = f", {d:+.2f} ± {se:.2f} cm on the {n} whole formations" if n > 1 else ""
     return (
-        f"{what} {100 * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
+        f"{what} {100 * sign * pair['mean_diff_m']:+.2f} ± {100 * pair['se_m']:.2f} cm "
         f"over {pair['pairs']} seeds{kept}"
     )
 
@@ -414,7 +408,7 @@ def build(seeds: list[int], jobs: int) -> str:
         sections += [*verdict(rows), ""]
     sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
     sections += end_to_end(VERDICTS)
-    sections += shipped_default(VERDICTS, APP_POLICIES)
+    sections += shipped_default(VERDICTS, APP_POLICIES or APP_GAINS)
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "
