@@ -92,27 +92,34 @@ def test_a_bad_policy_file(tmp_path: Path) -> None:
 
 
 def test_the_app_flies_the_cmaes_constants_unless_told_otherwise(tmp_path: Path) -> None:
-    """The default gains are ``APP_GAINS``'s k1, k2, k4 on the scenario's k3 and sign boundary;
-    ``--scenario-gains`` flies the scenario's own; a policy keeps the scenario's as its base and
-    fallback (as it was trained)."""
-    base = ["--id", "2", "--graph", GRAPH, "--log-dir", str(tmp_path)]
+    """On p1's scenario the default gains are ``APP_GAINS["p1"]``'s k1, k2, k4 on the
+    scenario's k3 and sign boundary; a scenario without an entry flies its own, as does
+    ``--scenario-gains``; a policy keeps the scenario's as its base and fallback (as it was
+    trained)."""
 
     def flown(*more: str) -> tuple[Any, Any]:
-        cfg = build_config(build_parser().parse_args([*base, *more]))
+        args = ["--id", "2", "--graph", GRAPH, "--log-dir", str(tmp_path), *more]
+        cfg = build_config(build_parser().parse_args(args))
         return cfg.scenario.spec.control.translational, cfg
 
-    own = load_scenario(ROOT / "deploy" / "scenarios" / "p1.yaml").spec.control.translational
-    assert APP_GAINS is not None and APP_POLICIES is None
-    tuned = load_tuned_gains(APP_GAINS)
-    for gains, cfg in (flown(), flown("--no-policy"), flown("--gains", str(APP_GAINS))):
+    def own(name: str) -> Any:
+        return load_scenario(ROOT / "deploy" / "scenarios" / f"{name}.yaml").spec.control
+
+    assert set(APP_GAINS) == {"p1"} and APP_POLICIES is None
+    p1 = own("p1").translational
+    tuned = load_tuned_gains(APP_GAINS["p1"])
+    for gains, cfg in (flown(), flown("--no-policy"), flown("--gains", str(APP_GAINS["p1"]))):
         for k in ("k1", "k2", "k4"):
             np.testing.assert_array_equal(getattr(gains, k), getattr(tuned, k))
-        assert (gains.k3, gains.sign_boundary) == (own.k3, own.sign_boundary)
-        assert cfg.policy is None and cfg.config_texts["gains"]["path"] == str(APP_GAINS)
+            assert not np.array_equal(getattr(gains, k), getattr(p1, k))
+        assert (gains.k3, gains.sign_boundary) == (p1.k3, p1.sign_boundary)
+        assert cfg.policy is None and cfg.config_texts["gains"]["path"] == str(APP_GAINS["p1"])
     gains, cfg = flown("--scenario-gains")
-    assert gains == own and cfg.policy is None and cfg.config_texts["gains"] == {"path": None}
+    assert gains == p1 and cfg.policy is None and cfg.config_texts["gains"] == {"path": None}
     gains, cfg = flown("--policies", str(ROOT / "deploy" / "policies" / "formation"))
-    assert gains == own and cfg.policy is not None and cfg.config_texts["gains"]["path"] is None
+    assert gains == p1 and cfg.policy is not None and cfg.config_texts["gains"]["path"] is None
+    gains, cfg = flown("--scenario", str(ROOT / "deploy" / "scenarios" / "s1.yaml"))
+    assert gains == own("s1").translational and cfg.config_texts["gains"] == {"path": None}
 
 
 def test_a_bad_gains_file_is_one_line(tmp_path: Path) -> None:

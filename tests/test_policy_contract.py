@@ -89,7 +89,7 @@ def app_gains(scenario: Scenario, e: np.ndarray, e_dot: np.ndarray) -> list[list
         args = app_cli.build_parser().parse_args(
             ["--id", str(drone), "--graph", str(f.path), "--policies", str(POLICY.parent)]
         )
-        tuned, folder = app_cli._gains(args)
+        tuned, folder = app_cli._gains(args, scenario.name)
         assert tuned is None  # a policy flies on the scenario's constants, as it was trained
         source, info = app_cli._policy(folder, smc_gains(c.translational))
         assert source is not None and info["path"] == str(POLICY)

@@ -163,6 +163,14 @@ def test_px4s_own_sitl_and_a_hitl_board_are_reached_where_px4_puts_them(tmp_path
     assert hitl.ids == [4] and hitl.hil_serial.path == "/dev/ttyACM0"
     assert hitl.hil_serial.baud == 921_600
     assert hitl.hil_route_sdk == ("127.0.0.1", p[4].app_udp)
+    # the apps on PX4 by hand or a board wait for it as long as the rehearsal's start allows,
+    # longer than their worlds wait for it to connect; a mock's app keeps its 3 tries of 5 s
+    apps = {d: app_parser().parse_args(app_argv(r, d, p, "lab", tmp_path, None)[1:])
+            for d in DRONES}  # fmt: skip
+    for d in (1, 2, 4):
+        patience = apps[d].connect_timeout * apps[d].connect_attempts
+        assert patience >= r.spec.start_timeout_s > hitl.hil_connect_timeout
+    assert (apps[3].connect_timeout, apps[3].connect_attempts) == (5.0, 3)
     assert [px4_url(r, d, p) for d in DRONES] == [
         "udpin://127.0.0.1:14540", "udpin://127.0.0.1:14541",
         f"udpin://127.0.0.1:{p[3].app_udp}", f"udpin://127.0.0.1:{p[4].app_udp}",

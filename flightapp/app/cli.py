@@ -2,11 +2,12 @@
 
 Everything else has a default: PX4 at ``udpin://127.0.0.1:14540+N-1`` (PX4 SITL's vehicle N),
 mocap over Zenoh (``swarm/<swarm>/drone/N/mocap``), ``deploy/geofence.yaml``, the control
-gains and airframe of ``deploy/scenarios/<graph>.yaml`` with the translational k1, k2, k4 of
-the formation CMA-ES constants (``deploy/policies/position_cmaes_formation_p1.json``, first in
-the end-to-end ranking of ``docs/results.md``; ``--gains FILE`` flies another CMA-ES file,
-``--scenario-gains`` the scenario's own, ``--policies DIR`` a gain policy such as
-``deploy/policies/formation``) and a flight log under ``logs/``. Every config
+gains and airframe of ``deploy/scenarios/<graph>.yaml`` (on p1's scenario with the
+translational k1, k2, k4 of the formation CMA-ES constants,
+``deploy/policies/position_cmaes_formation_p1.json``, first in the end-to-end ranking of
+``docs/results.md``; ``--gains FILE`` flies a CMA-ES file, ``--scenario-gains`` the
+scenario's own, ``--policies DIR`` a gain policy such as ``deploy/policies/formation``) and a
+flight log under ``logs/``. Every config
 is validated before anything connects; a bad one (or an ``--id`` the graph does not have) is
 one line on stderr and exit status 2.
 """
@@ -61,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     gains.add_argument(
         "--gains", type=args_.path,
         help="fly this CMA-ES gain file's translational k1, k2, k4 (default: "
-             f"{shown(APP_GAINS) if APP_GAINS else 'none, the scenario gains'})",
+             + ", ".join(f"{shown(f)} on {name}" for name, f in APP_GAINS.items())
+             + "; the scenario's own on any other)",
     )  # fmt: skip
     gains.add_argument(
         "--scenario-gains", action="store_true", help="fly the scenario's own constant gains"
@@ -127,9 +129,10 @@ def _log_dir(args: argparse.Namespace) -> Path:
         raise UsageError(f"argument --log-dir: {exc}") from None
 
 
-def _gains(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+def _gains(args: argparse.Namespace, scenario: str) -> tuple[Path | None, Path | None]:
     """The CMA-ES gain file and the policy folder the app flies (at most one of them): what
-    the command line names, else the defaults (:data:`APP_GAINS`, :data:`APP_POLICIES`)."""
+    the command line names, else the defaults (:data:`APP_GAINS` for the ``scenario``,
+    :data:`APP_POLICIES`)."""
     if args.gains is not None:
         return args.gains, None
     if args.scenario_gains:
@@ -137,7 +140,7 @@ def _gains(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
     if args.no_policy and args.policies is not None:
         raise UsageError("argument --no-policy: not allowed with argument --policies")
     policies = None if args.no_policy else (args.policies or APP_POLICIES)
-    return (APP_GAINS if policies is None else None), policies
+    return (APP_GAINS.get(scenario) if policies is None else None), policies
 
 
 def _policy(folder: Path | None, base: Any) -> tuple[PolicyGainSource | None, dict[str, Any]]:
@@ -159,7 +162,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         )
     scenario_path = args.scenario or ROOT / "deploy" / "scenarios" / f"{formation.name}.yaml"
     scenario = load_scenario(scenario_path)
-    tuned, policies = _gains(args)
+    tuned, policies = _gains(args, scenario.name)
     if tuned is not None:
         scenario = with_tuned_gains(scenario, tuned)  # ConfigError if the file is bad
     safety = load_geofence(args.geofence)

@@ -35,15 +35,20 @@ DEFAULT_POLICIES: Final = DEPLOY / "policies" / "formation"
 """The gain policy a rehearsal with ``policy: true`` flies unless it names another, and the
 simulator's ``formation-policy``: the formation policy."""
 
-APP_GAINS: Final[Path | None] = DEPLOY / "policies" / "position_cmaes_formation_p1.json"
-"""The translational gains the flight app flies without ``--gains``, ``--scenario-gains`` or
-``--policies``: a CMA-ES gain file (its k1, k2, k4 replace the scenario's), or ``None`` for
-the scenario's own constants. The formation CMA-ES constants rank first over the end-to-end
-verdicts of 2026-12-25 (``docs/results.md``, "The shipped default")."""
+APP_GAINS: Final[dict[str, Path]] = {
+    "p1": DEPLOY / "policies" / "position_cmaes_formation_p1.json",
+}
+"""The CMA-ES gain file (its translational k1, k2, k4 replace the scenario's) the flight app
+flies without ``--gains``, ``--scenario-gains`` or ``--policies``, by scenario name: for p1's
+scenario (p1 and the eight-drone mission fly it) the formation CMA-ES constants tuned on it,
+first over the end-to-end verdicts of 2026-12-25 (``docs/results.md``, "The shipped
+default"). A scenario not named here flies its own constants: tuned gains hold for the
+vehicle, ``k3`` and sign boundary they were tuned with, so a scenario earns an entry by a
+verdict of its own."""
 
 APP_POLICIES: Final[Path | None] = None
 """A gain policy folder the flight app flies without ``--policies``, in place of
-:data:`APP_GAINS`; ``None``: no policy (the policies rank behind the CMA-ES constants)."""
+:data:`APP_GAINS`; ``None``: no policy (the policy ranks behind the CMA-ES constants)."""
 
 
 def shown(path: Path | str) -> str:

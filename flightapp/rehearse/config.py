@@ -115,8 +115,9 @@ class RehearsalFile:
     # it ships.
     policies: FileRef | None = None
     # The constant gains the apps fly with policy: false: "default", the app's own
-    # (flightapp.config.paths.APP_GAINS, the formation CMA-ES constants); "scenario", the
-    # scenario's; or a CMA-ES gain file relative to this file (its k1, k2, k4 fly).
+    # (flightapp.config.paths.APP_GAINS: on p1's scenario the formation CMA-ES constants, on
+    # any other the scenario's); "scenario", the scenario's; or a CMA-ES gain file relative
+    # to this file (its k1, k2, k4 fly).
     gains: FileRef = "default"
     mocap: MocapSpec = MocapSpec()
     # The IMU rate every app asks PX4 for and fuses (flightapp --imu-hz).

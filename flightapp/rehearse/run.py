@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import os
 import signal
 import socket
@@ -279,6 +280,9 @@ def px4_url(r: Rehearsal, drone: int, ports: dict[int, DronePorts]) -> str:
     return f"udpin://127.0.0.1:{ports[drone].app_udp}"
 
 
+CONNECT_TRY_S = 5.0  # the app's wait for a PX4 heartbeat per try, started by hand or a board
+
+
 def app_argv(
     r: Rehearsal,
     drone: int,
@@ -301,6 +305,13 @@ def app_argv(
     ]  # fmt: skip
     if clock_port is not None:
         argv.append("--sim-time")
+    autopilot = r.spec.autopilot_of(drone)
+    if autopilot.kind == "hitl" or autopilot.firmware == "px4":
+        # PX4 started by hand, or a board: its world waits half of start_timeout_s for it to
+        # connect, so the app waits for its heartbeat the whole of it (not 3 x 5 s), and a
+        # PX4 that never comes is the world's one line, not the app's.
+        tries = math.ceil(r.spec.start_timeout_s / CONNECT_TRY_S)
+        argv += ["--connect-timeout", f"{CONNECT_TRY_S:g}", "--connect-attempts", str(tries)]
     if os.environ.get("FLIGHTAPP_PROFILE"):  # developer aid: cProfile every app
         argv += ["--profile", str(logdir / f"app{drone}.prof")]
     if r.spec.policy:

@@ -242,13 +242,14 @@ def _how_to_ship(key: str, path: str) -> str:
     the constants, a CMA-ES result file or a policy folder."""
     if key == "constants":
         return (
-            "To fly the constants by default: `APP_GAINS = None` and `APP_POLICIES = None` in "
-            "`flightapp/config/paths.py`."
+            "To fly the constants by default: no entry for the scenario in `APP_GAINS` and "
+            "`APP_POLICIES = None` in `flightapp/config/paths.py`."
         )
     if Path(path).suffix == ".json":
         return (
-            "To fly it by default: `APP_GAINS` in `flightapp/config/paths.py` (with "
-            "`APP_POLICIES = None`); rehearsal files with `gains: default` follow it."
+            "To fly it by default: the scenario's entry in `APP_GAINS` in "
+            "`flightapp/config/paths.py` (with `APP_POLICIES = None`); rehearsal files with "
+            "`gains: default` follow it."
         )
     return (
         "To fly it by default: `APP_POLICIES` in `flightapp/config/paths.py` and "
@@ -408,7 +409,8 @@ def build(seeds: list[int], jobs: int) -> str:
         sections += [*verdict(rows), ""]
     sections += drl_figures(ROOT / "deploy" / "scenarios" / "s1.yaml")
     sections += end_to_end(VERDICTS)
-    sections += shipped_default(VERDICTS, APP_POLICIES or APP_GAINS)
+    # every verdict flies p1's scenario (deploy/rehearsals/p1.yaml, on its graph or eight's)
+    sections += shipped_default(VERDICTS, APP_POLICIES or APP_GAINS.get("p1"))
     elapsed = time.perf_counter() - started
     sections += [
         f"_Generated in {elapsed:.0f} s on {platform.machine()}, "
