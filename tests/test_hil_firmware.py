@@ -345,6 +345,13 @@ def north_m(gcs: Gcs) -> float:
     return float(seen[-1].x) if seen else math.nan
 
 
+def boot_s(gcs: Gcs) -> float:
+    """The firmware's clock (LOCAL_POSITION_NED's ``time_boot_ms``), in seconds: on the HIL
+    wire it runs on the world's simulated time, however slowly the machine lets it."""
+    seen = gcs.inbox["LOCAL_POSITION_NED"]
+    return float(seen[-1].time_boot_ms) / 1000.0 if seen else math.nan
+
+
 async def until(predicate: Any, timeout_s: float, what: str) -> None:
     end = time.monotonic() + timeout_s
     while not predicate():
@@ -363,7 +370,7 @@ async def take_off(gcs: Gcs, sid: int, alt: float) -> None:
 def test_the_chain_flies_two_vehicles_each_on_its_own(tmp_path: Path) -> None:
     truth = tmp_path / "truth{id}.mcap"
     with chain(
-        tmp_path, 2, "--duration", "120", "--truth-log", str(truth),
+        tmp_path, 2, "--duration", "300", "--truth-log", str(truth),
         "--start", "0,0,0", "--start", "3,0,0",
     ) as (world, firmware, gcs_ports, endpoints):  # fmt: skip
 
@@ -390,13 +397,16 @@ def test_the_chain_flies_two_vehicles_each_on_its_own(tmp_path: Path) -> None:
                     30.0,
                     "both vehicles holding, vehicle 2 at 3 m east",
                 )
-                await asyncio.sleep(3.0)  # hold, for the truth log's last 2 s below
+                # Hold 3 s of the firmware's (simulated) time for the truth log's last 2 s
+                # below: a wall-clock hold on a loaded machine left vehicle 2's climb in them.
+                held_from = boot_s(one)
+                await until(lambda: boot_s(one) - held_from >= 3.0, 90.0, "a 3 s hold")
                 assert abs(up_m(one) - 1.5) < 0.15 and abs(up_m(two) - 2.5) < 0.15
             finally:
                 one.close()
                 two.close()
 
-        asyncio.run(asyncio.wait_for(fly(), 120.0))
+        asyncio.run(asyncio.wait_for(fly(), 240.0))
         world.proc.send_signal(signal.SIGTERM)
         assert world.proc.wait(15.0) == 0
         assert firmware.proc.wait(15.0) == 0  # every stream gone: the firmware ends
