@@ -10,14 +10,14 @@ policy changes the flight, and the record is then written again on purpose with
 speed-up pass. A change of the app's law alone (2026-12-25: a neighbour carried forward at
 constant velocity) rewrites only the app's step, ``python -m tests.test_cycle_bits --app``,
 keeping the simulator's flights as recorded. Each of the two holds the kind of CPU that
-recorded it (:func:`_cpu_kind`): bit for bit on that kind, to tolerances elsewhere.
+recorded it (``flightapp.report.machine.cpu_kind``): bit for bit on that kind, to
+tolerances elsewhere.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import platform
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from flightapp.config import Scenario, load_scenario, smc_gains
 from flightapp.config.policy_file import load_policy
 from flightapp.control.gain_contract import gains_vector
 from flightapp.control.policy import PolicyGainSource
+from flightapp.report.machine import cpu_kind
 from flightapp.sim.runner import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +130,7 @@ through the closed loop's fractional powers (on an AVX-512 machine, 2026-12-25: 
 
 
 def test_simulator_and_app_fly_the_recorded_bits() -> None:
-    """Bit for bit on the kind of machine that recorded each part (:func:`_cpu_kind`; the
+    """Bit for bit on the kind of machine that recorded each part (:func:`cpu_kind`; the
     simulator's flights on x86-64 without AVX-512, the CI's). Elsewhere the app's one-drone
     step, open loop, to 1e-9, and the simulator's closed-loop flights to
     :data:`SIM_TOLERANCE_M`; a change of the arithmetic moves the app's step by far more
@@ -141,7 +142,7 @@ def test_simulator_and_app_fly_the_recorded_bits() -> None:
         for key, value in now.items():
             assert value.shape == rec[key].shape, key
             assert np.isfinite(value).all(), key
-            if recorded_on[key.split("_", 1)[0]] == _cpu_kind():
+            if recorded_on[key.split("_", 1)[0]] == cpu_kind():
                 assert np.array_equal(value, rec[key]), key
             elif key.startswith("sim_"):
                 np.testing.assert_allclose(
@@ -156,19 +157,6 @@ FIRST_RECORDING_CPU = "x86-64"
 """the kind of CPU of a record saved before it said (the CI's, without AVX-512)"""
 
 
-def _cpu_kind() -> str:
-    """The kind of CPU by how numpy computes its transcendental kernels on it: ``x86-64``,
-    ``x86-64-avx512`` (other SIMD kernels, other last bits) or the machine's name."""
-    machine = platform.machine()
-    if machine not in ("x86_64", "AMD64"):
-        return machine or "unknown"
-    try:
-        flags = Path("/proc/cpuinfo").read_text(encoding="utf-8")
-    except OSError:
-        return "unknown"
-    return "x86-64-avx512" if "avx512f" in flags else "x86-64"
-
-
 def _recorded_on(rec: Any, group: str) -> str:
     key = f"{group}_cpu"
     return str(rec[key]) if key in rec.files else FIRST_RECORDING_CPU
@@ -178,8 +166,8 @@ def write_record(app_only: bool) -> None:
     """Fly everything (or, ``app_only``, the app's step, keeping the simulator's flights and
     their CPU as recorded) and write the record."""
     now = flights()
-    meta = {"policy_sha256": np.array(_policy_digest()), "app_cpu": np.array(_cpu_kind()),
-            "sim_cpu": np.array(_cpu_kind())}  # fmt: skip
+    meta = {"policy_sha256": np.array(_policy_digest()), "app_cpu": np.array(cpu_kind()),
+            "sim_cpu": np.array(cpu_kind())}  # fmt: skip
     if app_only:
         with np.load(RECORD) as rec:
             now |= {k: rec[k] for k in rec.files if k.startswith("sim_") and k not in META}

@@ -18,6 +18,7 @@ from flightapp.config.paths import shown
 from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse import verdict
 from flightapp.rehearse.config import load_rehearsal
+from flightapp.report.machine import cpu_kind
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -163,7 +164,7 @@ def _saved(tmp_path: Path, seeds: int, **over: object) -> Path:
             for s in range(seeds) for k, src in enumerate(flying)]  # fmt: skip
     saved = {"command": "earlier", "rehearsal": str(rehearsal.path),
              "graph": str(rehearsal.graph_path), "seeds": seeds, "duration_s": 20.0,
-             "flown_by": _flown_by(rehearsal), "source_paths": flying,
+             "flown_by": _flown_by(rehearsal), "cpu_kind": cpu_kind(), "source_paths": flying,
              "runs": runs} | over  # fmt: skip
     path = tmp_path / "old.json"
     path.write_text(json.dumps(saved))
@@ -183,6 +184,7 @@ def test_a_verdict_whose_runs_are_all_saved_flies_nothing_and_pairs_policy_with_
     capsys.readouterr()
     new = json.loads(out.read_text())
     assert len(new["runs"]) == 9 and all(r["reused_from"] == str(old) for r in new["runs"])
+    assert new["cpu_kind"] == cpu_kind()  # what a later --reuse of this one checks
     pair = new["policy:formation_vs_cmaes"]  # 2 mm above the CMA-ES constants on every seed
     assert pair["pairs"] == 3 and pair["mean_diff_m"] == pytest.approx(0.002)
     assert new["cmaes_vs_constants"]["mean_diff_m"] == pytest.approx(0.002)
@@ -246,7 +248,9 @@ def test_the_sources_of_a_verdict_saved_before_it_recorded_them_come_from_its_co
      ({"graph": str(DEPLOY / "graphs" / "eight.yaml")}, "flew another graph"),
      ({"runs": "none"}, "is not a saved verdict"),
      ({"flown_by": "0" * 64}, "flew another code or deploy files"),
-     ({"flown_by": None}, "flew another code or deploy files")],
+     ({"flown_by": None}, "flew another code or deploy files"),
+     ({"cpu_kind": "riscv64"}, "flew another kind of CPU (cpu_kind riscv64, here"),
+     ({"cpu_kind": None}, "flew another kind of CPU (cpu_kind None")],
 )  # fmt: skip
 def test_a_saved_verdict_of_another_flight_is_refused_in_one_line(
     change: dict[str, object], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -290,7 +294,8 @@ def test_the_shipped_default_is_ranked_by_lost_drones_then_rms_over_every_verdic
     assert "**The default is not first**" in "\n".join(shipped_default(tmp_path / "v", tuned))
     assert "is not in every verdict" in "\n".join(shipped_default(tmp_path / "v", other))
     constants = "\n".join(shipped_default(tmp_path / "v", None))  # the app flies the constants
-    assert "The flight app flies the scenario's constant gains unless" in constants
+    assert "On p1's scenario the flight app flies the scenario's constant gains unless" in constants
+    assert "a scenario without a default of its own flies its own constants" in constants
     assert "**The default is not first**: `" in constants
     assert "`APP_POLICIES` in `flightapp/config/paths.py` and `policy: true`" in constants
     assert shipped_default(tmp_path / "none", policy) == []
@@ -365,8 +370,8 @@ def test_runs_are_reused_by_the_bytes_of_their_gains_not_by_where_they_lie(
     old.write_text(json.dumps({
         "command": "earlier", "rehearsal": str(rehearsal.path),
         "graph": str(rehearsal.graph_path), "seeds": 2, "duration_s": 20.0,
-        "flown_by": _flown_by(rehearsal), "source_paths": flying, "source_digests": digests,
-        "runs": runs,
+        "flown_by": _flown_by(rehearsal), "cpu_kind": cpu_kind(), "source_paths": flying,
+        "source_digests": digests, "runs": runs,
     }))  # fmt: skip
     npz = retrained / "position.npz"
     npz.write_bytes(npz.read_bytes() + b"\0")  # retrained: other bytes, same folder

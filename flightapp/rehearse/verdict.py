@@ -40,7 +40,10 @@ one line. Runs are only as current as the code that flew them: each verdict reco
 ``flown_by``, the SHA-256 of the Python sources of the packages a rehearsal runs
 (:data:`FLOWN_PACKAGES`) and of the deploy files and the rehearsal's own scenario, graph and
 geofence, and a saved verdict flown by anything else (or saved before it recorded it) is
-refused: fly it whole.
+refused: fly it whole. So is one flown on another kind of CPU (``cpu_kind``,
+:func:`flightapp.report.machine.cpu_kind`): a run repeats to the bit on its own kind only,
+and across kinds the same gains differ by about half a millimetre a run, as much as the
+paired differences' standard errors.
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ from flightapp.config import args as args_
 from flightapp.config.paths import DEPLOY
 from flightapp.config.policy_file import gains_digest
 from flightapp.rehearse.config import load_rehearsal
+from flightapp.report.machine import cpu_kind
 from flightapp.report.results import paired as paired_rows
 from flightapp.report.results import source_paths
 
@@ -176,8 +180,8 @@ def reusable(
     code: str,
 ) -> dict[tuple[int, str], dict[str, Any]]:
     """The runs of the saved verdict ``path`` that this verdict would fly the same way: on
-    the same code and deploy files (``flown_by`` equal to ``code``), by the gains' digests,
-    or by path in a verdict saved before it had them."""
+    the same code and deploy files (``flown_by`` equal to ``code``) and the same kind of CPU,
+    by the gains' digests, or by path in a verdict saved before it had them."""
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
         same = {
@@ -185,7 +189,9 @@ def reusable(
             "graph": Path(old["graph"]).resolve() == Path(graph).resolve(),
             "duration": float(old["duration_s"]) == duration_s,
             "code or deploy files (flown_by)": old.get("flown_by") == code,
-        }
+            f"kind of CPU (cpu_kind {old.get('cpu_kind')}, here {cpu_kind()})":
+                old.get("cpu_kind") == cpu_kind(),
+        }  # fmt: skip
         runs = [(int(r["seed"]), str(r["source"]), r) for r in old["runs"]]
         paths = source_paths(old)
         saved_digests = old.get("source_digests")
@@ -282,7 +288,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     report: dict[str, Any] = {
         "command": f"{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
         "rehearsal": str(rehearsal.path), "graph": base["graph"], "seeds": args.seeds,
-        "duration_s": args.duration, "flown_by": code, "source_paths": flying,
+        "duration_s": args.duration, "flown_by": code, "cpu_kind": cpu_kind(),
+        "source_paths": flying,
         "source_digests": digests,
         "runs": [{**runs[(s, src)], "seed": s, "source": src} for s, src in jobs],
     }  # fmt: skip

@@ -177,13 +177,13 @@ def _default_key(default: Path | None) -> str:
         return f"path:{default.resolve()}"
 
 
-def shipped_default(folder: Path, default: Path | None) -> list[str]:
+def shipped_default(folder: Path, default: Path | None, scenario: str = "p1") -> list[str]:
     """Which gains won end to end over every saved verdict, and whether the flight app flies
-    them by default. A source is the gains it flew (the digest of its CMA-ES file or policy
-    folder, :func:`gains_of`), so it pairs across verdicts whatever it was called and wherever
-    it lay; only sources in every verdict are ranked, first by runs in which the safety
-    monitor landed a drone early (a lost drone is the failure a user sees), then by the mean
-    of the verdicts' mean RMS."""
+    them by default on ``scenario``'s scenario (the verdicts' own). A source is the gains it
+    flew (the digest of its CMA-ES file or policy folder, :func:`gains_of`), so it pairs
+    across verdicts whatever it was called and wherever it lay; only sources in every verdict
+    are ranked, first by runs in which the safety monitor landed a drone early (a lost drone
+    is the failure a user sees), then by the mean of the verdicts' mean RMS."""
     verdicts = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(folder.glob("*.json"))]
     if not verdicts:
         return []
@@ -211,9 +211,10 @@ def shipped_default(folder: Path, default: Path | None) -> list[str]:
     lines = [
         "## The shipped default",
         "",
-        f"The flight app flies {label(default_key)} unless told otherwise (`flightapp "
-        "--gains FILE`, `--scenario-gains`, `--policies DIR`; a rehearsal's `gains:` and "
-        "`policy:`). Over the saved verdicts "
+        f"On {scenario}'s scenario the flight app flies {label(default_key)} unless told "
+        "otherwise (`flightapp --gains FILE`, `--scenario-gains`, `--policies DIR`; a "
+        "rehearsal's `gains:` and `policy:`); a scenario without a default of its own flies "
+        "its own constants. Over the saved verdicts "
         f"({', '.join(Path(v['graph']).stem for v in verdicts)}), the gains flown in every "
         "one (the same bytes: a file retrained in place is another source), ranked by runs in "
         "which a drone was landed early, then by mean RMS:",
