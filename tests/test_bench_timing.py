@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from timing import as_json, summary_us
@@ -22,3 +23,20 @@ def test_a_report_is_strict_json_with_null_for_what_was_not_measured() -> None:
     text = as_json({"age_ms_p99": float("nan"), "runs": [1.5, float("inf")], "n": {"x": 3}})
     assert "NaN" not in text and "Infinity" not in text
     assert json.loads(text) == {"age_ms_p99": None, "runs": [1.5, None], "n": {"x": 3}}
+
+
+def test_the_pair_bench_groups_threads_and_pairs_rounds() -> None:
+    from bench_app_pair import b_over_a, thread_group
+
+    assert [thread_group(n) for n in ("main", "flightapp", "rx-1", "tx-0", "acc-0", "gc")] == [
+        "main", "unnamed", "zenoh", "zenoh", "zenoh", "gc"
+    ]  # fmt: skip
+    shares = [
+        ({"main": 0.2, "process": 0.3}, {"main": 0.1, "process": 0.27}),
+        ({"main": 0.1, "process": 0.2}, {"main": 0.08, "process": 0.19}),
+        (None, {"main": 0.5, "process": 0.5}),  # A never flew: the round is left out
+    ]
+    rounds = [{"a": {"cpu_share_here": a}, "b": {"cpu_share_here": b}} for a, b in shares]
+    got = b_over_a(rounds)
+    assert got["main"] == pytest.approx({"median": 0.65, "min": 0.5, "max": 0.8, "rounds": 2})
+    assert got["process"] == pytest.approx({"median": 0.925, "min": 0.9, "max": 0.95, "rounds": 2})
