@@ -8,8 +8,9 @@
    cycle's own work, what the deadline sees, and this thread's CPU time), neighbour-state
    age p99, formation RMS.
 2. The same for star swarms of each size in ``--sweep`` (drones 1..N of p1's formation,
-   beyond four p1's circle shared evenly; 20 s of formation): the largest with no deadline
-   miss, p1 included as the four-drone star.
+   beyond four p1's circle shared evenly; ``--seconds`` of formation too, as the goal's
+   "no deadline miss over 60 s" asks): the largest with no deadline miss, p1 included as
+   the four-drone star.
 
 Both run with ``time: realtime`` (every process on the wall clock, as in flight and in
 hardware-in-the-loop), which is what needs spare CPU; the lockstep figures are
@@ -167,7 +168,7 @@ def main() -> None:
             }
             sweep[4] = out["p1"]  # p1 is the four-drone star
         for n in (int(v) for v in args.sweep.split(",") if v.strip()):
-            result, logs = rehearse(tmp, 20.0, star_graph(n, tmp / f"star{n}.yaml"))
+            result, logs = rehearse(tmp, args.seconds, star_graph(n, tmp / f"star{n}.yaml"))
             sweep[n] = {
                 "exit_codes": result["exit_codes"],
                 "diagnosis": result.get("diagnosis", []),
