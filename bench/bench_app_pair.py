@@ -36,7 +36,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from bench_pi_core import cpu_share, process_cpu_s, tasks  # noqa: E402
+from bench_pi_core import ThreadSamples, tasks  # noqa: E402
 from bench_rehearsal import star_graph, timing  # noqa: E402
 from speed import probe  # noqa: E402
 from timing import as_json  # noqa: E402
@@ -68,7 +68,7 @@ class Sampler(threading.Thread):
         super().__init__(daemon=True)
         self.logdir = logdir
         self.pid: int | None = None
-        self.samples: dict[int, tuple[str, list[tuple[float, float]]]] = {}
+        self.threads = ThreadSamples()
         self.done = threading.Event()
 
     def run(self) -> None:
@@ -78,24 +78,11 @@ class Sampler(threading.Thread):
                 continue
             now = time.time()
             for tid in tasks(self.pid):
-                if tid not in self.samples:
-                    try:
-                        name = Path(f"/proc/{self.pid}/task/{tid}/comm").read_text().strip()
-                    except OSError:
-                        continue
-                    self.samples[tid] = ("main" if tid == self.pid else name, [])
-                cpu = process_cpu_s(self.pid, tid)
-                if cpu is not None:
-                    self.samples[tid][1].append((now, cpu))
+                self.threads.sample(self.pid, tid, now)
 
     def shares(self, start: float, end: float) -> dict[str, float]:
         """CPU s per wall s between two instants, by :func:`thread_group`, and ``process``."""
-        by: dict[str, float] = {}
-        for name, samples in self.samples.values():
-            share = cpu_share(samples, start, end)
-            if share == share:  # not NaN: the thread lived through the window
-                key = thread_group(name)
-                by[key] = by.get(key, 0.0) + share
+        by = self.threads.shares(start, end, thread_group)
         by["process"] = sum(by.values())
         return by
 

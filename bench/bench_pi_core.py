@@ -36,6 +36,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -156,8 +157,7 @@ class Mover(threading.Thread):
         self.moved: set[int] = set()
         self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
         self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
-        # per thread: its name (/proc/…/comm) and (wall time, CPU s) samples
-        self.thread_samples: dict[int, tuple[str, list[tuple[float, float]]]] = {}
+        self.threads = ThreadSamples()
         self.done = threading.Event()
 
     def run(self) -> None:
@@ -187,28 +187,37 @@ class Mover(threading.Thread):
                 self.samples.append((now, cpu))
                 self.main_samples.append((now, main))
                 for tid in threads:
-                    self._sample_thread(tid, now)
+                    self.threads.sample(self.pid, tid, now)
 
-    def _sample_thread(self, tid: int, now: float) -> None:
-        if tid not in self.thread_samples:
+
+class ThreadSamples:
+    """Each thread's name (``/proc/PID/task/TID/comm``; the main thread as ``main``) and its
+    (wall time, CPU s) samples."""
+
+    def __init__(self) -> None:
+        self.threads: dict[int, tuple[str, list[tuple[float, float]]]] = {}
+
+    def sample(self, pid: int, tid: int, now: float) -> None:
+        if tid not in self.threads:
             try:
-                name = Path(f"/proc/{self.pid}/task/{tid}/comm").read_text().strip()
+                name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
             except OSError:
                 return
-            self.thread_samples[tid] = (name, [])
-        assert self.pid is not None
-        cpu = process_cpu_s(self.pid, tid)
+            self.threads[tid] = ("main" if tid == pid else name, [])
+        cpu = process_cpu_s(pid, tid)
         if cpu is not None:
-            self.thread_samples[tid][1].append((now, cpu))
+            self.threads[tid][1].append((now, cpu))
 
-    def by_name(self, start: float, end: float) -> dict[str, float]:
+    def shares(
+        self, start: float, end: float, group: Callable[[str], str] = str
+    ) -> dict[str, float]:
         """CPU seconds per wall second between two instants, summed over the threads of each
-        name (the main thread is ``main``), largest first."""
+        ``group(name)``, largest first."""
         shares: dict[str, float] = {}
-        for tid, (name, samples) in self.thread_samples.items():
+        for name, samples in self.threads.values():
             share = cpu_share(samples, start, end)
             if share == share:  # not NaN: the thread lived through the window
-                key = "main" if tid == self.pid else name
+                key = group(name)
                 shares[key] = shares.get(key, 0.0) + share
         return dict(sorted(shares.items(), key=lambda kv: -kv[1]))
 
@@ -260,7 +269,7 @@ def main() -> None:
             middle = (a + (b - a) / 4, b - (b - a) / 4)
             out["app"]["process_cpu_share_here"] = cpu_share(mover.samples, *middle)
             out["app"]["main_thread_cpu_share_here"] = cpu_share(mover.main_samples, *middle)
-            out["app"]["threads_cpu_share_here"] = mover.by_name(*middle)
+            out["app"]["threads_cpu_share_here"] = mover.threads.shares(*middle)
         out["slow_core"]["probe_on_it_after"] = probe_on(args.core)  # still slowed
     finally:
         slower.kill()

@@ -40,3 +40,25 @@ def test_the_pair_bench_groups_threads_and_pairs_rounds() -> None:
     got = b_over_a(rounds)
     assert got["main"] == pytest.approx({"median": 0.65, "min": 0.5, "max": 0.8, "rounds": 2})
     assert got["process"] == pytest.approx({"median": 0.925, "min": 0.9, "max": 0.95, "rounds": 2})
+
+
+def test_thread_samples_name_the_main_thread_and_sum_by_group() -> None:
+    import os
+    import threading
+    import time
+
+    from bench_pi_core import ThreadSamples
+
+    threads, pid, tid = ThreadSamples(), os.getpid(), threading.get_native_id()
+    name = "main" if tid == pid else Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+    start = time.time()
+    threads.sample(pid, tid, start)
+    busy_until = time.thread_time() + 0.1  # /proc counts in ticks of 10 ms
+    while time.thread_time() < busy_until:  # CPU time, so a loaded machine only takes longer
+        pass
+    end = time.time()
+    threads.sample(pid, tid, end)
+    shares = threads.shares(start, end)
+    assert list(shares) == [name] and shares[name] > 0.0
+    assert threads.shares(start, end, lambda _: "all") == {"all": shares[name]}
+    assert threads.shares(end + 1.0, end + 2.0) == {}  # no samples in that window
