@@ -28,7 +28,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -36,7 +35,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
-from bench_pi_core import ThreadSamples, tasks  # noqa: E402
+from bench_pi_core import AppWatcher, find_flightapp, tasks  # noqa: E402
 from bench_rehearsal import star_graph, timing  # noqa: E402
 from speed import probe  # noqa: E402
 from timing import as_json  # noqa: E402
@@ -47,38 +46,26 @@ from flightapp.flightlog import read_flight  # noqa: E402
 def find_app(logdir: Path) -> int | None:
     """The pid of the flight app writing its log under ``logdir``, if it runs."""
     needle = str(logdir).encode()
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"--log-dir" in argv and any(a.startswith(needle) for a in argv):
-            names = [os.path.basename(a.decode(errors="replace")) for a in argv[:2]]
-            if "flightapp" in names:
-                return int(entry)
-    return None
+    return find_flightapp(
+        lambda argv: b"--log-dir" in argv and any(a.startswith(needle) for a in argv)
+    )
 
 
-class Sampler(threading.Thread):
+class Sampler(AppWatcher):
     """Samples one app's CPU by thread every 50 ms, from its start to its exit."""
 
     def __init__(self, logdir: Path) -> None:
-        super().__init__(daemon=True)
+        super().__init__()
         self.logdir = logdir
-        self.pid: int | None = None
-        self.threads = ThreadSamples()
-        self.done = threading.Event()
 
-    def run(self) -> None:
-        while not self.done.wait(0.05):
-            if self.pid is None:
-                self.pid = find_app(self.logdir)
-                continue
-            now = time.time()
-            for tid in tasks(self.pid):
-                self.threads.sample(self.pid, tid, now)
+    def find(self) -> int | None:
+        return find_app(self.logdir)
+
+    def watch(self, pid: int) -> bool:
+        threads, now = tasks(pid), time.time()
+        for tid in threads:
+            self.threads.sample(pid, tid, now)
+        return bool(threads)
 
     def shares(self, start: float, end: float) -> dict[str, float]:
         """CPU s per wall s between two instants, by :func:`thread_group`, and ``process``."""

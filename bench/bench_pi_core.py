@@ -118,8 +118,8 @@ def tasks(pid: int) -> list[int]:
         return []
 
 
-def find_app(drone: int) -> int | None:
-    """The pid of ``flightapp --id <drone>``, if it runs."""
+def find_flightapp(matches: Callable[[list[bytes]], bool]) -> int | None:
+    """The pid of a running ``flightapp`` whose argv ``matches``, if there is one."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
@@ -128,11 +128,20 @@ def find_app(drone: int) -> int | None:
         except OSError:
             continue
         names = [os.path.basename(a.decode(errors="replace")) for a in argv[:2]]
-        if "flightapp" in names and b"--id" in argv:
-            i = argv.index(b"--id")
-            if i + 1 < len(argv) and argv[i + 1] == str(drone).encode():
-                return int(entry)
+        if "flightapp" in names and matches(argv):
+            return int(entry)
     return None
+
+
+def find_app(drone: int) -> int | None:
+    """The pid of ``flightapp --id <drone>``, if it runs."""
+    wanted = str(drone).encode()
+
+    def is_it(argv: list[bytes]) -> bool:
+        i = argv.index(b"--id") if b"--id" in argv else len(argv)
+        return i + 1 < len(argv) and argv[i + 1] == wanted
+
+    return find_flightapp(is_it)
 
 
 def process_cpu_s(pid: int, tid: int | None = None) -> float | None:
@@ -146,48 +155,71 @@ def process_cpu_s(pid: int, tid: int | None = None) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-class Mover(threading.Thread):
-    """Moves the app's threads onto the slow core at the lowest priority as they appear
-    (MAVSDK and Zenoh start theirs after the app starts), and samples its CPU."""
+class AppWatcher(threading.Thread):
+    """Finds a flight app's process (:meth:`find`), then calls :meth:`watch` on it every
+    50 ms until :attr:`done` is set or :meth:`watch` says the app is gone; its threads' CPU
+    goes into :attr:`threads`."""
 
-    def __init__(self, drone: int, core: int) -> None:
+    def __init__(self) -> None:
         super().__init__(daemon=True)
-        self.drone, self.core = drone, core
         self.pid: int | None = None
-        self.moved: set[int] = set()
-        self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
-        self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
         self.threads = ThreadSamples()
         self.done = threading.Event()
+
+    def find(self) -> int | None:
+        raise NotImplementedError
+
+    def watch(self, pid: int) -> bool:
+        """One look at the running app; False once it has exited."""
+        raise NotImplementedError
 
     def run(self) -> None:
         while not self.done.wait(0.05):
             if self.pid is None:
-                self.pid = find_app(self.drone)
+                self.pid = self.find()
+            elif not self.watch(self.pid):
+                return
+
+
+class Mover(AppWatcher):
+    """Moves the app's threads onto the slow core at the lowest priority as they appear
+    (MAVSDK and Zenoh start theirs after the app starts), and samples its CPU."""
+
+    def __init__(self, drone: int, core: int) -> None:
+        super().__init__()
+        self.drone, self.core = drone, core
+        self.moved: set[int] = set()
+        self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
+        self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
+
+    def find(self) -> int | None:
+        return find_app(self.drone)
+
+    def watch(self, pid: int) -> bool:
+        threads = tasks(pid)
+        if not threads:
+            if len(self.samples) > 1:  # this run's app has exited: its samples stay
+                return False
+            # an earlier run's app, exiting: look again
+            self.pid, self.samples, self.main_samples = None, [], []
+            return True
+        for tid in threads:
+            if tid in self.moved:
                 continue
-            threads = tasks(self.pid)
-            if not threads:
-                if len(self.samples) > 1:  # this run's app has exited: its samples stay
-                    return
-                # an earlier run's app, exiting: look again
-                self.pid, self.samples, self.main_samples = None, [], []
-                continue
+            try:
+                os.sched_setaffinity(tid, {self.core})
+                os.setpriority(os.PRIO_PROCESS, tid, LOWEST)
+                self.moved.add(tid)
+            except (ProcessLookupError, PermissionError):
+                pass
+        cpu, main = process_cpu_s(pid), process_cpu_s(pid, pid)
+        if cpu is not None and main is not None:
+            now = time.time()
+            self.samples.append((now, cpu))
+            self.main_samples.append((now, main))
             for tid in threads:
-                if tid in self.moved:
-                    continue
-                try:
-                    os.sched_setaffinity(tid, {self.core})
-                    os.setpriority(os.PRIO_PROCESS, tid, LOWEST)
-                    self.moved.add(tid)
-                except (ProcessLookupError, PermissionError):
-                    pass
-            cpu, main = process_cpu_s(self.pid), process_cpu_s(self.pid, self.pid)
-            if cpu is not None and main is not None:
-                now = time.time()
-                self.samples.append((now, cpu))
-                self.main_samples.append((now, main))
-                for tid in threads:
-                    self.threads.sample(self.pid, tid, now)
+                self.threads.sample(pid, tid, now)
+        return True
 
 
 class ThreadSamples:
