@@ -163,6 +163,7 @@ def main() -> None:
             out["p1"] = {
                 "exit_codes": result["exit_codes"],
                 "diagnosis": result.get("diagnosis", []),
+                "stopped_early": result.get("stopped_early", []),
                 "formation_rms_last10s_m": _rms(result),
                 **timing(logs, [1, 2, 3, 4]),
             }
@@ -172,10 +173,17 @@ def main() -> None:
             sweep[n] = {
                 "exit_codes": result["exit_codes"],
                 "diagnosis": result.get("diagnosis", []),
+                "stopped_early": result.get("stopped_early", []),
                 **timing(logs, list(range(1, n + 1))),
             }
         out["sweep"] = {n: v for n, v in sweep.items() if v is not out.get("p1")}
-        clean = [n for n, s in sweep.items() if s["cycles"] > 0 and s["deadline_misses"] == 0]
+        # without a miss, over the whole formation: a safety monitor that held a drone early
+        # ends its cycles, and fewer cycles miss fewer deadlines
+        clean = [
+            n
+            for n, s in sweep.items()
+            if s["cycles"] > 0 and s["deadline_misses"] == 0 and not s["stopped_early"]
+        ]
         out["largest_swarm_without_deadline_miss"] = max(clean) if clean else 0
     out["speed_probe_after"] = probe()
     print(as_json(out))

@@ -7,7 +7,7 @@ import io
 from pathlib import Path
 
 from flightapp.flightlog import FlightLog
-from flightapp.rehearse.progress import Progress, diagnose
+from flightapp.rehearse.progress import Progress, diagnose, stopped_early
 from mock_px4.swarm import BEHIND_REAL_TIME
 
 
@@ -94,3 +94,33 @@ def test_a_world_behind_real_time_is_named_in_one_line(tmp_path: Path) -> None:
     ]
     (tmp_path / "world.log").write_text("mock_px4: mock-px4 1: up\n")
     assert diagnose(tmp_path, (1, 2, 3, 4), 40.0) == []
+
+
+def _stops(path: Path, formation_at: float, events: list[tuple[float, str, str]]) -> None:
+    log = FlightLog(path, {"drone_id": "1"})
+    log.write("/lifecycle", formation_at - 5.0, {"phase": "goto_start", "detail": ""})
+    log.write("/lifecycle", formation_at, {"phase": "formation", "detail": "t0"})
+    for t, kind, action in events:
+        log.write("/safety", t, {"kind": kind, "detail": f"{kind} detail", "action": action})
+    log.close()
+
+
+def test_a_formation_cut_short_by_the_safety_monitors_is_named_in_one_line(
+    tmp_path: Path,
+) -> None:
+    """Every app exits 0 after its monitor held or landed it (a 5-drone real-time rehearsal,
+    2026-12-25: two drones braked at the fence 18 s in, the rest held and landed); the
+    rehearsal says so, naming the first drone to stop and why."""
+    _stops(tmp_path / "drone1.mcap", 100.0, [(90.0, "fence", "brake"),  # before: not counted
+                                             (117.81, "neighbour_stale", "brake")])  # fmt: skip
+    _stops(tmp_path / "drone2.mcap", 100.05, [(117.79, "fence", "brake"),
+                                              (118.5, "fence", "hold")])  # fmt: skip
+    _stops(tmp_path / "drone3.mcap", 100.0, [(117.80, "fence", "brake")])
+    _stops(tmp_path / "drone4.mcap", 100.0, [(110.0, "px4_link_lost", "log")])  # flew on
+    assert stopped_early(tmp_path, (1, 2, 3, 4, 5)) == [  # drone 5 left no log
+        "the formation was not flown whole: drone 2 stopped 17.7 s in (fence: fence detail; "
+        "brake); then fence: drone 3; neighbour_stale: drone 1"
+    ]
+    for d in (1, 2, 3):
+        _stops(tmp_path / f"drone{d}.mcap", 100.0, [(110.0, "px4_link_lost", "log")])
+    assert stopped_early(tmp_path, (1, 2, 3, 4)) == []

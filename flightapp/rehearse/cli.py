@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out["speed"] = seen["sim_s"] / seen["wall_s"]  # simulated over wall seconds
     out["report"] = report(logdir, figures=not args.no_figures)
     print(args_.dumps(out, indent=2))  # strict JSON: no NaN
-    for line in seen.get("diagnosis", []):
+    for line in [*seen.get("diagnosis", []), *seen.get("stopped_early", [])]:
         print(f"flightapp-rehearse: {line}", file=sys.stderr)
     ok = seen["start_sent"] and all(code == 0 for code in seen["exit_codes"].values())
     return 0 if ok else 1

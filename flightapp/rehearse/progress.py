@@ -5,7 +5,9 @@ keep up.
 time, simulated-over-wall speed), plain lines every few seconds otherwise (a CI log).
 :func:`diagnose` reads a real-time rehearsal's flight logs and names, in one line per
 drone, the signs of a saturated machine: a control loop below its rate, deadline misses,
-PX4's IMU lost.
+PX4's IMU lost. :func:`stopped_early` says, in one line, that the formation was not flown
+whole and which drone stopped first and why: every app can exit 0 after its safety monitor
+held or landed it.
 """
 
 from __future__ import annotations
@@ -142,3 +144,49 @@ def _signs(topics: dict[str, list[dict[str, object]]]) -> list[str]:
     if lost:
         signs.append(f"lost PX4's IMU {lost} time{'s' if lost > 1 else ''}")
     return signs
+
+
+STOPPING = ("brake", "hold", "land")  # safety actions that end flying the formation
+
+
+def stopped_early(logdir: Path, drones: tuple[int, ...]) -> list[str]:
+    """One line if any drone's safety monitor stopped it flying the formation (a brake, a
+    hold or a landing after the formation began): the first such drone, when and why, and
+    the drones that stopped after it."""
+    firsts: list[tuple[float, int, float, dict[str, object]]] = []  # (t, drone, t in, event)
+    for d in drones:
+        try:
+            flight = read_flight(logdir / f"drone{d}.mcap", ("/lifecycle", "/safety"))
+        except (FlightLogError, OSError):
+            continue
+        phases = flight.topics.get("/lifecycle", [])
+        start = next((_time(r) for r in phases if r.get("phase") == "formation"), None)
+        if start is None:
+            continue
+        events = flight.topics.get("/safety", [])
+        stops = (e for e in events if _time(e) >= start and e.get("action") in STOPPING)
+        first = next(stops, None)
+        if first is not None:
+            firsts.append((_time(first), d, _time(first) - start, first))
+    if not firsts:
+        return []
+    firsts.sort(key=lambda f: (f[0], f[1]))
+    _, d, t_in, e = firsts[0]
+    line = (
+        f"the formation was not flown whole: drone {d} stopped {t_in:.1f} s in "
+        f"({e.get('kind')}: {e.get('detail')}; {e.get('action')})"
+    )
+    by_kind: dict[str, list[int]] = {}
+    for _, other, _, event in firsts[1:]:
+        by_kind.setdefault(str(event.get("kind")), []).append(other)
+    if by_kind:
+        line += "; then " + "; ".join(
+            f"{kind}: drone{'s' if len(ds) > 1 else ''} {', '.join(map(str, sorted(ds)))}"
+            for kind, ds in by_kind.items()
+        )
+    return [line]
+
+
+def _time(record: dict[str, object]) -> float:
+    """A flight-log record's time (s)."""
+    return float(record["t"])  # type: ignore[arg-type]
