@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 from flightapp.flightlog import FlightLog
 from flightapp.rehearse.progress import Progress, diagnose, stopped_early
+from flightapp.report.logs import load_logdir
+from flightapp.report.metrics import health
 from mock_px4.swarm import BEHIND_REAL_TIME
 
 
@@ -105,6 +108,12 @@ def _stops(path: Path, formation_at: float, events: list[tuple[float, str, str]]
     log.close()
 
 
+def _report(logdir: Path) -> dict[str, Any]:
+    """The part of the flight report's metrics that :func:`stopped_early` reads, made by
+    the report's own reading of the logs."""
+    return {"per_drone": {str(d.drone_id): {"health": health(d)} for d in load_logdir(logdir)}}
+
+
 def test_a_formation_cut_short_by_the_safety_monitors_is_named_in_one_line(
     tmp_path: Path,
 ) -> None:
@@ -117,10 +126,10 @@ def test_a_formation_cut_short_by_the_safety_monitors_is_named_in_one_line(
                                               (118.5, "fence", "hold")])  # fmt: skip
     _stops(tmp_path / "drone3.mcap", 100.0, [(117.80, "fence", "brake")])
     _stops(tmp_path / "drone4.mcap", 100.0, [(110.0, "px4_link_lost", "log")])  # flew on
-    assert stopped_early(tmp_path, (1, 2, 3, 4, 5)) == [  # drone 5 left no log
+    assert stopped_early(_report(tmp_path)) == [  # drone 5 left no log
         "the formation was not flown whole: drone 2 stopped 17.7 s in (fence: fence detail; "
         "brake); then fence: drone 3; neighbour_stale: drone 1"
     ]
     for d in (1, 2, 3):
         _stops(tmp_path / f"drone{d}.mcap", 100.0, [(110.0, "px4_link_lost", "log")])
-    assert stopped_early(tmp_path, (1, 2, 3, 4)) == []
+    assert stopped_early(_report(tmp_path)) == []

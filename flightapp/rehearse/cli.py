@@ -24,6 +24,7 @@ from flightapp.config import args as args_
 from flightapp.config.args import UsageError
 from flightapp.flightlog import FlightLogError
 from flightapp.rehearse.config import load_rehearsal
+from flightapp.rehearse.progress import stopped_early
 from flightapp.rehearse.run import fly
 from flightapp.report.cli import report as make_report
 from flightapp.report.logs import ReportError
@@ -78,8 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "sim_s" in seen and seen["wall_s"] > 0:
         out["speed"] = seen["sim_s"] / seen["wall_s"]  # simulated over wall seconds
     out["report"] = report(logdir, figures=not args.no_figures)
+    out["stopped_early"] = stopped_early(out["report"])
     print(args_.dumps(out, indent=2))  # strict JSON: no NaN
-    for line in [*seen.get("diagnosis", []), *seen.get("stopped_early", [])]:
+    for line in [*seen.get("diagnosis", []), *out["stopped_early"]]:
         print(f"flightapp-rehearse: {line}", file=sys.stderr)
     ok = seen["start_sent"] and all(code == 0 for code in seen["exit_codes"].values())
     return 0 if ok else 1

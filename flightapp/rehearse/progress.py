@@ -18,7 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from flightapp.flightlog import FlightLogError, read_flight
 from mock_px4.swarm import BEHIND_REAL_TIME
@@ -146,47 +146,30 @@ def _signs(topics: dict[str, list[dict[str, object]]]) -> list[str]:
     return signs
 
 
-STOPPING = ("brake", "hold", "land")  # safety actions that end flying the formation
-
-
-def stopped_early(logdir: Path, drones: tuple[int, ...]) -> list[str]:
+def stopped_early(report: dict[str, Any]) -> list[str]:
     """One line if any drone's safety monitor stopped it flying the formation (a brake, a
-    hold or a landing after the formation began): the first such drone, when and why, and
-    the drones that stopped after it."""
-    firsts: list[tuple[float, int, float, dict[str, object]]] = []  # (t, drone, t in, event)
-    for d in drones:
-        try:
-            flight = read_flight(logdir / f"drone{d}.mcap", ("/lifecycle", "/safety"))
-        except (FlightLogError, OSError):
-            continue
-        phases = flight.topics.get("/lifecycle", [])
-        start = next((_time(r) for r in phases if r.get("phase") == "formation"), None)
-        if start is None:
-            continue
-        events = flight.topics.get("/safety", [])
-        stops = (e for e in events if _time(e) >= start and e.get("action") in STOPPING)
-        first = next(stops, None)
-        if first is not None:
-            firsts.append((_time(first), d, _time(first) - start, first))
-    if not firsts:
+    hold or a landing after the formation began), from the flight report's metrics
+    (``per_drone.<id>.health.first_stop``): the first such drone, when and why, and the
+    drones that stopped after it."""
+    stops = [
+        (float(stop["t_s"]), int(drone), stop)
+        for drone, entry in (report.get("per_drone") or {}).items()
+        if (stop := (entry.get("health") or {}).get("first_stop"))
+    ]
+    if not stops:
         return []
-    firsts.sort(key=lambda f: (f[0], f[1]))
-    _, d, t_in, e = firsts[0]
+    stops.sort(key=lambda s: (s[0], s[1]))
+    _, d, e = stops[0]
     line = (
-        f"the formation was not flown whole: drone {d} stopped {t_in:.1f} s in "
-        f"({e.get('kind')}: {e.get('detail')}; {e.get('action')})"
+        f"the formation was not flown whole: drone {d} stopped {e['t_in_formation_s']:.1f} s "
+        f"in ({e['kind']}: {e['detail']}; {e['action']})"
     )
     by_kind: dict[str, list[int]] = {}
-    for _, other, _, event in firsts[1:]:
-        by_kind.setdefault(str(event.get("kind")), []).append(other)
+    for _, other, event in stops[1:]:
+        by_kind.setdefault(str(event["kind"]), []).append(other)
     if by_kind:
         line += "; then " + "; ".join(
             f"{kind}: drone{'s' if len(ds) > 1 else ''} {', '.join(map(str, sorted(ds)))}"
             for kind, ds in by_kind.items()
         )
     return [line]
-
-
-def _time(record: dict[str, object]) -> float:
-    """A flight-log record's time (s)."""
-    return float(record["t"])  # type: ignore[arg-type]

@@ -43,7 +43,7 @@ from comms.session import loopback, open_session
 from flightapp.app.command import send
 from flightapp.config.paths import DEFAULT_POLICIES
 from flightapp.rehearse.config import FaultSpec, Rehearsal
-from flightapp.rehearse.progress import Progress, diagnose, stopped_early
+from flightapp.rehearse.progress import Progress, diagnose
 
 log = logging.getLogger(__name__)
 FAILURE = {"mocap_blackout": (6, 1), "link_outage": (105, 1)}  # FAILURE_UNIT, FAILURE_TYPE OFF
@@ -418,7 +418,6 @@ async def fly(r: Rehearsal, logdir: Path, show_progress: bool = True) -> dict[st
     seen["wall_s"] = time.monotonic() - started
     if not lockstep:
         seen["diagnosis"] = diagnose(logdir, drones, r.spec.duration_s)
-    seen["stopped_early"] = stopped_early(logdir, drones)
     return seen
 
 

@@ -25,6 +25,7 @@ Array = NDArray[np.float64]
 DRONE_FILE = re.compile(r"drone(\d+)\.mcap")
 TRUTH_FILE = re.compile(r"truth(\d+)\.mcap")
 CLOSING_PHASES = frozenset({"land", "done", "abort"})
+STOPPING = ("brake", "hold", "land")  # safety actions that end flying the formation
 # What a report reads of a drone's log: not the inputs (/imu, /mocap), two thirds of it.
 REPORT_TOPICS = ("/control", "/setpoint", "/estimate", "/timing", "/neighbours", "/safety",
                  "/lifecycle")  # fmt: skip
@@ -71,6 +72,10 @@ class DroneLog:
     lifecycle: list[tuple[float, str, str]]  # (wall s, phase, detail)
     record_counts: dict[str, int]
     formation_end_s: float  # wall time the formation phase ended; inf if it did not
+    # the first safety event that stopped it flying the formation (a brake, a hold, a
+    # landing after the formation phase began): (wall s, s into the formation, kind,
+    # detail, action); None if none did
+    first_stop: tuple[float, float, str, str, str] | None = None
 
     def formation_control(self) -> Series:
         return self.control.select(self._in_formation(self.control))
@@ -143,6 +148,7 @@ def load_drone(drone_id: int, path: Path, truth_path: Path | None) -> DroneLog:
         lifecycle=lifecycle,
         record_counts={t: n for t, n in flight.counts.items() if n},
         formation_end_s=_formation_end(control, lifecycle),
+        first_stop=_first_stop(topics.get("/safety", []), lifecycle),
     )
 
 
@@ -192,6 +198,19 @@ def _formation_end(control: Series, lifecycle: Sequence[tuple[float, str, str]])
     start = float(started.min())
     ends = [t for t, phase, _ in lifecycle if phase in CLOSING_PHASES and t >= start]
     return min(ends, default=math.inf)
+
+
+def _first_stop(
+    safety: Sequence[dict[str, Any]], lifecycle: Sequence[tuple[float, str, str]]
+) -> tuple[float, float, str, str, str] | None:
+    start = next((t for t, phase, _ in lifecycle if phase == "formation"), None)
+    if start is None:
+        return None
+    for r in safety:
+        t = float(r["t"])
+        if t >= start and r.get("action") in STOPPING:
+            return t, t - start, str(r.get("kind", "?")), str(r.get("detail", "")), str(r["action"])
+    return None
 
 
 def _opt_str(value: object) -> str | None:

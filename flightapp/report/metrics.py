@@ -126,11 +126,16 @@ def _p99(values: Array) -> float | None:
     return float(np.percentile(finite, 99)) if finite.size else None
 
 
+STOP_FIELDS = ("t_s", "t_in_formation_s", "kind", "detail", "action")  # DroneLog.first_stop
+
+
 def health(d: DroneLog) -> dict[str, Any]:
     """Deadline misses and compute p99 (``/timing``), neighbour age p99 (``/neighbours``),
-    safety events by kind and gain fallbacks by reason (periods), over the whole flight."""
+    safety events by kind and gain fallbacks by reason (periods), over the whole flight; the
+    first safety event that stopped it flying the formation, if one did."""
     timing: Series = d.timing
     fallbacks = Counter(r for r in d.gain_fallback if r is not None)
+    stop = d.first_stop
     return {
         "periods": len(timing),
         "deadline_misses": int(np.nansum(timing["deadline_miss"])),
@@ -139,6 +144,7 @@ def health(d: DroneLog) -> dict[str, Any]:
         "neighbour_age_p99_s": _p99(d.neighbour_ages_s),
         "neighbour_missing_periods": d.neighbour_missing,
         "safety_events": dict(sorted(Counter(d.safety_kinds).items())),
+        "first_stop": stop and dict(zip(STOP_FIELDS, stop, strict=True)),
         "gain_fallbacks": dict(sorted(fallbacks.items())),
     }
 
