@@ -253,20 +253,22 @@ def load_scenario(path: Path | str) -> Scenario:
 def load_tuned_gains(path: Path) -> SmcGains:
     """A CMA-ES gain file (``deploy/policies/position_cmaes.json``): its ``k1`` … ``k4`` and
     ``sign_boundary`` validated like a scenario's (finite, > 0, ``sign_boundary`` >= 0)."""
-    data = read_json(path)
-    spec = validate(schema.TunedGainsFile, data, path)
-    return smc_gains(spec)
+    return smc_gains(_tuned_file(path))
 
 
 def with_tuned_gains(scenario: Scenario, path: Path) -> Scenario:
     """``scenario`` flying a CMA-ES gain file's translational ``k1``, ``k2``, ``k4``: the
     gains CMA-ES searched (``flightapp.train.cmaes``); ``k3`` and the sign boundary stay the
-    scenario's. The file is read as :func:`load_tuned_gains` reads it."""
-    tuned = validate(schema.TunedGainsFile, read_json(path), path)
+    scenario's. The file is read and checked as :func:`load_tuned_gains` does."""
+    tuned = _tuned_file(path)
     control = scenario.spec.control
     trans = replace(control.translational, k1=tuned.k1, k2=tuned.k2, k4=tuned.k4)
     spec = replace(scenario.spec, control=replace(control, translational=trans))
     return replace(scenario, spec=spec)
+
+
+def _tuned_file(path: Path) -> schema.TunedGainsFile:
+    return validate(schema.TunedGainsFile, read_json(path), path)
 
 
 def smc_gains(s: schema.Smc | schema.TunedGainsFile) -> SmcGains:

@@ -182,6 +182,7 @@ def reusable(
     """The runs of the saved verdict ``path`` that this verdict would fly the same way: on
     the same code and deploy files (``flown_by`` equal to ``code``) and the same kind of CPU,
     by the gains' digests, or by path in a verdict saved before it had them."""
+    here = cpu_kind()
     try:
         old = json.loads(path.read_text(encoding="utf-8"))
         same = {
@@ -189,8 +190,8 @@ def reusable(
             "graph": Path(old["graph"]).resolve() == Path(graph).resolve(),
             "duration": float(old["duration_s"]) == duration_s,
             "code or deploy files (flown_by)": old.get("flown_by") == code,
-            f"kind of CPU (cpu_kind {old.get('cpu_kind')}, here {cpu_kind()})":
-                old.get("cpu_kind") == cpu_kind(),
+            f"kind of CPU (cpu_kind {old.get('cpu_kind')}, here {here})":
+                old.get("cpu_kind") == here,
         }  # fmt: skip
         runs = [(int(r["seed"]), str(r["source"]), r) for r in old["runs"]]
         paths = source_paths(old)
