@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from bench_pi_core import AppWatcher, find_flightapp, tasks  # noqa: E402
-from bench_rehearsal import star_graph, timing  # noqa: E402
+from bench_rehearsal import rehearsal_file, star_graph, timing  # noqa: E402
 from speed import probe  # noqa: E402
 from timing import as_json  # noqa: E402
 
@@ -109,13 +109,9 @@ def launch(
     tree: Path, extra: str, tmp: Path, seconds: float, env_extra: dict[str, str]
 ) -> tuple[subprocess.Popen[str], Path]:
     """One one-drone real-time rehearsal of ``tree``'s code, started (not awaited)."""
-    deploy = tree / "deploy"
-    text = (deploy / "rehearsals" / "p1.yaml").read_text().replace("../", f"{deploy}/")
-    text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
+    lines = "time: realtime\n" + extra.replace("\\n", "\n") + "\n"
     graph = star_graph(1, tmp / "star.yaml")
-    text = text.replace(f"graph: {deploy}/graphs/p1.yaml", f"graph: {graph}")
-    spec = tmp / "rehearsal.yaml"
-    spec.write_text(text + "time: realtime\n" + extra.replace("\\n", "\n") + "\n")
+    spec = rehearsal_file(tmp / "rehearsal.yaml", seconds, graph, lines, tree / "deploy")
     out = tmp / "out"
     path = f"{tree}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
     env = {**os.environ, **env_extra, "PYTHONPATH": path}

@@ -95,17 +95,26 @@ def two_star_graph(path: Path) -> Path:
     return path
 
 
+def rehearsal_file(
+    path: Path, seconds: float, graph: Path | None, extra: str, deploy: Path = DEPLOY
+) -> Path:
+    """``deploy``'s p1 rehearsal for ``seconds`` of formation (on ``graph`` if given), its
+    references made absolute, with ``extra`` lines appended, written to ``path``."""
+    text = (deploy / "rehearsals" / "p1.yaml").read_text().replace("../", f"{deploy}/")
+    text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
+    if graph is not None:
+        text = text.replace(f"graph: {deploy}/graphs/p1.yaml", f"graph: {graph}")
+    path.write_text(text + extra)
+    return path
+
+
 def rehearse(
     tmp: Path, seconds: float, graph: Path | None, extra: str = "time: realtime\n"
 ) -> tuple[dict[str, Any], Path]:
     """One rehearsal of p1 (or ``graph``) for ``seconds`` of formation; ``extra`` is appended
     to the rehearsal file (real time by default: this benchmark's subject)."""
-    text = (DEPLOY / "rehearsals" / "p1.yaml").read_text().replace("../", f"{DEPLOY}/")
-    text = text.replace("duration_s: 40.0", f"duration_s: {seconds}")
-    if graph is not None:
-        text = text.replace(f"graph: {DEPLOY}/graphs/p1.yaml", f"graph: {graph}")
-    spec = tmp / f"rehearsal_{graph.stem if graph else 'p1'}.yaml"
-    spec.write_text(text + extra)
+    spec = rehearsal_file(tmp / f"rehearsal_{graph.stem if graph else 'p1'}.yaml", seconds,
+                          graph, extra)  # fmt: skip
     out = tmp / spec.stem
     proc = subprocess.run(
         [sys.executable, "-m", "flightapp.rehearse.cli", str(spec), "--out", str(out), "-q"],

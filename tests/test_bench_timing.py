@@ -62,3 +62,15 @@ def test_thread_samples_name_the_main_thread_and_sum_by_group() -> None:
     assert list(shares) == [name] and shares[name] > 0.0
     assert threads.shares(start, end, lambda _: "all") == {"all": shares[name]}
     assert threads.shares(end + 1.0, end + 2.0) == {}  # no samples in that window
+
+
+def test_the_benches_rehearsal_file_loads_and_flies_what_it_was_given(tmp_path: Path) -> None:
+    from bench_rehearsal import rehearsal_file, star_graph
+
+    from flightapp.rehearse.config import load_rehearsal
+
+    graph = star_graph(2, tmp_path / "star.yaml")
+    spec = rehearsal_file(tmp_path / "r.yaml", 12.5, graph, "time: realtime\nimu_hz: 100\n")
+    r = load_rehearsal(spec)
+    assert (r.spec.duration_s, r.spec.time, r.spec.imu_hz) == (12.5, "realtime", 100.0)
+    assert r.graph_path == graph and r.formation.drone_ids == (1, 2)
