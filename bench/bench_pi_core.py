@@ -6,15 +6,24 @@ A companion computer of the Raspberry Pi class runs this project's Python about 
 slower than the reference machine (``py_loop_ns`` ≈ 300 against 100). This bench makes one core
 of this machine that slow for one flight app and flies it in real time:
 
-- A *slowing* process pinned to ``--core`` busies the core for a fixed share of every
-  millisecond and sleeps the rest; the app's every thread (its main thread, MAVSDK's, Zenoh's)
-  is moved to that core at the lowest priority (nice 19), so it runs only in the gaps. Its
-  work stretches by 1 / (1 − share), in slices far shorter than its 10 ms period, as on a slower
-  CPU. The share is set from the machine's speed probe and corrected once, so that the speed
-  probe run *on that core, at that priority* reads ``--target-ns``; the probe is taken that way
-  before and after the flight and reported.
+- A *slowing* process (``bench/slow_core.py``) pinned to ``--core`` busies the core for a
+  share of every millisecond and sleeps the rest; the app's every thread (its main thread,
+  MAVSDK's, Zenoh's) is moved to that core at the lowest priority (nice 19), so it runs only in
+  the gaps. Its work stretches by 1 / (1 − share), in slices far shorter than its 10 ms
+  period, as on a slower CPU. The share follows the machine's own speed as it moves (the
+  slowing process times its busy work, the speed probe's loop) and is corrected once, so that
+  the speed probe run *on that core, at that priority* reads ``--target-ns``; the probe is
+  taken that way before and after the flight, and what the slowing process tracked (the
+  machine's ns an iteration, its share: min, median, max) is reported.
 - The rest of the rehearsal (the world, the other drone's app, the rehearsal itself) is pinned
   to the other cores.
+- ``--split fast`` puts only the app's main thread (its asyncio loop: the filter, the laws, the
+  fence, the log) on the slow core and leaves its MAVSDK and Zenoh threads on the other core at
+  full speed: a companion whose loop has a Pi-class core of its own.
+  ``--split slow`` makes that other core as slow too (calibrated the same way, before the
+  flight) and moves the library threads onto it at the lowest priority, beside the world and
+  the rehearsal at normal priority: two Pi-class cores, one for the loop and one for everything
+  else, which is pessimistic (the world is not on a companion).
 - The flight: the two-drone star (drone 1 on the leader, drone 2 on drone 1: one neighbour
   each; ``--drones 1`` flies drone 1 alone), ``time: realtime``, ``--seconds`` of formation;
   drone ``--drone`` is the one on the slow core; ``--imu-hz`` the IMU rate the apps fuse.
@@ -49,26 +58,7 @@ from timing import as_json  # noqa: E402
 
 from flightapp.flightlog import read_flight  # noqa: E402
 
-PERIOD_S = 0.001  # the slowing process's cycle: busy, then asleep
 LOWEST = 19  # nice of the app's threads on the slow core
-
-SLOWER = """
-import os, sys, time
-os.sched_setaffinity(0, {%d})
-period, busy = %r, %r
-clock, nap = time.perf_counter, time.sleep
-t = clock()
-while True:
-    end = t + busy
-    while clock() < end:
-        pass
-    t += period
-    rest = t - clock()
-    if rest > 0:
-        nap(rest)
-    else:
-        t = clock()
-"""
 
 ON_CORE_PROBE = """
 import os, sys, json
@@ -80,10 +70,32 @@ print(json.dumps(probe()))
 """
 
 
-def slow_core(core: int, share: float) -> subprocess.Popen[bytes]:
-    """A process that keeps ``core`` busy for ``share`` of every millisecond."""
-    code = SLOWER % (core, PERIOD_S, PERIOD_S * share)
-    return subprocess.Popen([sys.executable, "-c", code])
+def slow_core(
+    core: int, target_ns: float, machine_ns: float, correction: float
+) -> subprocess.Popen[str]:
+    """``bench/slow_core.py``: ``core`` kept as slow as ``target_ns`` while the machine's own
+    speed moves."""
+    argv = [sys.executable, str(ROOT / "bench" / "slow_core.py"), "--core", str(core),
+            "--target-ns", str(target_ns), "--machine-ns", str(machine_ns),
+            "--correction", str(correction)]  # fmt: skip
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+
+
+def stop_slowing(proc: subprocess.Popen[str]) -> dict[str, list[float]]:
+    """Ends a slowing process; what it tracked (its once-a-second lines), as
+    ``[min, median, max]`` of the machine's ns an iteration and of its busy share."""
+    proc.kill()
+    out, _ = proc.communicate()
+    rows = [tuple(map(float, line.split())) for line in out.splitlines() if line.strip()]
+    return {name: spread([r[i] for r in rows]) for i, name in enumerate(("machine_ns", "share"))}
+
+
+def spread(values: list[float]) -> list[float]:
+    """``[min, median, max]`` (empty for no values)."""
+    if not values:
+        return []
+    ordered = sorted(values)
+    return [ordered[0], ordered[len(ordered) // 2], ordered[-1]]
 
 
 def probe_on(core: int) -> dict[str, float]:
@@ -93,22 +105,22 @@ def probe_on(core: int) -> dict[str, float]:
     return dict(json.loads(out.stdout))
 
 
-def emulate(core: int, target_ns: float) -> tuple[subprocess.Popen[bytes], dict[str, float], float]:
-    """Start the slowing process with the share that makes the probe on ``core`` read
-    ``target_ns``: a first guess from the machine's probe, then one correction."""
+def emulate(core: int, target_ns: float) -> tuple[subprocess.Popen[str], dict[str, float], float]:
+    """Start the slowing process so that the probe on ``core`` reads ``target_ns``: its share
+    follows the machine's speed, and one correction (``seen / target``) takes up what that
+    formula leaves out (the switches, the gaps' cold caches). Returns the process, the probe
+    on the core and the correction."""
     machine = probe()["py_loop_ns"]
-    share = min(max(1.0 - machine / target_ns, 0.0), 0.95)
-    proc = slow_core(core, share)
+    proc = slow_core(core, target_ns, machine, 1.0)
     seen = probe_on(core)
-    free = (1.0 - share) * seen["py_loop_ns"] / target_ns  # the gaps' share that gives target
-    corrected = min(max(1.0 - free, 0.0), 0.95)
-    if abs(corrected - share) > 0.02:
-        proc.kill()
-        proc.wait()
-        share = corrected
-        proc = slow_core(core, share)
+    correction = seen["py_loop_ns"] / target_ns
+    if abs(correction - 1.0) > 0.02:
+        stop_slowing(proc)
+        proc = slow_core(core, target_ns, machine, correction)
         seen = probe_on(core)
-    return proc, seen, share
+    else:
+        correction = 1.0
+    return proc, seen, correction
 
 
 def tasks(pid: int) -> list[int]:
@@ -183,11 +195,16 @@ class AppWatcher(threading.Thread):
 
 class Mover(AppWatcher):
     """Moves the app's threads onto the slow core at the lowest priority as they appear
-    (MAVSDK and Zenoh start theirs after the app starts), and samples its CPU."""
+    (MAVSDK and Zenoh start theirs after the app starts), and samples its CPU. With
+    ``libs_core`` only the main thread goes to ``core``; the others go to ``libs_core``, at the
+    lowest priority if ``libs_lowest``."""
 
-    def __init__(self, drone: int, core: int) -> None:
+    def __init__(
+        self, drone: int, core: int, libs_core: int | None = None, libs_lowest: bool = False
+    ) -> None:
         super().__init__()
         self.drone, self.core = drone, core
+        self.libs_core, self.libs_lowest = libs_core, libs_lowest
         self.moved: set[int] = set()
         self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
         self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
@@ -206,9 +223,11 @@ class Mover(AppWatcher):
         for tid in threads:
             if tid in self.moved:
                 continue
+            core = self.core if tid == pid or self.libs_core is None else self.libs_core
             try:
-                os.sched_setaffinity(tid, {self.core})
-                os.setpriority(os.PRIO_PROCESS, tid, LOWEST)
+                os.sched_setaffinity(tid, {core})
+                if core == self.core or self.libs_lowest:
+                    os.setpriority(os.PRIO_PROCESS, tid, LOWEST)
                 self.moved.add(tid)
             except (ProcessLookupError, PermissionError):
                 pass
@@ -271,15 +290,28 @@ def main() -> None:
     p.add_argument("--drones", type=int, default=2, choices=(1, 2), help="the star's size")
     p.add_argument("--drone", type=int, default=1, choices=(1, 2), help="the app on it")
     p.add_argument("--imu-hz", type=float, default=200.0, help="the apps' IMU rate (imu_hz)")
+    p.add_argument(
+        "--split", choices=("none", "fast", "slow"), default="none",
+        help="only the main thread on the slow core; the libraries' threads on another core, "
+             "at full speed (fast) or made as slow (slow)",
+    )  # fmt: skip
     args = p.parse_args()
     others = set(os.sched_getaffinity(0)) - {args.core}
     if args.core not in os.sched_getaffinity(0) or not others:
         sys.exit(f"bench_pi_core: needs core {args.core} and another core")
-    out: dict[str, Any] = {"speed_probe_before": probe(), "imu_hz": args.imu_hz}
-    slower, seen, share = emulate(args.core, args.target_ns)
-    out["slow_core"] = {"core": args.core, "busy_share": round(share, 3),
+    out: dict[str, Any] = {"speed_probe_before": probe(), "imu_hz": args.imu_hz,
+                           "split": args.split}  # fmt: skip
+    slower, seen, correction = emulate(args.core, args.target_ns)
+    out["slow_core"] = {"core": args.core, "correction": round(correction, 3),
                         "probe_on_it_before": seen}  # fmt: skip
-    mover = Mover(args.drone, args.core)
+    libs_core = min(others) if args.split != "none" else None
+    libs_slower = None
+    if args.split == "slow":
+        assert libs_core is not None
+        libs_slower, libs_seen, libs_correction = emulate(libs_core, args.target_ns)
+        out["libs_core"] = {"core": libs_core, "correction": round(libs_correction, 3),
+                            "probe_on_it_before": libs_seen}  # fmt: skip
+    mover = Mover(args.drone, args.core, libs_core, libs_lowest=args.split == "slow")
     try:
         os.sched_setaffinity(0, others)  # the rehearsal and its children stay off the core
         mover.start()
@@ -304,8 +336,9 @@ def main() -> None:
             out["app"]["threads_cpu_share_here"] = mover.threads.shares(*middle)
         out["slow_core"]["probe_on_it_after"] = probe_on(args.core)  # still slowed
     finally:
-        slower.kill()
-        slower.wait()
+        out["slow_core"]["tracked"] = stop_slowing(slower)
+        if libs_slower is not None:
+            out["libs_core"]["tracked"] = stop_slowing(libs_slower)
     out["speed_probe_after"] = probe()
     machine = (out["speed_probe_before"]["py_loop_ns"] + out["speed_probe_after"]["py_loop_ns"]) / 2
     slow = (seen["py_loop_ns"] + out["slow_core"]["probe_on_it_after"]["py_loop_ns"]) / 2
@@ -317,6 +350,7 @@ def main() -> None:
     out["app"]["main_thread_cpu_share_of_reference_core"] = main_here / (machine / 100.0)
     out["app"]["process_cpu_share_of_slow_core"] = share_here * slow / machine
     out["app"]["process_cpu_share_of_300ns_core"] = share_here * 300.0 / machine
+    out["app"]["main_thread_cpu_share_of_slow_core"] = main_here * slow / machine
     print(as_json(out))
 
 

@@ -74,3 +74,26 @@ def test_the_benches_rehearsal_file_loads_and_flies_what_it_was_given(tmp_path: 
     r = load_rehearsal(spec)
     assert (r.spec.duration_s, r.spec.time, r.spec.imu_hz) == (12.5, "realtime", 100.0)
     assert r.graph_path == graph and r.formation.drone_ids == (1, 2)
+
+
+def test_the_slow_core_keeps_its_gaps_in_step_with_the_machines_speed() -> None:
+    from slow_core import MAX_SHARE, SpeedTracker, busy_share
+
+    # Gaps of machine / target: what runs in them runs at the target.
+    assert busy_share(100.0, 300.0) == pytest.approx(2 / 3)
+    assert busy_share(60.0, 300.0) == pytest.approx(0.8)  # a faster machine gets less
+    assert busy_share(100.0, 300.0, correction=1.5) == pytest.approx(0.5)
+    assert busy_share(400.0, 300.0) == 0.0  # slower than the target already
+    assert busy_share(1.0, 300.0) == MAX_SHARE
+    tracker = SpeedTracker(seed_ns=70.0, smoothing=0.1)
+    for _ in range(200):  # the machine now runs at 50 ns an iteration
+        ns = tracker.add(iterations=1000, elapsed_s=50e-6)
+    assert ns == pytest.approx(50.0, rel=1e-6)
+    assert tracker.add(iterations=0, elapsed_s=0.0) == ns  # an empty busy phase: no news
+
+
+def test_the_slow_cores_report_is_min_median_max_of_its_lines() -> None:
+    from bench_pi_core import spread
+
+    assert spread([3.0, 1.0, 2.0, 5.0]) == [1.0, 3.0, 5.0]
+    assert spread([]) == []
