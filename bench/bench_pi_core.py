@@ -8,8 +8,8 @@ of this machine that slow for one flight app and flies it in real time:
 
 - A *slowing* process (``bench/slow_core.py``) pinned to ``--core`` busies the core for a
   share of every millisecond and sleeps the rest; the app's every thread (its main thread,
-  MAVSDK's, Zenoh's) is moved to that core at the lowest priority (nice 19), so it runs only in
-  the gaps. Its work stretches by 1 / (1 − share), in slices far shorter than its 10 ms
+  MAVSDK's, Zenoh's) is moved to that core at the lowest priority (``SCHED_IDLE``), so it runs
+  only in the gaps. Its work stretches by 1 / (1 − share), in slices far shorter than its 10 ms
   period, as on a slower CPU. The share follows the machine's own speed as it moves (the
   slowing process times its busy work, the speed probe's loop) and is corrected once, so that
   the speed probe run *on that core, at that priority* reads ``--target-ns``; the probe is
@@ -17,13 +17,10 @@ of this machine that slow for one flight app and flies it in real time:
   machine's ns an iteration, its share: min, median, max) is reported.
 - The rest of the rehearsal (the world, the other drone's app, the rehearsal itself) is pinned
   to the other cores.
-- ``--split fast`` puts only the app's main thread (its asyncio loop: the filter, the laws, the
-  fence, the log) on the slow core and leaves its MAVSDK and Zenoh threads on the other core at
-  full speed: a companion whose loop has a Pi-class core of its own.
-  ``--split slow`` makes that other core as slow too (calibrated the same way, before the
-  flight) and moves the library threads onto it at the lowest priority, beside the world and
-  the rehearsal at normal priority: two Pi-class cores, one for the loop and one for everything
-  else, which is pessimistic (the world is not on a companion).
+- ``--loop-alone`` puts only the app's main thread (its asyncio loop: the filter, the laws,
+  the fence, the log) on the slow core and leaves its MAVSDK and Zenoh threads on the other
+  core, at full speed: a companion whose loop has a Pi-class core of its own
+  (``flightapp --loop-cpu``), the libraries' threads on the others.
 - The flight: the two-drone star (drone 1 on the leader, drone 2 on drone 1: one neighbour
   each; ``--drones 1`` flies drone 1 alone), ``time: realtime``, ``--seconds`` of formation;
   drone ``--drone`` is the one on the slow core; ``--imu-hz`` the IMU rate the apps fuse.
@@ -58,12 +55,15 @@ from timing import as_json  # noqa: E402
 
 from flightapp.flightlog import read_flight  # noqa: E402
 
-LOWEST = 19  # nice of the app's threads on the slow core
+# The app's threads on the slow core, and the probe there, run as SCHED_IDLE: at nice 19 a
+# thread that wakes may still preempt the slowing process (CFS favours a sleeper), and the app
+# wakes some 1 700 times a second.
+IDLE = os.SCHED_IDLE
 
 ON_CORE_PROBE = """
 import os, sys, json
 os.sched_setaffinity(0, {%d})
-os.setpriority(os.PRIO_PROCESS, 0, %d)
+os.sched_setscheduler(0, %d, os.sched_param(0))
 sys.path.insert(0, %r)
 from speed import probe
 print(json.dumps(probe()))
@@ -83,11 +83,13 @@ def slow_core(
 
 def stop_slowing(proc: subprocess.Popen[str]) -> dict[str, list[float]]:
     """Ends a slowing process; what it tracked (its once-a-second lines), as
-    ``[min, median, max]`` of the machine's ns an iteration and of its busy share."""
+    ``[min, median, max]`` of the machine's ns an iteration, of the busy share it set and of
+    the CPU share it got."""
     proc.kill()
     out, _ = proc.communicate()
     rows = [tuple(map(float, line.split())) for line in out.splitlines() if line.strip()]
-    return {name: spread([r[i] for r in rows]) for i, name in enumerate(("machine_ns", "share"))}
+    names = ("machine_ns", "share", "busy_cpu")
+    return {name: spread([r[i] for r in rows]) for i, name in enumerate(names)}
 
 
 def spread(values: list[float]) -> list[float]:
@@ -100,7 +102,7 @@ def spread(values: list[float]) -> list[float]:
 
 def probe_on(core: int) -> dict[str, float]:
     """The speed probe as the app runs: on ``core``, at the app's priority."""
-    code = ON_CORE_PROBE % (core, LOWEST, str(ROOT / "bench"))
+    code = ON_CORE_PROBE % (core, IDLE, str(ROOT / "bench"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return dict(json.loads(out.stdout))
 
@@ -196,15 +198,11 @@ class AppWatcher(threading.Thread):
 class Mover(AppWatcher):
     """Moves the app's threads onto the slow core at the lowest priority as they appear
     (MAVSDK and Zenoh start theirs after the app starts), and samples its CPU. With
-    ``libs_core`` only the main thread goes to ``core``; the others go to ``libs_core``, at the
-    lowest priority if ``libs_lowest``."""
+    ``libs_core`` only the main thread goes to ``core``; the others go to ``libs_core``."""
 
-    def __init__(
-        self, drone: int, core: int, libs_core: int | None = None, libs_lowest: bool = False
-    ) -> None:
+    def __init__(self, drone: int, core: int, libs_core: int | None = None) -> None:
         super().__init__()
-        self.drone, self.core = drone, core
-        self.libs_core, self.libs_lowest = libs_core, libs_lowest
+        self.drone, self.core, self.libs_core = drone, core, libs_core
         self.moved: set[int] = set()
         self.samples: list[tuple[float, float]] = []  # (wall time, process CPU s)
         self.main_samples: list[tuple[float, float]] = []  # (wall time, main thread CPU s)
@@ -226,8 +224,8 @@ class Mover(AppWatcher):
             core = self.core if tid == pid or self.libs_core is None else self.libs_core
             try:
                 os.sched_setaffinity(tid, {core})
-                if core == self.core or self.libs_lowest:
-                    os.setpriority(os.PRIO_PROCESS, tid, LOWEST)
+                if core == self.core:
+                    os.sched_setscheduler(tid, IDLE, os.sched_param(0))
                 self.moved.add(tid)
             except (ProcessLookupError, PermissionError):
                 pass
@@ -291,27 +289,19 @@ def main() -> None:
     p.add_argument("--drone", type=int, default=1, choices=(1, 2), help="the app on it")
     p.add_argument("--imu-hz", type=float, default=200.0, help="the apps' IMU rate (imu_hz)")
     p.add_argument(
-        "--split", choices=("none", "fast", "slow"), default="none",
-        help="only the main thread on the slow core; the libraries' threads on another core, "
-             "at full speed (fast) or made as slow (slow)",
+        "--loop-alone", action="store_true",
+        help="only the app's main thread on the slow core; its libraries' threads on another",
     )  # fmt: skip
     args = p.parse_args()
     others = set(os.sched_getaffinity(0)) - {args.core}
     if args.core not in os.sched_getaffinity(0) or not others:
         sys.exit(f"bench_pi_core: needs core {args.core} and another core")
     out: dict[str, Any] = {"speed_probe_before": probe(), "imu_hz": args.imu_hz,
-                           "split": args.split}  # fmt: skip
+                           "loop_alone": args.loop_alone}  # fmt: skip
     slower, seen, correction = emulate(args.core, args.target_ns)
     out["slow_core"] = {"core": args.core, "correction": round(correction, 3),
                         "probe_on_it_before": seen}  # fmt: skip
-    libs_core = min(others) if args.split != "none" else None
-    libs_slower = None
-    if args.split == "slow":
-        assert libs_core is not None
-        libs_slower, libs_seen, libs_correction = emulate(libs_core, args.target_ns)
-        out["libs_core"] = {"core": libs_core, "correction": round(libs_correction, 3),
-                            "probe_on_it_before": libs_seen}  # fmt: skip
-    mover = Mover(args.drone, args.core, libs_core, libs_lowest=args.split == "slow")
+    mover = Mover(args.drone, args.core, min(others) if args.loop_alone else None)
     try:
         os.sched_setaffinity(0, others)  # the rehearsal and its children stay off the core
         mover.start()
@@ -337,8 +327,6 @@ def main() -> None:
         out["slow_core"]["probe_on_it_after"] = probe_on(args.core)  # still slowed
     finally:
         out["slow_core"]["tracked"] = stop_slowing(slower)
-        if libs_slower is not None:
-            out["libs_core"]["tracked"] = stop_slowing(libs_slower)
     out["speed_probe_after"] = probe()
     machine = (out["speed_probe_before"]["py_loop_ns"] + out["speed_probe_after"]["py_loop_ns"]) / 2
     slow = (seen["py_loop_ns"] + out["slow_core"]["probe_on_it_after"]["py_loop_ns"]) / 2
@@ -351,6 +339,11 @@ def main() -> None:
     out["app"]["process_cpu_share_of_slow_core"] = share_here * slow / machine
     out["app"]["process_cpu_share_of_300ns_core"] = share_here * 300.0 / machine
     out["app"]["main_thread_cpu_share_of_slow_core"] = main_here * slow / machine
+    # What the app took of the time the slowing process left (its median CPU share over the
+    # run): the direct reading, where the two probes above assume the machine held still.
+    busy = out["slow_core"]["tracked"]["busy_cpu"]
+    if busy:
+        out["app"]["process_cpu_share_of_gaps"] = share_here / (1.0 - busy[1])
     print(as_json(out))
 
 

@@ -11,8 +11,9 @@ share stayed put. So the busy work is the speed probe's own loop (``s += i * i``
 while it runs, and the share follows it: the gaps are ``correction × machine_ns / target_ns``
 of each period, ``machine_ns`` the loop's ns an iteration over the last ~0.1 s of busy time,
 ``correction`` the factor that made the speed probe on the slow core read the target when
-:func:`bench_pi_core.emulate` checked it. Once a second it prints ``machine_ns share`` on a
-line of its own, for the bench's JSON.
+:func:`bench_pi_core.emulate` checked it. Once a second it prints ``machine_ns share busy``
+on a line of its own, for the bench's JSON: ``busy`` is the CPU it got over that second, less
+than ``share`` where what runs in the gaps took some of its time.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def run(core: int, target_ns: float, machine_ns: float, correction: float) -> No
     tracker = SpeedTracker(machine_ns)
     share = busy_share(tracker.ns, target_ns, correction)
     t = clock()
-    next_report = t + 1.0
+    next_report, reported, cpu_reported = t + 1.0, t, time.process_time()
     while True:
         end = t + PERIOD_S * share
         n, s = 0, 0
@@ -68,8 +69,10 @@ def run(core: int, target_ns: float, machine_ns: float, correction: float) -> No
             now = clock()
         share = busy_share(tracker.add(n, now - started), target_ns, correction)
         if now >= next_report:
-            print(f"{tracker.ns:.2f} {share:.4f}", flush=True)
-            next_report += 1.0
+            cpu = time.process_time()
+            busy = (cpu - cpu_reported) / (now - reported)  # the share it got, not the one it set
+            print(f"{tracker.ns:.2f} {share:.4f} {busy:.4f}", flush=True)
+            next_report, reported, cpu_reported = next_report + 1.0, now, cpu
         t += PERIOD_S
         rest = t - clock()
         if rest > 0:
