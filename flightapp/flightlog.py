@@ -147,6 +147,21 @@ TOPICS: dict[str, dict[str, Any]] = {
             "detail": _str("why"),
         },
     ),
+    "/affinity": _schema(
+        "flightapp.Affinity",
+        "Where the event loop runs (flightapp --loop-cpu): written each time it is pinned, once "
+        "PX4's and Zenoh's threads are up and again as the formation starts.",
+        {
+            "loop_cpu": {"type": "integer", "description": "the CPU of the loop's thread"},
+            "other_cpus": {
+                "type": "array",
+                "items": {"type": "integer"},
+                "description": "the CPUs of every other thread",
+            },
+            "threads_moved": {"type": "integer", "description": "other threads set then"},
+            "phase": _str("the app's phase then"),
+        },
+    ),
     "/estimate": _schema(
         "flightapp.Estimate",
         "Output of the position filter, ENU world frame.",

@@ -43,6 +43,10 @@ def samples() -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
         ),
         "/lifecycle": ({"phase": "formation", "detail": "t0 reached"},
                        {"phase": "formation", "detail": "t0 reached"}),
+        "/affinity": ({"loop_cpu": 3, "other_cpus": (0, 1, 2), "threads_moved": 9,
+                       "phase": "connect"},
+                      {"loop_cpu": 3, "other_cpus": [0, 1, 2], "threads_moved": 9,
+                       "phase": "connect"}),
         "/estimate": (
             {"pos": v, "vel": -v, "accel_bias": np.zeros(3), "yaw": np.float64(0.25),
              "pos_sigma": np.float32(0.5), "ok": np.bool_(True)},

@@ -29,6 +29,7 @@ from typing import Any
 from comms.ports import sitl_udp_ports
 from comms.session import LOOPBACK_CONFIG, Endpoints, ZenohConfigError, endpoint, make_config
 from flightapp.app import simloop
+from flightapp.app.affinity import LoopPin
 from flightapp.app.flight import AppConfig, FlightApp
 from flightapp.app.simloop import SimTimeLoop
 from flightapp.config import (
@@ -104,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--imu-hz", type=args_.number(50.0, 1000.0, unit="Hz"), default=200.0,
         help="PX4 IMU rate to ask for and fuse (a slow companion computer: 100)",
     )  # fmt: skip
+    p.add_argument(
+        "--loop-cpu", type=args_.integer(0, 4095),
+        help="run the control loop's thread on this CPU and every other thread (MAVSDK's, "
+             "Zenoh's) on the others: a companion computer's loop on a core of its own",
+    )  # fmt: skip
     p.add_argument("--barrier-timeout", type=args_.duration(), default=60.0)
     p.add_argument("--start-timeout", type=args_.duration(), default=120.0)
     p.add_argument(
@@ -178,6 +184,12 @@ def build_config(args: argparse.Namespace) -> AppConfig:
     zenoh = Endpoints(listen=(f"tcp/127.0.0.1:{listen}",), connect=connect)
     make_config(zenoh, args.zenoh_config)  # ZenohConfigError if the file is bad
     duration = args.duration if args.duration is not None else scenario.spec.duration_s
+    loop_cpu = None
+    if args.loop_cpu is not None:
+        try:
+            loop_cpu = LoopPin(args.loop_cpu)
+        except ValueError as exc:
+            raise UsageError(f"argument --loop-cpu: {exc}") from None
     log_dir = _log_dir(args)
     texts = {
         "argv": " ".join(sys.argv),
@@ -208,6 +220,7 @@ def build_config(args: argparse.Namespace) -> AppConfig:
         connect_attempts=args.connect_attempts,
         sim_time=args.sim_time,
         imu_hz=args.imu_hz,
+        loop_cpu=loop_cpu,
     )
 
 

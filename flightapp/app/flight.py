@@ -40,6 +40,7 @@ from comms.link import NeighbourLink
 from comms.payloads import Command, CommandCode, MocapPose, NeighbourState, Status
 from comms.session import Endpoints, open_session
 from comms.table import LinkLimits, NeighbourTable, Plausibility
+from flightapp.app.affinity import LoopPin, cpu_list
 from flightapp.app.aio import unless_stopped
 from flightapp.app.controller import FormationController
 from flightapp.app.cycle import ControlCycle, CycleResult
@@ -138,6 +139,8 @@ class AppConfig:
     start_timeout_s: float = 120.0
     land_timeout_s: float = 40.0
     sim_time: bool = False  # lockstep: the swarm clock's time (run on a SimTimeLoop)
+    # The loop's thread on a CPU of its own, the others off it (flightapp --loop-cpu).
+    loop_cpu: LoopPin | None = None
 
 
 @dataclass
@@ -254,6 +257,7 @@ class FlightApp:
         try:
             await link.start()
             subscribers = self._subscribe(session)
+            self._pin_loop()  # PX4's and Zenoh's threads are all up now
             if self.cfg.sim_time:
                 self._join_clock(session, link, px4)
             return await self._fly(px4, link)
@@ -412,6 +416,7 @@ class FlightApp:
         assert self.mission.t0_s is not None
         t0 = self.mission.t0_s
         self._phase("formation", f"t0 = {t0:.3f}, {self.cfg.duration_s:.0f} s")
+        self._pin_loop()  # any thread started since, off the loop's CPU
         # The filter may be restarting after an IMU gap: give it what the loop would.
         await self._wait(
             lambda: self.sensing.state(self.clock()) is not None,
@@ -779,6 +784,17 @@ class FlightApp:
             self.stop.set()
 
     # --- logging -------------------------------------------------------------------------
+
+    def _pin_loop(self) -> None:
+        pin = self.cfg.loop_cpu
+        if pin is None:
+            return
+        moved = pin.apply()
+        record = {"loop_cpu": pin.cpu, "other_cpus": sorted(pin.others),
+                  "threads_moved": moved, "phase": self.mission.phase}  # fmt: skip
+        log.info("drone %d: loop on CPU %d, %d other threads on CPUs %s", self.cfg.drone_id,
+                 pin.cpu, moved, cpu_list(pin.others))  # fmt: skip
+        self._log("/affinity", record)
 
     def _phase(self, phase: str, detail: str) -> None:
         self.mission.phase = phase
