@@ -319,12 +319,23 @@ class FlightLogic:
 
     def _check_position_loss(self, now_s: float, pos: Array) -> None:
         lost = now_s - self.last_vision_s > POSITION_VALID_S + self.params["COM_POS_FS_DELAY"]
-        if lost and not self.position_lost:
+        if lost and not self.position_lost and self._needs_position():
             self.position_lost = True
             self._event(now_s, "failsafe: no local position, landing")
             self._set_mode(now_s, Mode.AUTO_LAND)
         elif not lost:
             self.position_lost = False
+
+    def _needs_position(self) -> bool:
+        """Whether the mode flown needs a local position: all but OFFBOARD on attitude
+        setpoints. PX4 requires of OFFBOARD only an attitude, rates and the setpoint stream
+        (commander's mode requirements), and its offboard check drops the mode for a lost
+        position only under position or velocity setpoints; the hold, land and takeoff modes
+        need one. So an app flying attitude goes on flying it through a vision gap, and the
+        failsafe comes when it leaves OFFBOARD."""
+        sp = self.setpoint
+        attitude = sp is not None and sp.kind is GuidanceKind.ATTITUDE
+        return not (self.mode is Mode.OFFBOARD and attitude)
 
     def _check_offboard_loss(self, now_s: float, pos: Array) -> None:
         if self.mode is not Mode.OFFBOARD:

@@ -162,6 +162,32 @@ def test_vision_loss_in_flight_lands_without_position() -> None:
     assert fl.landed == LandedState.ON_GROUND
 
 
+def test_vision_loss_in_offboard_attitude_flies_on_until_offboard_ends() -> None:
+    """PX4 asks no local position of OFFBOARD on attitude setpoints: the failsafe comes once
+    the vehicle leaves it, and at once, the delay having long run out."""
+    fl = _airborne()  # vision stops at t = 10 s
+    _stream(fl, 5.5, 14.0)
+    assert fl.command_set_mode(6.0, Mode.OFFBOARD, ZERO) is MavResult.ACCEPTED
+    fl.update(13.9, np.array([0.0, 0.0, 1.5]), ZERO)
+    assert fl.mode is Mode.OFFBOARD and not fl.position_lost
+    assert not fl.position_valid(13.9)  # what PX4 reports: no local position
+    assert fl.guidance(13.9).kind is GuidanceKind.ATTITUDE
+    assert fl.command_set_mode(13.95, Mode.AUTO_LOITER, ZERO) is MavResult.DENIED
+    fl.command_land(13.95, np.array([0.0, 0.0, 1.5]))
+    fl.update(14.0, np.array([0.0, 0.0, 1.5]), ZERO)
+    assert fl.position_lost and fl.guidance(14.0).kind is GuidanceKind.DESCEND
+    assert any("no local position" in e.text for e in fl.events)
+
+
+def test_vision_loss_in_offboard_position_lands() -> None:
+    fl = _airborne()
+    for t in np.arange(5.5, 14.0, 0.05):
+        fl.offboard_setpoint(OffboardSetpoint(float(t), GuidanceKind.POSITION, pos=ZERO, vel=ZERO))
+    assert fl.command_set_mode(6.0, Mode.OFFBOARD, ZERO) is MavResult.ACCEPTED
+    fl.update(11.6, np.array([0.0, 0.0, 1.5]), ZERO)
+    assert fl.mode is Mode.AUTO_LAND and fl.position_lost
+
+
 def test_parameters_are_range_checked() -> None:
     fl = FlightLogic()
     assert fl.set_param("COM_OF_LOSS_T", 2.0) and fl.params["COM_OF_LOSS_T"] == 2.0
