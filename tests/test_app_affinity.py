@@ -74,6 +74,7 @@ def test_a_cpu_the_process_may_not_use_or_its_only_one_is_refused() -> None:
 
 
 @needs_two_cpus
+@pytest.mark.slow  # a real process
 def test_the_loop_gets_its_cpu_and_every_other_thread_the_rest() -> None:
     cpu = ALLOWED[-1]
     out = subprocess.run(
