@@ -288,6 +288,7 @@ def main() -> None:
     p.add_argument("--drones", type=int, default=2, choices=(1, 2), help="the star's size")
     p.add_argument("--drone", type=int, default=1, choices=(1, 2), help="the app on it")
     p.add_argument("--imu-hz", type=float, default=200.0, help="the apps' IMU rate (imu_hz)")
+    p.add_argument("--logs", type=Path, help="keep the rehearsal's files here (default: none)")
     p.add_argument(
         "--loop-alone", action="store_true",
         help="only the app's main thread on the slow core; its libraries' threads on another",
@@ -306,7 +307,8 @@ def main() -> None:
         os.sched_setaffinity(0, others)  # the rehearsal and its children stay off the core
         mover.start()
         with tempfile.TemporaryDirectory() as tmp_name:
-            tmp = Path(tmp_name)
+            tmp = Path(tmp_name) if args.logs is None else args.logs
+            tmp.mkdir(parents=True, exist_ok=True)
             graph = star_graph(args.drones, tmp / "star.yaml")
             extra = f"time: realtime\nimu_hz: {args.imu_hz}\n"
             result, logs = rehearse(tmp, args.seconds, graph, extra)

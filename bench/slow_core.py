@@ -61,12 +61,13 @@ def run(core: int, target_ns: float, machine_ns: float, correction: float) -> No
         end = t + PERIOD_S * share
         n, s = 0, 0
         started = clock()
-        now = started
-        while now < end:
+        while True:  # one chunk at least: with a share of 0 the speed must still be read
             for i in range(CHUNK):
                 s += i * i
             n += CHUNK
             now = clock()
+            if now >= end:
+                break
         share = busy_share(tracker.add(n, now - started), target_ns, correction)
         if now >= next_report:
             cpu = time.process_time()
