@@ -5,8 +5,8 @@ asyncio loop: the filter, the control laws, the fence, the log. MAVSDK's and Zen
 threads carry the messages and may run anywhere; left to the scheduler they share the loop's
 core and it waits behind them. :class:`LoopPin` puts the calling thread on one CPU and every
 other thread of the process on the CPUs the process had besides it. On a core emulated at
-300 ns (the Raspberry Pi class) the whole app missed 25–36 % of its deadlines; its loop alone
-there, the libraries on another core, missed 1.4–2.5 % (``docs/performance.md``,
+300 ns (the Raspberry Pi class) the whole app missed 25–98 % of its deadlines; its loop alone
+there, the libraries on another core, 1.4–9.4 % (``docs/performance.md``,
 ``docs/hardware.md``).
 
 Linux only: the mask is set thread by thread (``sched_setaffinity`` on each thread id of
