@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -38,7 +37,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from bench_pi_core import AppWatcher, find_flightapp, tasks  # noqa: E402
 from bench_rehearsal import rehearsal_file, star_graph, timing  # noqa: E402
 from speed import probe  # noqa: E402
-from timing import as_json  # noqa: E402
+from timing import as_json, spread  # noqa: E402
 
 from flightapp.flightlog import read_flight  # noqa: E402
 
@@ -99,10 +98,7 @@ def b_over_a(rounds: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
             for key in sorted(a.keys() & b.keys()):
                 if a[key] > 0:
                     ratios.setdefault(key, []).append(b[key] / a[key])
-    return {
-        key: {"median": statistics.median(v), "min": min(v), "max": max(v), "rounds": len(v)}
-        for key, v in sorted(ratios.items())
-    }
+    return {key: {**spread(v), "rounds": len(v)} for key, v in sorted(ratios.items())}
 
 
 def launch(

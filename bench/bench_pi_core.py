@@ -51,7 +51,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 from bench_rehearsal import rehearse, star_graph, timing  # noqa: E402
 from speed import probe  # noqa: E402
-from timing import as_json  # noqa: E402
+from timing import as_json, spread  # noqa: E402
 
 from flightapp.flightlog import read_flight  # noqa: E402
 
@@ -81,23 +81,14 @@ def slow_core(
     return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
 
 
-def stop_slowing(proc: subprocess.Popen[str]) -> dict[str, list[float]]:
-    """Ends a slowing process; what it tracked (its once-a-second lines), as
-    ``[min, median, max]`` of the machine's ns an iteration, of the busy share it set and of
-    the CPU share it got."""
+def stop_slowing(proc: subprocess.Popen[str]) -> dict[str, dict[str, float]]:
+    """Ends a slowing process; what it tracked (its once-a-second lines): the spread of the
+    machine's ns an iteration, of the busy share it set and of the CPU share it got."""
     proc.kill()
     out, _ = proc.communicate()
     rows = [tuple(map(float, line.split())) for line in out.splitlines() if line.strip()]
     names = ("machine_ns", "share", "busy_cpu")
     return {name: spread([r[i] for r in rows]) for i, name in enumerate(names)}
-
-
-def spread(values: list[float]) -> list[float]:
-    """``[min, median, max]`` (empty for no values)."""
-    if not values:
-        return []
-    ordered = sorted(values)
-    return [ordered[0], ordered[len(ordered) // 2], ordered[-1]]
 
 
 def probe_on(core: int) -> dict[str, float]:
@@ -340,12 +331,13 @@ def main() -> None:
     out["app"]["main_thread_cpu_share_of_reference_core"] = main_here / (machine / 100.0)
     out["app"]["process_cpu_share_of_slow_core"] = share_here * slow / machine
     out["app"]["process_cpu_share_of_300ns_core"] = share_here * 300.0 / machine
-    out["app"]["main_thread_cpu_share_of_slow_core"] = main_here * slow / machine
-    # What the app took of the time the slowing process left (its median CPU share over the
-    # run): the direct reading, where the two probes above assume the machine held still.
+    # What the app and its loop took of the time the slowing process left (its median CPU
+    # share over the run): the direct reading, where the figures above assume that the
+    # machine held still between its two probes.
     busy = out["slow_core"]["tracked"]["busy_cpu"]
     if busy:
-        out["app"]["process_cpu_share_of_gaps"] = share_here / (1.0 - busy[1])
+        out["app"]["process_cpu_share_of_gaps"] = share_here / (1.0 - busy["median"])
+        out["app"]["main_thread_cpu_share_of_gaps"] = main_here / (1.0 - busy["median"])
     print(as_json(out))
 
 

@@ -1,9 +1,12 @@
-"""Shared helpers of the benchmarks: percentile summary of per-call samples, strict JSON."""
+"""Shared helpers of the benchmarks: percentile summary of per-call samples, the spread of a
+few repeated figures, strict JSON."""
 
 from __future__ import annotations
 
 import json
 import math
+import statistics
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +19,14 @@ def summary_us(prefix: str, samples_us: NDArray[np.float64]) -> dict[str, float]
         f"{prefix}_us_p99": float(np.percentile(samples_us, 99)),
         f"{prefix}_us_max": float(samples_us.max()),
     }
+
+
+def spread(values: Sequence[float]) -> dict[str, float]:
+    """``min``, ``median`` and ``max`` of a few repeated figures (rounds, seconds); empty for
+    none."""
+    if not values:
+        return {}
+    return {"min": min(values), "median": statistics.median(values), "max": max(values)}
 
 
 def as_json(report: object) -> str:

@@ -92,8 +92,9 @@ def test_the_slow_core_keeps_its_gaps_in_step_with_the_machines_speed() -> None:
     assert tracker.add(iterations=0, elapsed_s=0.0) == ns  # an empty busy phase: no news
 
 
-def test_the_slow_cores_report_is_min_median_max_of_its_lines() -> None:
-    from bench_pi_core import spread
+def test_a_spread_is_min_median_max() -> None:
+    from timing import spread
 
-    assert spread([3.0, 1.0, 2.0, 5.0]) == [1.0, 3.0, 5.0]
-    assert spread([]) == []
+    assert spread([3.0, 1.0, 2.0, 5.0]) == {"min": 1.0, "median": 2.5, "max": 5.0}
+    assert spread([4.0]) == {"min": 4.0, "median": 4.0, "max": 4.0}
+    assert spread([]) == {}
