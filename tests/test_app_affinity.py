@@ -38,7 +38,7 @@ CHILD = textwrap.dedent(
         w.start()
     pin = LoopPin(cpu)
     moved = pin.apply()
-    masks = pin.masks()
+    masks = {int(t): os.sched_getaffinity(int(t)) for t in os.listdir("/proc/self/task")}
     late = threading.Thread(target=gate.wait, daemon=True)  # started by the pinned loop
     late.start()
     late_before = sorted(os.sched_getaffinity(late.native_id))

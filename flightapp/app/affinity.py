@@ -73,16 +73,6 @@ class LoopPin:
             moved += 1
         return moved
 
-    def masks(self) -> dict[int, frozenset[int]]:
-        """Every thread's mask now, by thread id."""
-        out: dict[int, frozenset[int]] = {}
-        for tid in self._threads():
-            try:
-                out[tid] = frozenset(os.sched_getaffinity(tid))
-            except ProcessLookupError:
-                continue
-        return out
-
     @staticmethod
     def _threads() -> list[int]:
         return [int(name) for name in os.listdir(TASKS)]
